@@ -1,0 +1,42 @@
+"""EMADegradation: an electro-mechanical actuator whose winding heats as it works.
+
+Importing this package registers ``EMADegradation-v0`` with Gymnasium::
+
+    import gymnasium as gym
+    import ema_env
+    env = gym.make("EMADegradation-v0", Q1=1e8, reference="constant", episode_steps=3000)
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from .config import EnvConfig, make_config
+from .cost import CostWeights, make_weights, stage_utility, terminal_cost
+from .envs import EMADegradationEnv
+from .model import EMAModel
+from .params import EMAParameters
+from .references import REFERENCE_NAMES
+
+__version__ = "0.1.0"
+
+ENV_ID = "EMADegradation-v0"
+
+if ENV_ID not in registry:
+    register(
+        id=ENV_ID,
+        entry_point="ema_env.envs.ema_degradation:EMADegradationEnv",
+        vector_entry_point="ema_env.envs.ema_degradation_vector:EMADegradationVectorEnv",
+    )
+
+__all__ = [
+    "ENV_ID",
+    "CostWeights",
+    "EMADegradationEnv",
+    "EMAModel",
+    "EMAParameters",
+    "EnvConfig",
+    "REFERENCE_NAMES",
+    "make_config",
+    "make_weights",
+    "stage_utility",
+    "terminal_cost",
+]

@@ -1,0 +1,151 @@
+"""The paper's cost: the stage utility (4)/(25) and its terminal term, shared by every consumer.
+
+Tracking task (eq. (25), SPEC §2), with ``Δd_k = d_{k+1} − d_k`` as it happens in the step:
+
+    U_k = (C1 x_k − r_k)ᵀ Q (C1 x_k − r_k) + u_kᵀ R u_k + Δd_kᵀ Q1 Δd_k
+    Φ_N = (C1 x_N − r_N)ᵀ S̄_N (C1 x_N − r_N) + Δd_Nᵀ P̄_N Δd_N,   Δd_N = A3 x_N + (A4 − I) d_N
+
+Regulator task (eqs. (4), (6)): the first term is ``x_kᵀ Q x_k`` (``Q`` 5×5) and ``x_Nᵀ S̄_N x_N``.
+
+The paper's ``½`` factors scale ``J`` only; here ``J = Σ_k U_k + Φ_N`` without ``½``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["CostWeights", "make_weights", "stage_utility", "terminal_cost", "TASKS"]
+
+TASKS = ("track", "regulate")
+
+
+def _as_weight(name: str, value: Any, dim: int, *, positive_definite: bool) -> np.ndarray:
+    """A symmetric PSD (or PD) weight of size ``dim``: scalar → ``value·I``, vector → diagonal."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number or a {dim}x{dim} matrix, got {value!r}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{name} must be a number or a {dim}x{dim} matrix, got {value!r}"
+        ) from None
+    if arr.ndim == 0:
+        arr = arr * np.eye(dim)
+    elif arr.shape == (dim,):
+        arr = np.diag(arr)
+    elif arr.shape != (dim, dim):
+        raise ValueError(
+            f"{name} must be a scalar, a length-{dim} diagonal or a {dim}x{dim} matrix, "
+            f"got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if not np.allclose(arr, arr.T, rtol=1e-12, atol=0.0):
+        raise ValueError(f"{name} must be symmetric, got {arr.tolist()}")
+    arr = 0.5 * (arr + arr.T)
+    eig = np.linalg.eigvalsh(arr)
+    scale = max(1.0, float(np.max(np.abs(eig))))
+    if positive_definite and eig.min() <= 0.0:
+        raise ValueError(f"{name} must be positive definite (> 0), got eigenvalues {eig.tolist()}")
+    if eig.min() < -1e-12 * scale:
+        raise ValueError(
+            f"{name} must be positive semidefinite (>= 0), got eigenvalues {eig.tolist()}"
+        )
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class CostWeights:
+    """Validated weights of the utility. Shapes: ``Q``, ``S_N``: (p, p) with p = 1 for
+    ``task="track"`` (output error) or (5, 5) for ``task="regulate"``; ``R``: (1, 1);
+    ``Q1``, ``P_N``: (1, 1)."""
+
+    task: str
+    Q: np.ndarray
+    R: np.ndarray
+    Q1: np.ndarray
+    S_N: np.ndarray
+    P_N: np.ndarray
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-friendly form."""
+        return {
+            "task": self.task,
+            "Q": self.Q.tolist(),
+            "R": self.R.tolist(),
+            "Q1": self.Q1.tolist(),
+            "S_N": self.S_N.tolist(),
+            "P_N": self.P_N.tolist(),
+        }
+
+
+def make_weights(
+    task: str = "track",
+    Q: Any = 4000.0,
+    R: Any = 1.0,
+    Q1: Any = 1e8,
+    S_N: Any = None,
+    P_N: Any = None,
+) -> CostWeights:
+    """Validate the weights of SPEC §2 (defaults: the paper's ``Q = 4000``, ``R = 1``,
+    ``Q1 = 1e8``, ``S̄_N = Q``, ``P̄_N = Q1``).
+
+    Raises:
+        ValueError: unknown ``task``; a weight that is not finite, not symmetric, has the wrong
+            shape, is negative (``Q, Q1, S_N, P_N`` must be ≥ 0) or not positive (``R > 0``).
+    """
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    p = 1 if task == "track" else 5
+    Qm = _as_weight("Q", Q, p, positive_definite=False)
+    Rm = _as_weight("R", R, 1, positive_definite=True)
+    Q1m = _as_weight("Q1", Q1, 1, positive_definite=False)
+    Sm = Qm if S_N is None else _as_weight("S_N", S_N, p, positive_definite=False)
+    Pm = Q1m if P_N is None else _as_weight("P_N", P_N, 1, positive_definite=False)
+    return CostWeights(task, Qm, Rm, Q1m, Sm, Pm)
+
+
+def _error_term(W: np.ndarray, e: np.ndarray) -> np.ndarray:
+    if W.shape == (1, 1):
+        return W[0, 0] * e * e
+    return np.einsum("...i,ij,...j->...", e, W, e)
+
+
+def stage_utility(
+    weights: CostWeights,
+    model: Any,
+    z: np.ndarray,
+    u: Any,
+    r: Any,
+    z_next: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``U_k`` and its terms for state(s) ``z`` (…, 6), input(s) ``u`` (…), reference(s) ``r``
+    (…; ignored by ``task="regulate"``) and the next state(s) ``z_next`` (…, 6). ``model``
+    supplies the tracked output ``C1 x = x[model.output_index]``.
+
+    Returns:
+        ``(U, tracking_cost, input_cost, degradation_cost, delta_d)``, each of shape ``z.shape[:-1]``.
+    """
+    if weights.task == "track":
+        err = _error_term(weights.Q, z[..., model.output_index] - r)
+    else:
+        err = _error_term(weights.Q, z[..., :5])
+    u = np.asarray(u, dtype=np.float64)
+    inp = weights.R[0, 0] * u * u
+    dd = z_next[..., 5] - z[..., 5]
+    deg = weights.Q1[0, 0] * dd * dd
+    return err + inp + deg, err, inp, deg, dd
+
+
+def terminal_cost(weights: CostWeights, model: Any, z_N: np.ndarray, r_N: Any) -> np.ndarray:
+    """``Φ_N`` of SPEC §2 for final state(s) ``z_N`` (…, 6) and final reference(s) ``r_N``."""
+    if weights.task == "track":
+        err = _error_term(weights.S_N, z_N[..., model.output_index] - r_N)
+    else:
+        err = _error_term(weights.S_N, z_N[..., :5])
+    dd = model.terminal_delta_d(z_N)
+    return err + weights.P_N[0, 0] * dd * dd

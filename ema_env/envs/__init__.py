@@ -1,0 +1,5 @@
+"""The environment classes: one per file."""
+
+from .ema_degradation import EMADegradationEnv
+
+__all__ = ["EMADegradationEnv"]

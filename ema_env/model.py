@@ -1,0 +1,290 @@
+"""The EMA plant with winding-temperature degradation, continuous and zero-order-hold discrete.
+
+This module is the single definition of the model: the environment, the vector environment and
+the controllers all read their matrices from :class:`EMAModel`.
+
+Continuous model (paper eqs. (1)-(3) in continuous time, (40)-(43)):
+
+    ẋ = A1c x + A2c d + B1c u,        x = [i_m, θ_m, ω_m, θ_l, ω_l]ᵀ,  u = θ_ref
+    ḋ = R0 g(i_m) + T0 d,             g(i) = i ("linear", eq. (3)) or |i| ("abs", eq. (43))
+
+With ``g(i) = i`` the augmented state ``z = [x; d]`` obeys ``ż = Ac z + Bc u`` with
+``Ac = [[A1c, A2c], [A3c, A4c]]``, ``Bc = [B1c; 0]``, ``A3c = [R0, 0, 0, 0, 0]``, ``A4c = T0``.
+Its exact zero-order-hold discretisation at sample time ``dt`` is
+
+    [[A, B], [0, I]] = expm([[Ac, Bc], [0, 0]] · dt),    z_{k+1} = A z_k + B u_k,
+
+with blocks ``A = [[A1, A2], [A3, A4]]`` and ``B = [B1; B2]``. ``B2`` (the heating of the winding
+by the input within one sample) is not zero, although the paper's form (3) drops it.
+
+With ``g(i) = |i|`` the plant part ``x_{k+1} = A1 x_k + B1 u_k`` is still exact (``A2c`` must be
+zero), and the temperature is integrated over the sample from the exact intra-sample current:
+
+    d_{k+1} = e^{T0·dt} d_k + R0 ∫_0^dt e^{T0(dt-s)} |i_m(s)| ds,
+    i_m(s)  = e1ᵀ (e^{A1c s} x_k + ∫_0^s e^{A1c σ} dσ B1c u_k),
+
+by composite Gauss-Legendre quadrature on ``abs_panels`` panels of ``abs_nodes`` nodes each
+(accurate to better than 1e-4 relative against ``scipy.integrate.solve_ivp``; see the tests).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from .params import EMAParameters
+
+__all__ = ["EMAModel", "THERMAL_MODELS", "continuous_blocks"]
+
+THERMAL_MODELS = ("linear", "abs")
+
+
+def continuous_blocks(p: EMAParameters) -> dict[str, np.ndarray]:
+    """Continuous-time blocks of eqs. (40)-(43).
+
+    Returns ``A1c`` (5×5, eq. (40) with ``K_c`` read as the back-emf coefficient ``K_e``),
+    ``B1c`` (5×1, eq. (41)), ``A3c`` (1×5) and ``A4c`` (1×1) of the linear thermal model
+    ``ḋ = R0 i_m + T0 d`` (eq. (43) with ``g(i) = i``).
+    """
+    A1c = np.array(
+        [
+            [-p.R_tt / p.L_tt, -p.K_p1 * p.K_p2 / p.L_tt, -(p.K_p1 + p.K_e) / p.L_tt, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0, 0.0],
+            [
+                p.K_t / p.J_m,
+                -p.K_cs / (p.J_m * p.N_cm**2),
+                -p.b_m / p.J_m,
+                p.K_cs * p.N_cl / (p.J_m * p.N_cm),
+                0.0,
+            ],
+            [0.0, 0.0, 0.0, 0.0, 1.0],
+            [
+                0.0,
+                p.K_cs * p.N_cl / (p.J_l * p.N_cm),
+                0.0,
+                -(p.K_l + p.K_cs * p.N_cl**2) / p.J_l,
+                -p.b_l / p.J_l,
+            ],
+        ]
+    )
+    B1c = np.array([[p.K_p1 * p.K_p2 * p.N_cm / (p.L_tt * p.N_cl)], [0.0], [0.0], [0.0], [0.0]])
+    A3c = np.array([[p.R0, 0.0, 0.0, 0.0, 0.0]])
+    A4c = np.array([[p.T0]])
+    return {"A1c": A1c, "B1c": B1c, "A3c": A3c, "A4c": A4c}
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+class EMAModel:
+    """Augmented EMA + winding model and its exact ZOH discretisation.
+
+    Args:
+        params: Table 1 constants and thermal coefficients (default: the paper's).
+        dt: sample time ``Ts`` in seconds (paper: 0.01), > 0.
+        thermal_model: ``"linear"`` (``g(i) = i``, affine model (3), exact ZOH) or ``"abs"``
+            (``g(i) = |i|``, eq. (43) literally).
+        A2c: continuous coupling degradation → plant, shape (5,) or (5, 1); zero in the EMA
+            example (default). Must be zero with ``thermal_model="abs"``.
+        abs_panels, abs_nodes: quadrature of the ``"abs"`` thermal integral (see module doc).
+
+    Attributes (read-only float64 arrays):
+        Ac (6×6), Bc (6×1): continuous augmented model; A1c, A2c, A3c, A4c, B1c its blocks.
+        A (6×6), B (6×1): discrete augmented model; A1 (5×5), A2 (5×1), A3 (1×5), A4 (1×1),
+            B1 (5×1), B2 (1×1) its blocks.
+        C1 (1×5): tracked output ``y = θ_l`` (eq. (42)); C (1×6) = [C1, 0] on ``z``.
+        E (1×6): ``[A3, A4 − I]``: the rate of degradation ``Δd_k = E z_k + B2 u_k`` (eq. (5)
+            plus the input term the paper drops).
+        dt, thermal_model, params.
+
+    Raises:
+        ValueError: on an invalid ``dt``, ``thermal_model``, ``A2c`` or quadrature setting.
+    """
+
+    n_x = 5
+    n_d = 1
+    n_z = 6
+    n_u = 1
+    #: index of the tracked output in ``x``: ``C1 x = x[output_index] = θ_l`` (eq. (42)).
+    output_index = 3
+
+    def __init__(
+        self,
+        params: EMAParameters | None = None,
+        dt: float = 0.01,
+        thermal_model: str = "linear",
+        A2c: Any = None,
+        abs_panels: int = 200,
+        abs_nodes: int = 4,
+    ) -> None:
+        if params is None:
+            params = EMAParameters()
+        if not isinstance(params, EMAParameters):
+            raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        if thermal_model not in THERMAL_MODELS:
+            raise ValueError(f"thermal_model must be one of {THERMAL_MODELS}, got {thermal_model!r}")
+        for name, val in (("abs_panels", abs_panels), ("abs_nodes", abs_nodes)):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+                raise ValueError(f"{name} must be a positive integer, got {val!r}")
+        self.params = params
+        self.dt = float(dt)
+        self.thermal_model = thermal_model
+
+        blocks = continuous_blocks(params)
+        if A2c is None:
+            A2c_arr = np.zeros((5, 1))
+        else:
+            A2c_arr = np.asarray(A2c, dtype=np.float64)
+            if A2c_arr.shape not in ((5,), (5, 1)) or not np.all(np.isfinite(A2c_arr)):
+                raise ValueError(
+                    f"A2c must be a finite array of shape (5,) or (5, 1), got shape "
+                    f"{A2c_arr.shape}"
+                )
+            A2c_arr = A2c_arr.reshape(5, 1)
+        if thermal_model == "abs" and np.any(A2c_arr != 0.0):
+            raise ValueError(
+                "A2c must be zero with thermal_model='abs': the plant part is integrated exactly "
+                "only when the temperature does not feed back into it"
+            )
+        self.A1c = _readonly(blocks["A1c"])
+        self.B1c = _readonly(blocks["B1c"])
+        self.A2c = _readonly(A2c_arr)
+        self.A3c = _readonly(blocks["A3c"])
+        self.A4c = _readonly(blocks["A4c"])
+        self.Ac = _readonly(np.block([[self.A1c, self.A2c], [self.A3c, self.A4c]]))
+        self.Bc = _readonly(np.vstack([self.B1c, np.zeros((1, 1))]))
+
+        # Exact ZOH of the augmented system: expm of the (n+m)x(n+m) block matrix.
+        M = np.zeros((7, 7))
+        M[:6, :6] = self.Ac
+        M[:6, 6:] = self.Bc
+        Md = scipy.linalg.expm(M * self.dt)
+        self.A = _readonly(Md[:6, :6])
+        self.B = _readonly(Md[:6, 6:])
+        self.A1 = _readonly(self.A[:5, :5])
+        self.A2 = _readonly(self.A[:5, 5:])
+        self.A3 = _readonly(self.A[5:, :5])
+        self.A4 = _readonly(self.A[5:, 5:])
+        self.B1 = _readonly(self.B[:5])
+        self.B2 = _readonly(self.B[5:])
+        C1 = np.zeros((1, 5))
+        C1[0, self.output_index] = 1.0
+        self.C1 = _readonly(C1)
+        self.C = _readonly(np.hstack([self.C1, np.zeros((1, 1))]))
+        self.E = _readonly(np.hstack([self.A3, self.A4 - np.eye(1)]))
+
+        # Row-major step matrices: z_next = z @ _AT + u * _b  (batched over leading axes).
+        self._AT = np.ascontiguousarray(self.A.T)
+        self._b = np.ascontiguousarray(self.B[:, 0])
+        self._A1T = np.ascontiguousarray(self.A1.T)
+        self._b1 = np.ascontiguousarray(self.B1[:, 0])
+        self._a4 = float(self.A4[0, 0])
+        if thermal_model == "abs":
+            self._setup_abs_quadrature(int(abs_panels), int(abs_nodes))
+        self.abs_panels = int(abs_panels)
+        self.abs_nodes = int(abs_nodes)
+
+    # ------------------------------------------------------------------ thermal quadrature
+    def _setup_abs_quadrature(self, panels: int, nodes: int) -> None:
+        """Nodes ``s_j`` and weights of ``R0 ∫_0^dt e^{T0(dt-s)} |i_m(s)| ds``.
+
+        ``i_m(s_j) = x_k · _ix[:, j] + u_k · _iu[j]`` with ``_ix[:, j] = (e1ᵀ e^{A1c s_j})ᵀ`` and
+        ``_iu[j] = e1ᵀ ∫_0^{s_j} e^{A1c σ} dσ B1c``, both from one batched ``expm``.
+        """
+        g, w = np.polynomial.legendre.leggauss(nodes)
+        h = self.dt / panels
+        left = np.arange(panels)[:, None] * h
+        s = (left + 0.5 * h * (g[None, :] + 1.0)).ravel()
+        ws = np.tile(0.5 * h * w, panels)
+        M = np.zeros((s.size, 6, 6))
+        M[:, :5, :5] = self.A1c
+        M[:, :5, 5:] = self.B1c
+        Ms = scipy.linalg.expm(M * s[:, None, None])
+        self._ix = np.ascontiguousarray(Ms[:, 0, :5].T)  # (5, n_nodes)
+        self._iu = np.ascontiguousarray(Ms[:, 0, 5])  # (n_nodes,)
+        self._iw = np.ascontiguousarray(self.params.R0 * ws * np.exp(self.params.T0 * (self.dt - s)))
+        self._quad_s = s
+
+    # ------------------------------------------------------------------ simulation
+    def step(self, z: np.ndarray, u: Any) -> np.ndarray:
+        """One sample of the simulated model: ``z_{k+1}`` from ``z_k`` and the held input ``u_k``.
+
+        Args:
+            z: state(s), shape (6,) or (batch, 6), float64.
+            u: input(s) in rad, a scalar or shape (batch,).
+
+        Returns:
+            ``z_{k+1}``, same shape as ``z``. ``"linear"``: ``A z + B u``. ``"abs"``: plant part
+            ``A1 x + B1 u`` and temperature from the quadrature of the module docstring.
+        """
+        if self.thermal_model == "linear":
+            return z @ self._AT + np.multiply.outer(u, self._b)
+        x = z[..., :5]
+        out = np.empty_like(z)
+        out[..., :5] = x @ self._A1T + np.multiply.outer(u, self._b1)
+        i_nodes = x @ self._ix + np.multiply.outer(u, self._iu)
+        out[..., 5] = self._a4 * z[..., 5] + np.abs(i_nodes) @ self._iw
+        return out
+
+    def terminal_delta_d(self, z: np.ndarray) -> np.ndarray:
+        """``Δd_N = A3 x_N + (A4 − I) d_N`` (SPEC §2), shape ``z.shape[:-1]``."""
+        return z @ self.E[0]
+
+    # ------------------------------------------------------------------ analysis
+    def impulse_l1_gains(self, tol: float = 1e-13, max_steps: int = 1_000_000) -> np.ndarray:
+        """Peak-to-peak gains of the plant part, ``Σ_k |A1^k B1|`` per state (shape (5,)).
+
+        From rest, with ``|u_k| ≤ a`` for all ``k``, the sampled plant state obeys
+        ``|x_k[i]| ≤ a · gains[i]`` (the ℓ1 norm of the impulse response bounds the ℓ∞ gain).
+
+        Raises:
+            ValueError: if ``A1`` is not Schur stable (no finite gain exists).
+        """
+        rho = float(np.max(np.abs(np.linalg.eigvals(self.A1))))
+        if rho >= 1.0:
+            raise ValueError(
+                f"the plant part A1 is not Schur stable (spectral radius {rho:.6g}); "
+                "no finite operating envelope exists for these parameters: pass state_bounds"
+            )
+        x = self.B1[:, 0].copy()
+        total = np.abs(x)
+        # Advance 64 samples per iteration (powers of A1 by a precomputed block) for speed.
+        A1T = self.A1.T
+        powers = [np.eye(5)]
+        for _ in range(63):
+            powers.append(powers[-1] @ A1T)
+        P = np.stack(powers[1:])  # (63, 5, 5): A1^1..A1^63 transposed
+        A64T = powers[-1] @ A1T
+        steps = 1
+        while steps < max_steps:
+            block = x @ P  # (63, 5)
+            total += np.abs(block).sum(axis=0)
+            x = x @ A64T
+            total += np.abs(x)
+            steps += 64
+            if np.max(np.abs(x)) * 64 / (1.0 - rho ** 64 + 1e-300) < tol * np.max(total):
+                break
+        return total
+
+    def __repr__(self) -> str:
+        return f"EMAModel(dt={self.dt}, thermal_model={self.thermal_model!r}, params={self.params})"
+
+    def __reduce__(self):
+        return (
+            _rebuild_model,
+            (self.params, self.dt, self.thermal_model, np.array(self.A2c), self.abs_panels,
+             self.abs_nodes),
+        )
+
+
+def _rebuild_model(params, dt, thermal_model, A2c, abs_panels, abs_nodes) -> EMAModel:
+    return EMAModel(params, dt, thermal_model, A2c, abs_panels, abs_nodes)
