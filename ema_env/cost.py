@@ -71,6 +71,12 @@ class CostWeights:
     S_N: np.ndarray
     P_N: np.ndarray
 
+    def __post_init__(self) -> None:
+        # Scalar copies for the hot path of stage_utility (1x1 weights are plain floats).
+        object.__setattr__(self, "_q", float(self.Q[0, 0]) if self.Q.shape == (1, 1) else None)
+        object.__setattr__(self, "_r", float(self.R[0, 0]))
+        object.__setattr__(self, "_q1", float(self.Q1[0, 0]))
+
     def as_dict(self) -> dict[str, Any]:
         """JSON-friendly form."""
         return {
@@ -131,13 +137,17 @@ def stage_utility(
         ``(U, tracking_cost, input_cost, degradation_cost, delta_d)``, each of shape ``z.shape[:-1]``.
     """
     if weights.task == "track":
-        err = _error_term(weights.Q, z[..., model.output_index] - r)
+        e = z[..., model.output_index] - r
+        err = weights._q * e * e
     else:
         err = _error_term(weights.Q, z[..., :5])
-    u = np.asarray(u, dtype=np.float64)
-    inp = weights.R[0, 0] * u * u
+    inp = weights._r * u * u
     dd = z_next[..., 5] - z[..., 5]
-    deg = weights.Q1[0, 0] * dd * dd
+    deg = weights._q1 * dd * dd
+    if type(err) is np.ndarray:  # batched: sum in place
+        U = err + inp
+        U += deg
+        return U, err, inp, deg, dd
     return err + inp + deg, err, inp, deg, dd
 
 

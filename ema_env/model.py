@@ -188,6 +188,8 @@ class EMAModel:
         self._A1T = np.ascontiguousarray(self.A1.T)
         self._b1 = np.ascontiguousarray(self.B1[:, 0])
         self._a4 = float(self.A4[0, 0])
+        # Stacked step matrix: [z, u] @ _ABT = z Aᵀ + u Bᵀ (one matmul for a batch).
+        self._ABT = np.ascontiguousarray(np.vstack([self.A.T, self.B.T]))
         if thermal_model == "abs":
             self._setup_abs_quadrature(int(abs_panels), int(abs_nodes))
         self.abs_panels = int(abs_panels)
@@ -226,14 +228,25 @@ class EMAModel:
             ``z_{k+1}``, same shape as ``z``. ``"linear"``: ``A z + B u``. ``"abs"``: plant part
             ``A1 x + B1 u`` and temperature from the quadrature of the module docstring.
         """
+        if type(u) is not float:
+            u = np.asarray(u, dtype=np.float64)[..., None]
         if self.thermal_model == "linear":
-            return z @ self._AT + np.multiply.outer(u, self._b)
+            return z @ self._AT + u * self._b
         x = z[..., :5]
         out = np.empty_like(z)
-        out[..., :5] = x @ self._A1T + np.multiply.outer(u, self._b1)
-        i_nodes = x @ self._ix + np.multiply.outer(u, self._iu)
+        out[..., :5] = x @ self._A1T + u * self._b1
+        i_nodes = x @ self._ix + u * self._iu
         out[..., 5] = self._a4 * z[..., 5] + np.abs(i_nodes) @ self._iw
         return out
+
+    def step_stacked(self, w: np.ndarray) -> np.ndarray:
+        """:meth:`step` for a batch stored as rows ``w = [z_k, u_k]`` (shape (batch, 7)).
+
+        Same result as ``step(w[:, :6], w[:, 6])``; for ``"linear"`` it is one matrix product.
+        """
+        if self.thermal_model == "linear":
+            return w @ self._ABT
+        return self.step(w[:, :6], w[:, 6])
 
     def terminal_delta_d(self, z: np.ndarray) -> np.ndarray:
         """``Δd_N = A3 x_N + (A4 − I) d_N`` (SPEC §2), shape ``z.shape[:-1]``."""

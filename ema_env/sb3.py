@@ -85,12 +85,12 @@ class EMADegradationSB3VecEnv(VecEnv):
             {**dict(zip(INFO_KEYS, vals)), "TimeLimit.truncated": t}
             for vals, t in zip(zip(*(c.tolist() for c in cols)), tl)
         ]
-        if np.any(dones):
+        if dones.any():
             for i in np.flatnonzero(dones):
                 infos[i]["terminal_observation"] = obs[i].copy()
                 if terminated[i]:
                     infos[i]["termination_reason"] = out["termination_reason"][i]
-                if out["terminal_cost"][i]:
+                if out["terminal_cost"] is not None and out["terminal_cost"][i]:
                     infos[i]["terminal_cost"] = float(out["terminal_cost"][i])
                 core.reset_env(int(i))
                 self.reset_infos[i] = {k: v[0] for k, v in core.reset_info(np.array([i])).items()}
@@ -110,7 +110,7 @@ class EMADegradationSB3VecEnv(VecEnv):
     def _attr(self, name: str, i: int) -> Any:
         core = self._core
         if name == "reference_trajectory":
-            return core.refs[i, : core.N + 1].reshape(-1, 1).copy()
+            return core.reference(i)[: core.N + 1].reshape(-1, 1)
         if name == "state":
             return core.z[i].copy()
         if name == "elapsed_steps":

@@ -32,14 +32,21 @@ def parse_batch_actions(actions: Any, n: int) -> np.ndarray:
         a = a[:, 0]
     elif a.shape != (n,):
         raise ValueError(f"actions must have shape ({n}, 1) (or ({n},)), got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         bad = np.flatnonzero(~np.isfinite(a)).tolist()
         raise ValueError(f"actions must be finite; sub-environment(s) {bad[:10]} got NaN or inf")
     return a
 
 
 class BatchedEMA:
-    """State, references and generators of ``num_envs`` episodes, stepped together."""
+    """State, references and generators of ``num_envs`` episodes, stepped together.
+
+    Layout: a (num_envs, 7 + H) float64 buffer holds ``[z_k, r_k … r_{k+H}]`` per row, which is
+    the observation (one cast to float32). During a step column 6 takes the input ``u_k``, so
+    that one sample of every sub-environment is a single matrix product written straight into
+    the second buffer (:meth:`EMAModel.step_stacked`); the two buffers then swap. The buffers
+    are column-major, so that each state component is contiguous for the cost and checks.
+    """
 
     def __init__(self, config: EnvConfig, num_envs: int) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
@@ -50,16 +57,28 @@ class BatchedEMA:
         self.n = int(num_envs)
         N, H = config.episode_steps, config.preview_steps
         self.N = N
-        self.z = np.zeros((self.n, 6))
+        self._w = np.zeros((self.n, 7 + H), order="F")
+        self._w_next = np.zeros((self.n, 7 + H), order="F")
         self.k = np.zeros(self.n, dtype=np.int64)
-        self.refs = np.zeros((self.n, N + 1 + H))
+        # References time-major, (N + 1 + H, n): at a step the sub-environments read nearby
+        # memory (their k are mostly equal), not one cache line per row of a (n, L) array.
+        self._refs_t = np.zeros((N + 1 + H, self.n))
+        self._ref_base = np.arange(self.n)
         self.rngs: list[np.random.Generator | None] = [None] * self.n
         self.done = np.ones(self.n, dtype=bool)  # no episode running before reset
-        self.started = np.zeros(self.n, dtype=bool)
         self._cols = np.arange(H + 1)
-        self._rows = np.arange(self.n)
         self._env_bound = config.envelope.copy()
+        self._min_bound = float(self._env_bound.min())
         self._d_fail = config.failure_temperature
+        self._terminal = config.terminal_cost
+        self._limit = config.action_limit
+        self._obs_dtype = config.observation_dtype
+        self._linear = self.model.thermal_model == "linear"
+
+    @property
+    def z(self) -> np.ndarray:
+        """Current states, shape (n, 6) (a view)."""
+        return self._w[:, :6]
 
     # ---------------------------------------------------------------- resets
     def seed(self, i: int, seed: int | None) -> None:
@@ -70,27 +89,30 @@ class BatchedEMA:
         if self.rngs[i] is None:
             self.seed(i, None)
         rng = self.rngs[i]
-        self.refs[i] = self.config.draw_reference(rng)
-        self.z[i] = self.config.draw_initial_state(rng, options)
+        ref = self.config.draw_reference(rng)
+        self._refs_t[:, i] = ref
+        self._w[i, :6] = self.config.draw_initial_state(rng, options)
+        self._w[i, 6:] = ref[: self._cols.size]
         self.k[i] = 0
         self.done[i] = False
-        self.started[i] = True
+
+    def _ref_at(self, k: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+        base = self._ref_base if idx is None else self._ref_base[idx]
+        return self._refs_t.ravel()[k * self.n + base]
+
+    def reference(self, i: int) -> np.ndarray:
+        """Reference samples ``r_0 … r_{N+H}`` of sub-environment ``i`` (a copy)."""
+        return self._refs_t[:, i].copy()
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Observations ``[z, r_k … r_{k+H}]`` of the sub-environments ``idx`` (all by default)."""
-        if idx is None:
-            z, k, refs = self.z, self.k, self.refs
-        else:
-            z, k, refs = self.z[idx], self.k[idx], self.refs[idx]
-        obs = np.empty((z.shape[0], self.config.obs_dim), dtype=self.config.observation_dtype)
-        obs[:, :6] = z
-        obs[:, 6:] = np.take_along_axis(refs, k[:, None] + self._cols, axis=1)
-        return obs
+        w = self._w if idx is None else self._w[idx]
+        return w.astype(self._obs_dtype, order="C")
 
     def reset_info(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         return {
-            "state": self.z[idx].copy(),
-            "reference": self.refs[idx, 0].copy(),
+            "state": self._w[idx, :6].copy(),
+            "reference": self._refs_t[0, idx].copy(),
             "step": self.k[idx].copy(),
         }
 
@@ -99,57 +121,71 @@ class BatchedEMA:
         """Advance the ``active`` sub-environments (all by default) by one sample.
 
         ``a``: parsed normalised actions, shape (n,). Inactive rows keep their state and get
-        zero utility. Returns arrays of shape (n,) (``state``: (n, 6)): ``reward``,
+        zero utility. Returns arrays of shape (n,) (``state``: (n, 6), a column-major copy): ``reward``,
         ``terminated``, ``truncated``, ``utility``, its terms, ``delta_d``, ``reference``,
-        ``u``, ``action_clipped``, ``step``, ``terminal_cost`` and ``termination_reason``.
+        ``u``, ``action_clipped``, ``step``, ``terminal_cost`` and ``termination_reason``
+        (an object array of reasons, or ``None`` when no sub-environment terminated).
         """
-        if active is None:
-            if np.any(self.done):
-                bad = np.flatnonzero(self.done).tolist()
-                raise RuntimeError(
-                    f"sub-environment(s) {bad[:10]} have no running episode; reset them first"
-                )
-        clipped = (a < -1.0) | (a > 1.0)
-        u = np.clip(a, -1.0, 1.0) * self.config.action_limit
-        z = self.z
-        r_k = self.refs[self._rows, self.k]
-        zn = self.model.step(z, u)
+        if active is None and self.done.any():
+            bad = np.flatnonzero(self.done).tolist()
+            raise RuntimeError(f"sub-environment(s) {bad[:10]} have no running episode; reset them first")
+        w, nxt = self._w, self._w_next
+        clipped = np.abs(a) > 1.0
+        u = np.minimum(np.maximum(a, -1.0), 1.0) * self._limit
+        r_k = w[:, 6].copy()
+        w[:, 6] = u
+        if self._linear:
+            np.matmul(w[:, :7], self.model._ABT, out=nxt[:, :6])
+        else:
+            nxt[:, :6] = self.model.step_stacked(w[:, :7])
+        z, zn = w[:, :6], nxt[:, :6]
         U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn)
         if active is not None:
-            zn = np.where(active[:, None], zn, z)
             off = ~active
+            zn[off] = z[off]
             for arr in (U, e_cost, u_cost, d_cost, dd):
                 arr[off] = 0.0
             self.k += active
         else:
             self.k += 1
-        self.z = zn
-        inside = np.all(np.abs(zn) <= self._env_bound, axis=1)
-        terminated = ~inside
-        reason = np.zeros(self.n, dtype=np.int8)
-        if np.any(terminated):
-            finite = np.all(np.isfinite(zn), axis=1)
-            reason[terminated] = 1
-            reason[terminated & (zn[:, 5] > self._d_fail)] = 2
-            reason[terminated & ~finite] = 3
+        if self._cols.size == 1:
+            nxt[:, 6] = self._ref_at(self.k)
+        else:
+            nxt[:, 6:] = self._refs_t.ravel()[(self.k * self.n + self._ref_base)[:, None] + self._cols * self.n]
+        if active is not None:
+            w[off, 6] = r_k[off]
+            nxt[off, 6:] = w[off, 6:]
+        self._w, self._w_next = nxt, w
+        terminated = np.zeros(self.n, dtype=bool)
+        reason = None
+        m = self._min_bound
+        if not (zn.max() <= m and -zn.min() <= m):  # cheap sufficient test first (NaN fails it)
+            terminated = ~(np.abs(zn) <= self._env_bound).all(axis=1)
+            finite = np.isfinite(zn).all(axis=1)
+            code = np.zeros(self.n, dtype=np.int8)
+            code[terminated] = 1
+            code[terminated & (zn[:, 5] > self._d_fail)] = 2
+            code[terminated & ~finite] = 3
+            reason = REASONS[code]
         truncated = self.k >= self.N
         if active is not None:
             terminated &= active
             truncated &= active
         reward = -U
-        phi = np.zeros(self.n)
-        if self.config.terminal_cost:
+        phi = None
+        if self._terminal:
             last = truncated & ~terminated
-            if np.any(last):
+            if last.any():
+                phi = np.zeros(self.n)
                 idx = np.flatnonzero(last)
-                phi[idx] = terminal_cost(self.weights, self.model, zn[idx], self.refs[idx, self.k[idx]])
+                phi[idx] = terminal_cost(self.weights, self.model, zn[idx], self._ref_at(self.k[idx], idx))
                 reward = reward - phi
         self.done |= terminated | truncated
         return {
             "reward": reward,
             "terminated": terminated,
             "truncated": truncated,
-            "state": zn.copy(),
+            "state": zn.copy(order="K"),
             "utility": U,
             "tracking_cost": e_cost,
             "input_cost": u_cost,
@@ -159,6 +195,6 @@ class BatchedEMA:
             "u": u,
             "action_clipped": clipped,
             "step": self.k.copy(),
-            "terminal_cost": phi,
-            "termination_reason": REASONS[reason],
+            "terminal_cost": phi,  # None when no episode ended with a terminal cost
+            "termination_reason": reason,  # None when no sub-environment terminated
         }

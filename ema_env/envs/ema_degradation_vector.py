@@ -106,7 +106,7 @@ class EMADegradationVectorEnv(VectorEnv):
             raise RuntimeError("EMADegradationVectorEnv: call reset() before step()")
         a = parse_batch_actions(actions, self.num_envs)
         core = self._core
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP and np.any(self._prev_done):
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP and self._prev_done.any():
             idx = np.flatnonzero(self._prev_done)
             for i in idx:
                 core.reset_env(int(i))
@@ -118,7 +118,7 @@ class EMADegradationVectorEnv(VectorEnv):
                 info[key] = np.where(active[:, None] if key == "state" else active, info[key], r_info[key])
                 info[f"_{key}"] = np.ones(self.num_envs, dtype=bool)
         else:
-            if self.autoreset_mode == AutoresetMode.DISABLED and np.any(core.done):
+            if self.autoreset_mode == AutoresetMode.DISABLED and core.done.any():
                 bad = np.flatnonzero(core.done).tolist()
                 raise RuntimeError(
                     f"sub-environment(s) {bad[:10]} finished; with autoreset_mode='disabled' reset "
@@ -129,7 +129,7 @@ class EMADegradationVectorEnv(VectorEnv):
         terminated, truncated = out["terminated"], out["truncated"]
         done = terminated | truncated
         obs = core.observe()
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and np.any(done):
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             idx = np.flatnonzero(done)
             final_info = {k: v for k, v in info.items()}
             info["final_obs"] = np.where(done[:, None], obs, 0)
@@ -150,7 +150,7 @@ class EMADegradationVectorEnv(VectorEnv):
     @property
     def reference_trajectories(self) -> np.ndarray:
         """Current references ``r_0 … r_N`` of every sub-environment, shape (num_envs, N + 1)."""
-        return self._core.refs[:, : self.episode_steps + 1].copy()
+        return self._core._refs_t[: self.episode_steps + 1].T.copy()
 
     @property
     def states(self) -> np.ndarray:
@@ -172,17 +172,18 @@ def _expand_seeds(seed: Any, n: int) -> list[int | None]:
 
 def _step_info(out: dict[str, np.ndarray], active: np.ndarray | None) -> dict[str, Any]:
     n = out["reward"].shape[0]
-    mask = np.ones(n, dtype=bool) if active is None else active.copy()
+    everyone = np.ones(n, dtype=bool)
+    mask = everyone if active is None else active.copy()
     info: dict[str, Any] = {"state": out["state"], "step": out["step"]}
-    info["_state"] = np.ones(n, dtype=bool)
-    info["_step"] = np.ones(n, dtype=bool)
+    info["_state"] = everyone
+    info["_step"] = everyone
     for key in _STEP_KEYS:
         info[key] = out[key]
         info[f"_{key}"] = mask
-    if np.any(out["terminal_cost"]):
+    if out["terminal_cost"] is not None:
         info["terminal_cost"] = out["terminal_cost"]
         info["_terminal_cost"] = out["truncated"] & ~out["terminated"]
-    if np.any(out["terminated"]):
+    if out["termination_reason"] is not None:
         info["termination_reason"] = out["termination_reason"]
         info["_termination_reason"] = out["terminated"].copy()
     return info
