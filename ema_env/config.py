@@ -210,6 +210,18 @@ def _envelope(model: EMAModel, action_limit: float, init: dict[str, float], d_fa
     return env
 
 
+def _max_temperature_step(model: EMAModel, envelope: np.ndarray, action_limit: float) -> float:
+    """Bound on ``|d_{k+1} − d_k|`` over one sample from any ``|z_k| ≤ envelope``, ``|u_k| ≤ action_limit``.
+
+    ``"linear"``: ``Δd = E z + B2 u``. ``"abs"``: ``Δd = (A4 − 1) d + Σ_j w_j |i_m(s_j)|`` (the
+    quadrature of :class:`EMAModel`) with ``|i_m(s_j)| ≤ |ix_j|·|x| + |iu_j|·|u|``.
+    """
+    if model.thermal_model == "linear":
+        return float(np.abs(model.E[0]) @ envelope + abs(model.B2[0, 0]) * action_limit)
+    i_max = np.abs(model._ix).T @ envelope[:5] + np.abs(model._iu) * action_limit
+    return float(abs(model._a4 - 1.0) * envelope[5] + i_max @ np.abs(model._iw))
+
+
 def make_config(
     task: str = "track",
     Q: Any = None,
@@ -303,6 +315,9 @@ def make_config(
 
     envelope = _envelope(model, action_limit, init, failure_temperature)
     obs_high = np.concatenate([ENVELOPE_MARGIN * envelope, np.full(1 + preview_steps, envelope[3])])
+    # The step that ends an episode by winding failure starts inside the envelope and overshoots
+    # failure_temperature by up to one sample's heating: its observation must stay in the space.
+    obs_high[5] = max(obs_high[5], envelope[5] + _max_temperature_step(model, envelope, action_limit))
 
     ref_name: str | None = None
     ref_kwargs: dict[str, float] = {}

@@ -119,7 +119,7 @@ def bench_lqt(quick: bool = False) -> dict[str, Any]:
 def _print_report(title: str, res: dict[str, Any]) -> None:
     print(f"\n== {title} ==")
     for key, value in res.items():
-        if key in ("ratios", "goals"):
+        if key in ("ratios", "goals", "lower_is_better"):
             continue
         if isinstance(value, float):
             print(f"  {key:36s} {value:14,.1f}" if value > 100 else f"  {key:36s} {value:14.4g}")
@@ -135,7 +135,7 @@ def _print_report(title: str, res: dict[str, Any]) -> None:
             verdict = f"goal <= {goal:g}: {verdict}"
         else:
             verdict = f"goal >= {goal:g}: " + ("MET" if ratio >= goal else "MISSED")
-        print(f"  ratio {key:30s} {ratio:10.3f}   {verdict}")
+        print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
 def run(args: argparse.Namespace) -> int:
