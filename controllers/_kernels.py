@@ -199,7 +199,7 @@ def paper_recursion(A1, A2, A3, A4, B1, Qx, Q1, R, S_N, P_N, q, v_N, Kx, Kd, ff)
         K^d_k  = (R + B1ᵀS_{k+1}B1)⁻¹ B1ᵀ (S_{k+1}A2 + P_{k+1}A4)
         ff_k   = K^v_k v_{k+1} = (R + B1ᵀS_{k+1}B1)⁻¹ B1ᵀ v_{k+1}
 
-    ``S W`` is formed as ``(I + S G1)⁻¹ S`` (push-through identity). Writes ``Kx[k]`` (m×n),
+    ``W`` is formed as printed, by solving ``(I + G1 S_{k+1}) W = I``. Writes ``Kx[k]`` (m×n),
     ``Kd[k]`` (m×l), ``ff[k]`` (m,); returns ``(S_0, P_0, v_0)``.
     """
     n = A1.shape[0]
@@ -245,10 +245,11 @@ def paper_recursion(A1, A2, A3, A4, B1, Qx, Q1, R, S_N, P_N, q, v_N, Kx, Kd, ff)
     out_m1 = np.empty((m, 1))
     wk_m = np.empty((m, m + n + l + 1))
     IS = np.empty((n, n))
+    I_n = np.eye(n)
+    Wm = np.empty((n, n))
     SW = np.empty((n, n))
     wk_n = np.empty((n, 2 * n))
     AtSW = np.empty((n, n))
-    GP = np.empty((n, n))
     GPA3 = np.empty((n, n))
     GPA4 = np.empty((n, l))
     T = np.empty((n, n))
@@ -285,11 +286,12 @@ def paper_recursion(A1, A2, A3, A4, B1, Qx, Q1, R, S_N, P_N, q, v_N, Kx, Kd, ff)
             for j in range(l):
                 Kd[k, i, j] = out_ml[i, j]
             ff[k, i] = out_m1[i, 0]
-        # S W = (I + S G1)⁻¹ S
-        _mm(S, G1, IS)
+        # S W with W = (I + G1 S)⁻¹, as printed
+        _mm(G1, S, IS)
         for i in range(n):
             IS[i, i] += 1.0
-        _solve(IS, S, SW, wk_n)
+        _solve(IS, I_n, Wm, wk_n)
+        _mm(S, Wm, SW)
         _mm(A1t, SW, AtSW)
         # (33): S_k
         _mm(G1, P, tmp_nl)

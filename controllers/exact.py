@@ -29,6 +29,7 @@ prices a heating that lasts for ever and wrecks the tracking within the episode.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from ema_env.cost import CostWeights
