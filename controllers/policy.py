@@ -239,6 +239,11 @@ class LQTPolicy:
         return (a if batched else a[0]), None
 
     @property
+    def causal_gains(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(K_z, K_w)`` of the causal LQT (``u = −K_z z − K_w w``), ``None`` for other methods."""
+        return self._causal
+
+    @property
     def clip_fraction(self) -> float:
         """Fraction of predicted actions that had to be clipped to [-1, 1]."""
         return self.n_clipped / self.n_predictions if self.n_predictions else 0.0
