@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
-import pytest
-from hypothesis import HealthCheck, settings
+import os
 
-import ema_env  # noqa: F401  (registers EMADegradation-v0)
+# pytest -n 2 on two cores: a multi-threaded OpenBLAS per worker oversubscribes the cores, and its
+# busy-waiting makes small products (the batched expm of the "abs" model) 10-100x slower. Set
+# before numpy is first imported; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-settings.register_profile(
-    "ema", max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
-)
-settings.load_profile("ema")
+import gymnasium as gym  # noqa: E402
+import pytest  # noqa: E402
+
+import ema_env  # noqa: F401, E402  (registers EMADegradation-v0)
 
 ENV_ID = "EMADegradation-v0"
 

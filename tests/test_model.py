@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import paper_model as pm
 import pytest
-from hypothesis import given
+import scipy.signal
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
@@ -104,6 +105,7 @@ def test_zoh_matches_cont2discrete(make_env, ov, dt):
 _FACTOR = st.floats(0.5, 2.0)
 
 
+@settings(max_examples=8, deadline=None, derandomize=True)
 @given(
     factors=st.fixed_dictionaries(
         {k: _FACTOR for k in ("R_tt", "L_tt", "K_cs", "K_e", "K_t", "J_m", "J_l", "b_l", "b_m", "N_cl", "N_cm", "R0")}
@@ -128,8 +130,6 @@ def test_block_structure_without_A2c():
     np.testing.assert_array_equal(m.A2, np.zeros((5, 1)))
     assert m.A4[0, 0] == pytest.approx(np.exp(p["T0"] * pm.TS), rel=1e-13)
     # (A1, B1) is the ZOH of the plant (A1c, B1c) alone
-    import scipy.signal
-
     A1, B1, *_ = scipy.signal.cont2discrete(
         (pm.A1c(p), pm.B1c(p), np.zeros((1, 5)), np.zeros((1, 1))), pm.TS, method="zoh"
     )
