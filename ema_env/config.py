@@ -17,7 +17,7 @@ from gymnasium import spaces
 from .cost import CostWeights, make_weights
 from .model import EMAModel
 from .params import PARAMETER_NAMES, EMAParameters
-from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference
+from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
 
 __all__ = ["EnvConfig", "make_config", "INITIAL_STATES", "INIT_DEFAULTS"]
 
@@ -363,4 +363,12 @@ def make_config(
     )
     if ref_array is not None:
         cfg._check_reference_bounds(ref_array, "reference")
+    elif ref_name is not None:
+        peak = reference_peak(ref_name, ref_kwargs)
+        if peak > cfg.obs_high[6]:
+            raise ValueError(
+                f"reference={ref_name!r} with reference_kwargs {ref_kwargs} reaches |r| = {peak:.6g} rad, "
+                f"outside the load-position envelope ±{cfg.obs_high[6]:.6g} rad allowed by "
+                f"action_limit={action_limit} (raise action_limit or shrink the reference)"
+            )
     return cfg

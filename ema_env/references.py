@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["REFERENCE_DEFAULTS", "REFERENCE_NAMES", "check_reference_kwargs", "generate_reference"]
+__all__ = ["REFERENCE_DEFAULTS", "REFERENCE_NAMES", "check_reference_kwargs", "generate_reference", "reference_peak"]
 
 REFERENCE_DEFAULTS: dict[str, dict[str, float]] = {
     "constant": {"value": 1.0},
@@ -81,6 +81,17 @@ def check_reference_kwargs(name: str, kwargs: dict[str, Any] | None, dt: float) 
                 f"({out['max_dwell']})"
             )
     return out
+
+
+def reference_peak(name: str, kwargs: dict[str, float]) -> float:
+    """The largest ``|r_k|`` generator ``name`` can produce with (validated) ``kwargs``."""
+    if name == "constant":
+        return abs(kwargs["value"])
+    if name == "step":
+        return max(abs(kwargs["before"]), abs(kwargs["after"]))
+    if name in ("square", "sine"):
+        return abs(kwargs["offset"]) + abs(kwargs["amplitude"])
+    return max(abs(kwargs["low"]), abs(kwargs["high"]))
 
 
 def _constant(n: int, dt: float, rng: np.random.Generator, value: float) -> np.ndarray:

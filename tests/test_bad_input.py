@@ -118,10 +118,17 @@ def test_bad_kwargs_vector_and_sb3(kwargs, error, match):
         EMADegradationSB3VecEnv(n_envs=2, **kwargs)
 
 
-def test_named_reference_outside_envelope_raises_at_reset():
-    env = gym.make(ENV_ID, reference="constant", reference_kwargs={"value": 1e4})
-    with pytest.raises(ValueError, match=r"reference sample 0 .*envelope"):
-        env.reset(seed=0)
+@pytest.mark.parametrize("name, kw", [
+    ("constant", {"value": 1e4}),
+    ("step", {"after": -200.0}),
+    ("square", {"amplitude": 90.0, "offset": 20.0}),
+    ("sine", {"amplitude": 150.0}),
+    ("random_steps", {"low": -500.0}),
+])
+def test_named_reference_outside_envelope_raises_at_construction(name, kw):
+    """The largest |r| a named generator can reach is known from its parameters."""
+    with pytest.raises(ValueError, match=r"reference=.*envelope"):
+        gym.make(ENV_ID, reference=name, reference_kwargs=kw)
 
 
 @pytest.mark.parametrize(

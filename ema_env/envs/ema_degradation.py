@@ -58,7 +58,7 @@ class EMADegradationEnv(gym.Env):
     The bounds are twice the operating envelope: for the plant states the envelope is twice the
     worst sampled state reachable with ``|u| ≤ action_limit`` from the random-initial-state box
     (an ℓ1 impulse-response bound, ``env.unwrapped.config.envelope``; for the defaults
-    ``|i_m| ≤ 52.5 A, |θ| ≤ 104 rad, |ω| ≤ 185 rad/s``), for ``d`` it is the failure threshold;
+    ``|i_m| ≤ 53.1 A, |θ| ≤ 102 rad, |ω| ≤ 183 rad/s``), for ``d`` it is the failure threshold;
     the reference entries are bounded by the load-position envelope.
 
     ## Rewards
