@@ -215,6 +215,10 @@ class EMAModel:
         self._iu = np.ascontiguousarray(Ms[:, 0, 5])  # (n_nodes,)
         self._iw = np.ascontiguousarray(self.params.R0 * ws * np.exp(self.params.T0 * (self.dt - s)))
         self._quad_s = s
+        # Stacked form for batches w = [z, u]: i_m at the nodes = w @ _iw7 (row 5, for d, is zero).
+        self._iw7 = np.zeros((7, s.size))
+        self._iw7[:5] = self._ix
+        self._iw7[6] = self._iu
 
     # ------------------------------------------------------------------ simulation
     def step(self, z: np.ndarray, u: Any) -> np.ndarray:
@@ -246,7 +250,11 @@ class EMAModel:
         """
         if self.thermal_model == "linear":
             return w @ self._ABT
-        return self.step(w[:, :6], w[:, 6])
+        out = np.empty((w.shape[0], 6))
+        out[:, :5] = w @ self._ABT[:, :5]  # A2 = 0 here: x_{k+1} = A1 x_k + B1 u_k
+        i_nodes = w @ self._iw7
+        out[:, 5] = self._a4 * w[:, 5] + np.abs(i_nodes, out=i_nodes) @ self._iw
+        return out
 
     def terminal_delta_d(self, z: np.ndarray) -> np.ndarray:
         """``Δd_N = A3 x_N + (A4 − I) d_N`` (SPEC §2), shape ``z.shape[:-1]``."""
