@@ -88,7 +88,7 @@ DEFAULT_TEST_EPISODES = 10
 
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
-            "noise_type", "noise_std")
+            "noise_type", "noise_std", "reward_scale", "reward_clip")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
 _SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
@@ -377,6 +377,7 @@ def resolve_config(args: argparse.Namespace) -> dict[str, Any]:
     hp = _plain(hp)
     norm = normalize_kwargs(algo, hp)
     algo_kwargs(algo, hp)  # validates schedules, policy_kwargs, noise
+    _reward_scaling(hp.get("reward_scale"), hp.get("reward_clip"))
     if args.tensorboard and not _tensorboard_available():
         raise CLIError("--tensorboard needs the 'tensorboard' package, which is not installed "
                        "(pip install tensorboard)")
@@ -436,6 +437,36 @@ def _copy_file(src: Path, dst: Path) -> None:
     atomic_save(dst, lambda tmp: shutil.copyfile(src, tmp))
 
 
+def _reward_scaling(scale: Any, clip: Any) -> tuple[float, float | None]:
+    def ok(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0
+
+    if (scale is not None and not ok(scale)) or (clip is not None and not ok(clip)):
+        raise CLIError(f"reward_scale and reward_clip must be positive numbers, got {scale!r} and {clip!r}")
+    return (1.0 if scale is None else float(scale)), (None if clip is None else float(clip))
+
+
+def _scaled_reward_env(venv: Any, scale: float | None, clip: float | None) -> Any:
+    """``venv`` whose rewards are ``clip(scale · r, −clip, clip)`` (training only; VecMonitor below
+    it still records the raw returns)."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    scale, bound = _reward_scaling(scale, clip)
+
+    class ScaledReward(VecEnvWrapper):
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, rew, dones, infos = self.venv.step_wait()
+            rew = rew * scale
+            if bound is not None:
+                rew = np.clip(rew, -bound, bound)
+            return obs, rew, dones, infos
+
+    return ScaledReward(venv)
+
+
 def _run_callback(trainer: Trainer) -> Any:
     """SB3 callback: evaluations and checkpoints at rollout starts (see the module docstring)."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -478,13 +509,16 @@ class Trainer:
         self.overhead = 0.0
 
     # ------------------------------------------------------------------ build
-    def _make_train_env(self, seed: int | None):
+    def _make_train_env(self, seed: int | None, normalize: bool = True):
         from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
         from ema_env.sb3 import make_sb3_vec_env
 
         venv = VecMonitor(make_sb3_vec_env(n_envs=self.cfg["n_envs"], seed=seed, **self.cfg["env_kwargs"]))
-        return VecNormalize(venv, training=True, **self.cfg["normalize"])
+        hp = self.cfg["hyperparams"]
+        if hp.get("reward_scale") is not None or hp.get("reward_clip") is not None:
+            venv = _scaled_reward_env(venv, hp.get("reward_scale"), hp.get("reward_clip"))
+        return VecNormalize(venv, training=True, **self.cfg["normalize"]) if normalize else venv
 
     def build_fresh(self) -> None:
         """A new model (raises CLIError if the hyperparameters are rejected)."""
@@ -502,14 +536,11 @@ class Trainer:
 
     def build_resumed(self, manifest: dict[str, Any]) -> None:
         """Model, statistics and (SAC/TD3) replay buffer of the checkpoint ``manifest`` names."""
-        from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
-
-        from ema_env.sb3 import make_sb3_vec_env
+        from stable_baselines3.common.vec_env import VecNormalize
 
         t = int(manifest["timesteps"])
         ck = self.ckpt_dir
-        venv = VecMonitor(make_sb3_vec_env(n_envs=self.cfg["n_envs"], seed=None, **self.cfg["env_kwargs"]))
-        env = VecNormalize.load(str(ck / manifest["vecnormalize"]), venv)
+        env = VecNormalize.load(str(ck / manifest["vecnormalize"]), self._make_train_env(None, normalize=False))
         env.training = True
         env.norm_reward = bool(self.cfg["normalize"]["norm_reward"])
         self.train_env = env
