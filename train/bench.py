@@ -27,12 +27,16 @@ __all__ = ["register", "bench_env", "bench_lqt"]
 def _interleaved_best(runs: dict[str, Callable[[], int]], repeats: int) -> dict[str, float]:
     """Best rate (units per second) of each run over ``repeats`` rounds, the runs interleaved
     within each round so that a slow spell of the shared machine hits all of them alike."""
+    from tqdm import tqdm
+
     best = {name: 0.0 for name in runs}
-    for _ in range(repeats):
-        for name, fn in runs.items():
-            t0 = time.perf_counter()
-            n = fn()
-            best[name] = max(best[name], n / (time.perf_counter() - t0))
+    with tqdm(total=repeats * len(runs), desc="bench env", unit="run", leave=False) as bar:
+        for _ in range(repeats):
+            for name, fn in runs.items():
+                t0 = time.perf_counter()
+                n = fn()
+                best[name] = max(best[name], n / (time.perf_counter() - t0))
+                bar.update(1)
     return best
 
 
