@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .cost import CostWeights, make_weights
-from .model import EMAModel
+from .model import EMAModel, abs_quadrature
 from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
 
@@ -218,8 +218,9 @@ def _max_temperature_step(model: EMAModel, envelope: np.ndarray, action_limit: f
     """
     if model.thermal_model == "linear":
         return float(np.abs(model.E[0]) @ envelope + abs(model.B2[0, 0]) * action_limit)
-    i_max = np.abs(model._ix).T @ envelope[:5] + np.abs(model._iu) * action_limit
-    return float(abs(model._a4 - 1.0) * envelope[5] + i_max @ np.abs(model._iw))
+    _, ix, iu, iw = abs_quadrature(model.params, model.dt, model.abs_panels, model.abs_nodes)
+    i_max = np.abs(ix).T @ envelope[:5] + np.abs(iu) * action_limit
+    return float(abs(model._a4 - 1.0) * envelope[5] + i_max @ np.abs(iw))
 
 
 def make_config(

@@ -29,6 +29,7 @@ by composite Gauss-Legendre quadrature on ``abs_panels`` panels of ``abs_nodes``
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -36,7 +37,7 @@ import scipy.linalg
 
 from .params import EMAParameters
 
-__all__ = ["EMAModel", "THERMAL_MODELS", "continuous_blocks"]
+__all__ = ["EMAModel", "THERMAL_MODELS", "abs_quadrature", "continuous_blocks"]
 
 THERMAL_MODELS = ("linear", "abs")
 
@@ -73,6 +74,33 @@ def continuous_blocks(p: EMAParameters) -> dict[str, np.ndarray]:
     A3c = np.array([[p.R0, 0.0, 0.0, 0.0, 0.0]])
     A4c = np.array([[p.T0]])
     return {"A1c": A1c, "B1c": B1c, "A3c": A3c, "A4c": A4c}
+
+
+@lru_cache(maxsize=32)
+def abs_quadrature(params: EMAParameters, dt: float, panels: int = 200, nodes: int = 4):
+    """Nodes ``s_j`` and weights of ``R0 ∫_0^dt e^{T0(dt-s)} |i_m(s)| ds`` (composite
+    Gauss-Legendre, ``panels × nodes`` nodes), cached per parameter set.
+
+    Returns ``(s, ix, iu, iw)``: ``i_m(s_j) = x_k · ix[:, j] + u_k · iu[j]`` with
+    ``ix[:, j] = (e1ᵀ e^{A1c s_j})ᵀ`` (5, n) and ``iu[j] = e1ᵀ ∫_0^{s_j} e^{A1c σ} dσ B1c`` (n,),
+    both from one batched ``expm``; ``iw[j] = R0 w_j e^{T0(dt − s_j)}``. Read-only arrays.
+    """
+    blocks = continuous_blocks(params)
+    g, w = np.polynomial.legendre.leggauss(nodes)
+    h = dt / panels
+    left = np.arange(panels)[:, None] * h
+    s = (left + 0.5 * h * (g[None, :] + 1.0)).ravel()
+    ws = np.tile(0.5 * h * w, panels)
+    M = np.zeros((s.size, 6, 6))
+    M[:, :5, :5] = blocks["A1c"]
+    M[:, :5, 5:] = blocks["B1c"]
+    Ms = scipy.linalg.expm(M * s[:, None, None])
+    ix = np.ascontiguousarray(Ms[:, 0, :5].T)
+    iu = np.ascontiguousarray(Ms[:, 0, 5])
+    iw = np.ascontiguousarray(params.R0 * ws * np.exp(params.T0 * (dt - s)))
+    for arr in (s, ix, iu, iw):
+        arr.setflags(write=False)
+    return s, ix, iu, iw
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -197,26 +225,10 @@ class EMAModel:
 
     # ------------------------------------------------------------------ thermal quadrature
     def _setup_abs_quadrature(self, panels: int, nodes: int) -> None:
-        """Nodes ``s_j`` and weights of ``R0 ∫_0^dt e^{T0(dt-s)} |i_m(s)| ds``.
-
-        ``i_m(s_j) = x_k · _ix[:, j] + u_k · _iu[j]`` with ``_ix[:, j] = (e1ᵀ e^{A1c s_j})ᵀ`` and
-        ``_iu[j] = e1ᵀ ∫_0^{s_j} e^{A1c σ} dσ B1c``, both from one batched ``expm``.
-        """
-        g, w = np.polynomial.legendre.leggauss(nodes)
-        h = self.dt / panels
-        left = np.arange(panels)[:, None] * h
-        s = (left + 0.5 * h * (g[None, :] + 1.0)).ravel()
-        ws = np.tile(0.5 * h * w, panels)
-        M = np.zeros((s.size, 6, 6))
-        M[:, :5, :5] = self.A1c
-        M[:, :5, 5:] = self.B1c
-        Ms = scipy.linalg.expm(M * s[:, None, None])
-        self._ix = np.ascontiguousarray(Ms[:, 0, :5].T)  # (5, n_nodes)
-        self._iu = np.ascontiguousarray(Ms[:, 0, 5])  # (n_nodes,)
-        self._iw = np.ascontiguousarray(self.params.R0 * ws * np.exp(self.params.T0 * (self.dt - s)))
-        self._quad_s = s
+        """Nodes and weights of the ``"abs"`` thermal integral (:func:`abs_quadrature`)."""
+        self._quad_s, self._ix, self._iu, self._iw = abs_quadrature(self.params, self.dt, panels, nodes)
         # Stacked form for batches w = [z, u]: i_m at the nodes = w @ _iw7 (row 5, for d, is zero).
-        self._iw7 = np.zeros((7, s.size))
+        self._iw7 = np.zeros((7, self._quad_s.size))
         self._iw7[:5] = self._ix
         self._iw7[6] = self._iu
 

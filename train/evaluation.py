@@ -356,7 +356,8 @@ def evaluate(
     rows: list[dict[str, Any]] = []
     kept: dict[str, dict[str, Trajectory]] = {}
     agent_cache: dict[tuple[str, str], Trajectory] = {}
-    total_steps = sum(s.env_kwargs.get("episode_steps", 3000) for s in scenarios)
+    n_agents = sum(p.kind == "agent" for p in policies)
+    total_steps = sum(s.env_kwargs.get("episode_steps", 3000) for s in scenarios) * (1 + n_agents)
     bar = _progress_bar(total_steps, progress)
     for sc in scenarios:
         kwargs = {**sc.env_kwargs, **env_overrides}
@@ -378,7 +379,9 @@ def evaluate(
             key = (p.name, _dynamics_key(akw, sc.seed))
             if key not in agent_cache:  # the agent ignores the weights: re-cost, don't re-simulate
                 aconfig = make_config(**akw)
-                agent_cache[key] = _simulate(aconfig, sc.seed, [(p.spec, "agent")], [1])[0]
+                p.spec.check_env(aconfig)  # a clear error if the spaces differ from training
+                agent_cache[key] = _simulate(aconfig, sc.seed, [(_FastAgent(p.spec), "agent")], [1],
+                                             progress=bar.update if bar else None)[0]
                 agent_cache[key].meta["config"] = aconfig
             traj = agent_cache[key]
             results[p.name] = Trajectory(traj.Z, traj.U, traj.r, traj.terminated, traj.reason,
@@ -400,6 +403,18 @@ def evaluate(
     if bar:
         bar.close()
     return {"rows": rows, "trajectories": kept}
+
+
+class _FastAgent:
+    """A trained agent's deterministic policy through its numpy copy (:mod:`train.fast_actor`)."""
+
+    def __init__(self, agent: Any) -> None:
+        from .fast_actor import numpy_actor
+
+        self.act = numpy_actor(agent)
+
+    def predict(self, obs: np.ndarray, episode_start: Any = None, **_: Any):
+        return self.act(obs), None
 
 
 class _ConfigEnv:
