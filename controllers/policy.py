@@ -117,13 +117,18 @@ class LQTPolicy:
         method: ``"exact"`` | ``"paper"`` | ``"causal"`` | ``"classical"``.
         horizon: ``"finite"`` | ``"infinite"`` (``"causal"``: infinite only).
         gamma: discount of the causal LQT (default :data:`controllers.causal.DEFAULT_GAMMA`).
+        F: reference generator of the causal LQT acting on the observed window
+            ``[r_k … r_{k+H}]`` ((H+1) × (H+1); default: shift and hold the last sample).
 
     Raises:
         ValueError: unknown ``method``/``horizon``, a combination that does not exist, or an
             ``env`` that is not ``EMADegradation-v0``.
     """
 
-    def __init__(self, env: Any, method: str = "exact", horizon: str | None = None, gamma: float | None = None):
+    def __init__(
+        self, env: Any, method: str = "exact", horizon: str | None = None, gamma: float | None = None,
+        F: Any = None,
+    ):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if horizon is None:
@@ -132,8 +137,8 @@ class LQTPolicy:
             raise ValueError(f"horizon must be one of {HORIZONS}, got {horizon!r}")
         if method == "causal" and horizon != "infinite":
             raise ValueError("method='causal' is an infinite-horizon controller: use horizon='infinite'")
-        if gamma is not None and method != "causal":
-            raise ValueError("gamma applies to method='causal' only")
+        if (gamma is not None or F is not None) and method != "causal":
+            raise ValueError("gamma and F apply to method='causal' only")
         self.method = method
         self.horizon = horizon
         self.gamma = DEFAULT_GAMMA if gamma is None else float(gamma)
@@ -152,7 +157,15 @@ class LQTPolicy:
         self._k = np.zeros(0, dtype=np.int64)
         self._causal: tuple[np.ndarray, np.ndarray] | None = None
         if method == "causal":
-            self._causal = causal_gain(self.model, self.weights, gamma=self.gamma, window=cfg.preview_steps + 1)
+            W = cfg.preview_steps + 1
+            if F is not None:
+                F = np.asarray(F, dtype=np.float64)
+                if F.shape != (W, W):
+                    raise ValueError(
+                        f"F must be {W}x{W} (the observed reference window r_k … r_(k+H), H = "
+                        f"preview_steps = {cfg.preview_steps}), got shape {F.shape}"
+                    )
+            self._causal = causal_gain(self.model, self.weights, F=F, gamma=self.gamma, window=W)
         self.n_predictions = 0
         self.n_clipped = 0
 

@@ -439,7 +439,8 @@ def test_policy_regulate_is_lqr_and_drives_state_to_zero():
     ({"method": "lqg"}, "method must be one of"),
     ({"horizon": "forever"}, "horizon must be one of"),
     ({"method": "causal", "horizon": "finite"}, "infinite-horizon"),
-    ({"method": "exact", "gamma": 0.9}, "gamma applies"),
+    ({"method": "exact", "gamma": 0.9}, "gamma and F apply"),
+    ({"method": "causal", "F": np.eye(3)}, "F must be 1x1"),
 ])
 def test_policy_bad_arguments(kwargs, match):
     env = gym.make("EMADegradation-v0")
@@ -454,3 +455,18 @@ def test_policy_rejects_foreign_env_and_bad_obs():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="observation must have shape"):
         LQTPolicy(env).predict(np.zeros(3))
+
+
+def test_causal_lqt_with_preview_approaches_the_full_information_optimum():
+    """A longer preview window can only help the causal tracker; with 0.5 s of preview it is within
+    2 % of the exact LQT, which knows the whole reference (terminal term included in both costs)."""
+    from train.evaluation import Scenario, evaluate, make_policies
+
+    costs = {}
+    for H in (0, 10, 50):
+        kw = dict(episode_steps=1500, reference="random_steps", preview_steps=H, terminal_cost=True)
+        rows = evaluate([Scenario("s", "t", kw, 3)], make_policies(["exact", "causal"]))["rows"]
+        costs[H] = {r["policy"]: r["J"] for r in rows}
+    ratios = [costs[H]["causal"] / costs[H]["exact"] for H in (0, 10, 50)]
+    assert ratios[0] > ratios[1] > ratios[2]
+    assert ratios[2] <= 1.02
