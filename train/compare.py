@@ -28,7 +28,7 @@ from .evaluation import (
     make_policies,
     parse_env_kwargs,
     print_table,
-    suite,
+    select_scenarios,
     write_results,
 )
 from .io import atomic_save, atomic_write_text
@@ -80,19 +80,10 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     suite_name = "quick" if args.quick else args.suite
-    scen = suite(suite_name)
-    if args.scenarios:
-        wanted = set(args.scenarios)
-        scen = [s for s in scen if s.name in wanted or s.group in wanted]
-        if not scen:
-            raise CLIError(f"--scenarios {sorted(wanted)} matches nothing in suite {suite_name!r}")
-    if args.horizon is not None:
-        if args.horizon < 1:
-            raise CLIError(f"--horizon must be >= 1, got {args.horizon}")
-        from .evaluation import Scenario
-
-        scen = [Scenario(s.name, s.group, {**s.env_kwargs, "episode_steps": min(args.horizon, s.env_kwargs["episode_steps"])},
-                         s.seed) for s in scen]
+    try:
+        scen = select_scenarios(suite_name, args.scenarios, args.horizon)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
     agent_dir = Path(args.agents)
     if args.no_agents:
         agents: list[Path] = []

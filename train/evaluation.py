@@ -159,6 +159,23 @@ def suite(name: str = "default") -> list[Scenario]:
 SUITES = ("default", "paper", "fig2", "fig3", "heldout", "quick")
 
 
+def select_scenarios(suite_name: str, only: Sequence[str] | None = None, horizon: int | None = None) -> list[Scenario]:
+    """The suite's scenarios, restricted to the names or groups in ``only`` and with every episode
+    capped at ``horizon`` steps (smoke runs). Raises ``ValueError`` naming the bad argument."""
+    scen = suite(suite_name)
+    if only:
+        wanted = set(only)
+        scen = [s for s in scen if s.name in wanted or s.group in wanted]
+        if not scen:
+            raise ValueError(f"--scenarios {sorted(wanted)} matches nothing in suite {suite_name!r}")
+    if horizon is not None:
+        if horizon < 1:
+            raise ValueError(f"--horizon must be >= 1, got {horizon}")
+        scen = [Scenario(s.name, s.group, {**s.env_kwargs, "episode_steps": min(horizon, s.env_kwargs["episode_steps"])},
+                         s.seed) for s in scen]
+    return scen
+
+
 # ----------------------------------------------------------------------------------- rollouts
 @dataclass
 class Trajectory:
@@ -554,17 +571,9 @@ def run(args: argparse.Namespace) -> int:
     from .cli import CLIError
 
     try:
-        scen = suite(args.suite)
+        scen = select_scenarios(args.suite, args.scenarios, args.horizon)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
-    if args.scenarios:
-        wanted = set(args.scenarios)
-        scen = [s for s in scen if s.name in wanted or s.group in wanted]
-        if not scen:
-            raise CLIError(f"--scenarios {sorted(wanted)} matches nothing in suite {args.suite!r}")
-    if args.horizon is not None:
-        scen = [Scenario(s.name, s.group, {**s.env_kwargs, "episode_steps": min(args.horizon, s.env_kwargs["episode_steps"])},
-                         s.seed) for s in scen]
     names = list(args.policy or []) if (args.policy or args.agent) else list(ANALYTIC)
     if args.agent and "exact" not in names and not args.no_exact:
         names = ["exact", *names]
