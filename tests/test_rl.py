@@ -297,6 +297,7 @@ BAD_FLAGS = [
     (["--algo", "sac", "--hyperparams", "learning_rate:lin_x"], ["learning_rate"]),
     (["--algo", "sac", "--hyperparams", "policy_kwargs:dict(net_arch=[64,"], ["policy_kwargs"]),
     (["--algo", "sac", "--hyperparams", "normalize:dict(norm_obz=True)"], ["normalize", "norm_obz"]),
+    (["--algo", "sac", "--hyperparams", "reward_scale:-1"], ["reward_scale"]),
     ([], ["--algo"]),
     (["--resume"], ["--resume", "--output"]),
 ]
@@ -367,7 +368,8 @@ def test_hyperparams_files(algo):
     hp = data[ENV_ID]
     cls = getattr(sb3, algo.upper())
     ctor = set(inspect.signature(cls.__init__).parameters)
-    zoo = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs"}
+    zoo = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs", "reward_scale",
+           "reward_clip"}
     if algo != "ppo":
         zoo |= {"noise_type", "noise_std"}
     assert set(hp) <= ctor | zoo, set(hp) - ctor - zoo

@@ -163,6 +163,8 @@ class TrainedAgent:
         env_kwargs: the env kwargs it was trained with.
         config: the run's resolved configuration (``config.yml``).
         model: the Stable-Baselines3 model.
+        normalizer: the frozen ``VecNormalize`` (``obs_rms``, ``clip_obs``, ``epsilon``,
+            ``norm_obs``; no env attached) whose ``normalize_obs`` :meth:`predict` applies.
         observation_space, action_space: the spaces it was trained on.
     """
 

@@ -9,7 +9,9 @@ conventions of rl-baselines3-zoo::
 Hyperparameters: ``train/hyperparams/<algo>.yml``, keyed by env id, zoo format (``n_envs``,
 ``n_timesteps``, ``policy``, ``normalize``, ``env_kwargs``, ``eval_env_kwargs``, ``policy_kwargs``
 as a string such as ``"dict(net_arch=[64, 64])"`` or a mapping, ``lin_<x>`` linear schedules,
-``noise_type``/``noise_std`` for TD3/SAC, and any keyword of the algorithm's constructor).
+``noise_type``/``noise_std`` for TD3/SAC, and any keyword of the algorithm's constructor) plus
+two extensions: ``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``,
+for use with ``normalize: "dict(norm_obs=True, norm_reward=False)"``).
 ``--hyperparams key:value`` and ``--env-kwargs key:value`` (also ``key=value``; values through
 ``ast.literal_eval``, a bare word stays a string) override them.
 
