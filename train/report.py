@@ -1,0 +1,167 @@
+"""RL results across seeds, next to the analytic controllers (the tables of ``docs/results.md``).
+
+    python -m train.report RUN_DIR [RUN_DIR ...] --out results/rl [--suite default]
+
+Every run folder (``ema-degradation train`` output, or a ``train/pretrained/<name>/`` folder) is
+evaluated on the suite (:mod:`train.evaluation`) with the thermal model it was trained on, next to
+the analytic policies on the same episodes. Per algorithm and thermal model it reports, over the
+seeds: the mean, standard deviation, interquartile mean (IQM) and a 95 % bootstrap confidence
+interval of the IQM (``scipy.stats.bootstrap``, percentile method, 2000 resamples, seed 0) of each
+agent's ``J / J_exact`` (mean over the held-out episodes, and per paper scenario), its tracking
+RMSE and peak temperature (held-out means), and the training steps and wall time from the run's
+``metrics.json``. Writes ``report.json`` and ``report.md`` atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .evaluation import evaluate, make_policies, select_scenarios, summarise
+from .io import atomic_write_text
+
+__all__ = ["iqm", "iqm_ci", "report"]
+
+ANALYTIC_IN_REPORT = ("exact", "paper", "causal", "classical")
+
+
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``)."""
+    from scipy.stats import trim_mean
+
+    return float(trim_mean(np.asarray(x, dtype=np.float64), 0.25))
+
+
+def iqm_ci(x: np.ndarray, confidence: float = 0.95, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval of the IQM (NaNs if fewer than 2 values)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.size < 2 or np.all(x == x[0]):
+        return (float(x[0]), float(x[0])) if x.size else (float("nan"), float("nan"))
+    from scipy.stats import bootstrap
+
+    res = bootstrap((x,), iqm, confidence_level=confidence, n_resamples=2000, method="percentile",
+                    random_state=np.random.default_rng(seed), vectorized=False)
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def _run_info(folder: Path) -> dict[str, Any]:
+    cfg = yaml.safe_load((folder / "config.yml").read_text())
+    metrics = {}
+    for candidate in (folder / "metrics.json", folder.parent / "metrics.json"):
+        if candidate.is_file():
+            metrics = json.loads(candidate.read_text())
+            break
+    env_kwargs = dict(cfg.get("env_kwargs") or {})
+    return {
+        "algo": cfg["algo"],
+        "seed": cfg.get("seed"),
+        "thermal_model": env_kwargs.get("thermal_model", "linear"),
+        "timesteps": metrics.get("timesteps"),
+        "wall_time_s": metrics.get("wall_time_s"),
+        "env_kwargs": env_kwargs,
+    }
+
+
+def report(runs: list[Path], suite_name: str = "default", horizon: int | None = None,
+           progress: bool = True) -> dict[str, Any]:
+    """Evaluate the runs and the analytic policies; aggregate per (algo, thermal model)."""
+    infos = {str(r): _run_info(r) for r in runs}
+    scen = select_scenarios(suite_name, None, horizon)
+    out: dict[str, Any] = {"suite": suite_name, "runs": infos, "by_thermal_model": {}}
+    for tm in sorted({i["thermal_model"] for i in infos.values()}):
+        mine = [r for r in runs if infos[str(r)]["thermal_model"] == tm]
+        pols = make_policies(list(ANALYTIC_IN_REPORT), [str(r) for r in mine])
+        # name agents by their folder so that seeds stay apart
+        for p, r in zip(pols[len(ANALYTIC_IN_REPORT):], mine):
+            p.name = f"{infos[str(r)]['algo']}:{r.name}"
+        res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress)
+        rows = list(res["rows"])
+        # the causal LQT with each agent's preview window: the same information as that agent
+        previews = sorted({int(infos[str(r)]["env_kwargs"].get("preview_steps", 0)) for r in mine} - {0})
+        for H in previews:
+            extra = evaluate(scen, make_policies(["exact", "causal"]),
+                             env_overrides={"thermal_model": tm, "preview_steps": H}, progress=progress)["rows"]
+            for row in extra:
+                if row["policy"] == "causal":
+                    rows.append({**row, "policy": f"causal_preview{H}"})
+        summ = summarise(rows)
+        per_policy: dict[str, dict[str, Any]] = {}
+        for s in summ:
+            per_policy.setdefault(s["policy"], {})[s["scenario"]] = s
+        algos: dict[str, Any] = {}
+        for r in mine:
+            name = f"{infos[str(r)]['algo']}:{r.name}"
+            algos.setdefault(infos[str(r)]["algo"], []).append((r, per_policy[name]))
+        agg: dict[str, Any] = {}
+        for algo, items in algos.items():
+            entry: dict[str, Any] = {"seeds": len(items), "runs": [str(r) for r, _ in items]}
+            for scenario in items[0][1]:
+                for metric in ("J_ratio", "rmse", "peak_temperature"):
+                    vals = np.array([d[scenario][metric] for _, d in items], dtype=np.float64)
+                    lo, hi = iqm_ci(vals)
+                    entry.setdefault(scenario, {})[metric] = {
+                        "values": vals.tolist(), "mean": float(vals.mean()), "std": float(vals.std(ddof=1)) if vals.size > 1 else 0.0,
+                        "iqm": iqm(vals), "iqm_ci95": [lo, hi], "best": float(vals.min()) if metric != "peak_temperature" else None,
+                    }
+            entry["timesteps"] = [infos[str(r)]["timesteps"] for r, _ in items]
+            entry["wall_time_s"] = [infos[str(r)]["wall_time_s"] for r, _ in items]
+            agg[algo] = entry
+        analytic = {p: per_policy[p] for p in (*ANALYTIC_IN_REPORT, *[f"causal_preview{H}" for H in previews])}
+        out["by_thermal_model"][tm] = {"agents": agg, "analytic": analytic}
+    return out
+
+
+def to_markdown(rep: dict[str, Any]) -> str:
+    lines = []
+    for tm, block in rep["by_thermal_model"].items():
+        lines.append(f"### thermal_model = {tm!r}\n")
+        scen_names = list(next(iter(block["analytic"].values())).keys())
+        head = "| policy | seeds | " + " | ".join(f"J/J_exact {s}" for s in scen_names) + " | RMSE held-out (rad) | peak T held-out (K) | steps | wall (s) |"
+        lines.append(head)
+        lines.append("|" + "---|" * (head.count("|") - 1))
+        for name, d in block["analytic"].items():
+            cells = [f"{d[s]['J_ratio']:.4g}" for s in scen_names]
+            lines.append(f"| {name} | – | " + " | ".join(cells) +
+                         f" | {d['heldout']['rmse']:.4g} | {d['heldout']['peak_temperature']:.4g} | – | – |")
+        for algo, e in block["agents"].items():
+            cells = []
+            for s in scen_names:
+                m = e[s]["J_ratio"]
+                cells.append(f"{m['iqm']:.4g} [{m['iqm_ci95'][0]:.4g}, {m['iqm_ci95'][1]:.4g}] (best {m['best']:.4g})")
+            rm, pk = e["heldout"]["rmse"], e["heldout"]["peak_temperature"]
+            steps = "/".join(str(t) for t in e["timesteps"])
+            wall = "/".join(f"{w:.0f}" if w else "?" for w in e["wall_time_s"])
+            lines.append(f"| {algo} (IQM [95 % CI]) | {e['seeds']} | " + " | ".join(cells) +
+                         f" | {rm['iqm']:.4g} | {pk['iqm']:.4g} | {steps} | {wall} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m train.report", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+", type=Path, help="run or agent folders")
+    ap.add_argument("--out", "-o", type=Path, default=Path("results/rl"), help="output folder")
+    ap.add_argument("--suite", default="default", help="scenario suite (default: %(default)s)")
+    ap.add_argument("--horizon", type=int, help="cap episodes at N steps (smoke runs)")
+    args = ap.parse_args(argv)
+    for r in args.runs:
+        if not (r / "model.zip").is_file():
+            ap.error(f"runs: {r} has no model.zip")
+    rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty())
+    rep["command"] = "python -m train.report " + " ".join(sys.argv[1:] if argv is None else argv)
+    atomic_write_text(args.out / "report.json", json.dumps(rep, indent=1, default=float) + "\n")
+    md = to_markdown(rep)
+    atomic_write_text(args.out / "report.md", md + "\n")
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
