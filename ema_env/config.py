@@ -211,16 +211,17 @@ def _envelope(model: EMAModel, action_limit: float, init: dict[str, float], d_fa
 
 
 def _max_temperature_step(model: EMAModel, envelope: np.ndarray, action_limit: float) -> float:
-    """Bound on ``|d_{k+1} − d_k|`` over one sample from any ``|z_k| ≤ envelope``, ``|u_k| ≤ action_limit``.
+    """Bound on ``|d_{k+1} − d_k|`` over one sample from any ``|z_k| ≤ envelope``, ``|u_k| ≤ action_limit``,
+    for either thermal model (the larger of the two bounds), so that the observation space does not
+    depend on ``thermal_model`` and an agent trained on one model can be evaluated on the other.
 
     ``"linear"``: ``Δd = E z + B2 u``. ``"abs"``: ``Δd = (A4 − 1) d + Σ_j w_j |i_m(s_j)|`` (the
-    quadrature of :class:`EMAModel`) with ``|i_m(s_j)| ≤ |ix_j|·|x| + |iu_j|·|u|``.
+    quadrature of :func:`ema_env.model.abs_quadrature`) with ``|i_m(s_j)| ≤ |ix_j|·|x| + |iu_j|·|u|``.
     """
-    if model.thermal_model == "linear":
-        return float(np.abs(model.E[0]) @ envelope + abs(model.B2[0, 0]) * action_limit)
+    linear = float(np.abs(model.E[0]) @ envelope + abs(model.B2[0, 0]) * action_limit)
     _, ix, iu, iw = abs_quadrature(model.params, model.dt, model.abs_panels, model.abs_nodes)
     i_max = np.abs(ix).T @ envelope[:5] + np.abs(iu) * action_limit
-    return float(abs(model._a4 - 1.0) * envelope[5] + i_max @ np.abs(iw))
+    return max(linear, float(abs(model._a4 - 1.0) * envelope[5] + i_max @ np.abs(iw)))
 
 
 def make_config(
