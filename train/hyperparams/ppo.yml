@@ -1,15 +1,25 @@
-# PPO on EMADegradation-v0 (rl-baselines3-zoo format). See docs/rl_tuning.md for how these were chosen.
+# PPO on EMADegradation-v0 (rl-baselines3-zoo format). How these were chosen: docs/results.md
+# (tuning log) and docs/rl_tuning.md. Shipped agent: `ema-degradation train --algo ppo --seed S`.
 EMADegradation-v0:
   n_envs: 8
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 2e6
   policy: 'MlpPolicy'
   normalize: true
+  # 20 steps (0.2 s) of reference preview, as the causal LQT it is compared with; +-10 rad of
+  # motor-position command. Training episodes of 10 s (more resets, more reference levels per
+  # sample); validation on the default 30 s episodes.
+  env_kwargs:
+    preview_steps: 20
+    action_limit: 10.0
+    episode_steps: 1000
+  eval_env_kwargs:
+    episode_steps: 3000
   n_steps: 1024
   batch_size: 256
   gamma: 0.99
   gae_lambda: 0.95
   n_epochs: 10
   ent_coef: 0.0
-  learning_rate: !!float 3e-4
+  learning_rate: lin_3e-4
   clip_range: 0.2
   policy_kwargs: "dict(log_std_init=-1.0, ortho_init=False, activation_fn=nn.Tanh, net_arch=dict(pi=[64, 64], vf=[64, 64]))"

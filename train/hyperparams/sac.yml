@@ -1,9 +1,15 @@
-# SAC on EMADegradation-v0 (rl-baselines3-zoo format). See docs/rl_tuning.md for how these were chosen.
+# SAC on EMADegradation-v0 (rl-baselines3-zoo format). How these were chosen: docs/results.md
+# (tuning log) and docs/rl_tuning.md. Shipped agent: `ema-degradation train --algo sac --seed S`.
 EMADegradation-v0:
   n_envs: 1
-  n_timesteps: !!float 2e5
+  n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
   normalize: true
+  # 20 steps (0.2 s) of reference preview, as the causal LQT it is compared with; +-10 rad of
+  # motor-position command covers every default reference without saturating the exact LQT.
+  env_kwargs:
+    preview_steps: 20
+    action_limit: 10.0
   learning_rate: !!float 7.3e-4
   buffer_size: 200000
   batch_size: 256
@@ -13,4 +19,4 @@ EMADegradation-v0:
   gradient_steps: 8
   learning_starts: 5000
   ent_coef: 'auto'
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  policy_kwargs: "dict(net_arch=[64, 64])"
