@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from .evaluation import (
     ANALYTIC,
@@ -45,6 +46,21 @@ def find_pretrained(folder: Path = PRETRAINED_DIR) -> list[Path]:
     if not folder.is_dir():
         return []
     return sorted(p.parent for p in folder.glob("*/model.zip"))
+
+
+def split_by_thermal_model(agents: list[Path], thermal_model: str) -> tuple[list[Path], list[tuple[str, str]]]:
+    """The agents trained on ``thermal_model`` (their ``config.yml`` env kwargs, default
+    ``"linear"``), and ``(name, thermal model)`` of the others."""
+    keep, other = [], []
+    for folder in agents:
+        cfg_path = folder / "config.yml"
+        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
+        model = str(((cfg or {}).get("env_kwargs") or {}).get("thermal_model", "linear"))
+        if model == thermal_model:
+            keep.append(folder)
+        else:
+            other.append((folder.name, model))
+    return keep, other
 
 
 def plot_trajectories(path: Path, scenario: str, trajs: dict[str, Trajectory], dt: float) -> None:
@@ -95,6 +111,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"no trained agents found in {agent_dir} (train one: ema-degradation train --algo sac); "
               "comparing the analytic policies only")
     overrides = parse_env_kwargs(args.env_kwargs)
+    thermal = str(overrides.get("thermal_model", "linear"))
+    agents, other = split_by_thermal_model(agents, thermal)
+    for name, model in other:
+        print(f"skipping agent {name}: trained on thermal_model={model!r}, this comparison runs "
+              f"thermal_model={thermal!r} (compare it with --env-kwargs thermal_model:{model})")
     try:
         policies = make_policies(args.policy or list(ANALYTIC), [str(a) for a in agents])
     except (ValueError, TypeError) as exc:

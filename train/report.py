@@ -68,6 +68,11 @@ def _run_info(folder: Path) -> dict[str, Any]:
     }
 
 
+def _label(folder: Path) -> str:
+    """A run's name: its folder, or ``<run>/best`` for the best model of a run."""
+    return f"{folder.parent.name}/{folder.name}" if folder.name == "best" else folder.name
+
+
 def report(runs: list[Path], suite_name: str = "default", horizon: int | None = None,
            progress: bool = True) -> dict[str, Any]:
     """Evaluate the runs and the analytic policies; aggregate per (algo, thermal model)."""
@@ -79,7 +84,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
         pols = make_policies(list(ANALYTIC_IN_REPORT), [str(r) for r in mine])
         # name agents by their folder so that seeds stay apart
         for p, r in zip(pols[len(ANALYTIC_IN_REPORT):], mine):
-            p.name = f"{infos[str(r)]['algo']}:{r.name}"
+            p.name = f"{infos[str(r)]['algo']}:{_label(r)}"
         res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress)
         rows = list(res["rows"])
         # the causal LQT with each agent's preview window: the same information as that agent
@@ -96,7 +101,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             per_policy.setdefault(s["policy"], {})[s["scenario"]] = s
         algos: dict[str, Any] = {}
         for r in mine:
-            name = f"{infos[str(r)]['algo']}:{r.name}"
+            name = f"{infos[str(r)]['algo']}:{_label(r)}"
             algos.setdefault(infos[str(r)]["algo"], []).append((r, per_policy[name]))
         agg: dict[str, Any] = {}
         for algo, items in algos.items():
