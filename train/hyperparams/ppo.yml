@@ -11,6 +11,8 @@ EMADegradation-v0:
   env_kwargs:
     preview_steps: 20
     action_limit: 10.0
+    # random initial states (the held-out evaluation episodes start from them too)
+    initial_state: random
     episode_steps: 1000
   eval_env_kwargs:
     episode_steps: 3000

@@ -11,6 +11,8 @@ EMADegradation-v0:
   env_kwargs:
     preview_steps: 20
     action_limit: 10.0
+    # random initial states (the held-out evaluation episodes start from them too)
+    initial_state: random
   learning_rate: !!float 1e-3
   buffer_size: 200000
   batch_size: 256
