@@ -10,8 +10,11 @@ EMADegradation-v0:
   env_kwargs:
     preview_steps: 20
     action_limit: 10.0
-    # random initial states (the held-out evaluation episodes start from them too)
+    # random initial states (the held-out evaluation episodes start from them too), and winding
+    # temperatures up to 15 K above ambient (the paper's 3000-s scenario ends near 10 K)
     initial_state: random
+    init_kwargs:
+      d: 15.0
   learning_rate: !!float 7.3e-4
   buffer_size: 200000
   batch_size: 256
