@@ -1,0 +1,96 @@
+"""The shipped agents in ``train/pretrained/``: they load, ``ema-degradation compare`` picks them
+up (those trained on the thermal model being compared), and they reproduce the numbers that
+``docs/results.md`` reports for them.
+
+The reference numbers are the committed outputs of the two commands of ``docs/results.md``
+(``docs/results/compare_linear/results.json`` and ``docs/results/compare_abs/results.json``);
+here the held-out episodes are evaluated again from the shipped files, and ``J`` of every agent
+and of the exact LQT must match (deterministic policies on fixed episodes: float rounding only).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+PRETRAINED = ROOT / "train" / "pretrained"
+RECORDS = {"linear": ROOT / "docs" / "results" / "compare_linear" / "results.json",
+           "abs": ROOT / "docs" / "results" / "compare_abs" / "results.json"}
+ALGOS = ("ppo", "sac", "td3")
+
+
+def _shipped(thermal: str) -> list[Path]:
+    from train.compare import find_pretrained, split_by_thermal_model
+
+    return split_by_thermal_model(find_pretrained(PRETRAINED), thermal)[0]
+
+
+def _name(folder: Path) -> str:
+    """The name an agent has in compare's tables: the run name in its config."""
+    return yaml.safe_load((folder / "config.yml").read_text())["name"]
+
+
+@pytest.mark.parametrize("thermal", sorted(RECORDS))
+def test_one_agent_per_algorithm_and_thermal_model(thermal):
+    folders = _shipped(thermal)
+    algos = sorted(yaml.safe_load((f / "config.yml").read_text())["algo"] for f in folders)
+    assert algos == sorted(ALGOS)
+    for f in folders:
+        for name in ("model.zip", "vecnormalize.pkl", "config.yml"):
+            assert (f / name).is_file()
+        assert (f / "model.zip").stat().st_size < 1_000_000  # small enough to commit
+        cfg = yaml.safe_load((f / "config.yml").read_text())
+        assert f"train --algo {cfg['algo']}" in cfg["command"]  # the command that trained it
+
+
+@pytest.mark.parametrize("thermal", sorted(RECORDS))
+def test_shipped_agents_reproduce_documented_numbers(thermal):
+    from train.evaluation import evaluate, make_policies, select_scenarios
+
+    record = json.loads(RECORDS[thermal].read_text())
+    folders = _shipped(thermal)
+    names = {_name(f) for f in folders}
+    assert names <= set(record["policies"]), (names, record["policies"])
+    documented = {(r["policy"], r["scenario"]): r for r in record["rows"]}
+    scen = select_scenarios("heldout", None, None)
+    overrides = {"thermal_model": thermal} if thermal != "linear" else {}
+    assert record["env_overrides"] == overrides
+    res = evaluate(scen, make_policies(["exact"], [str(f) for f in folders]), env_overrides=overrides,
+                   progress=False)
+    checked = 0
+    for row in res["rows"]:
+        ref = documented[(row["policy"], row["scenario"])]
+        assert row["J"] == pytest.approx(ref["J"], rel=1e-9), (row["policy"], row["scenario"])
+        assert row["J_ratio"] == pytest.approx(ref["J_ratio"], rel=1e-9)
+        assert row["peak_temperature"] == pytest.approx(ref["peak_temperature"], rel=1e-9)
+        checked += 1
+    assert checked == len(scen) * (1 + len(folders))
+
+    # docs/results.md quotes each shipped agent's held-out J / J_exact as the record has it
+    text = (ROOT / "docs" / "results.md").read_text()
+    summary = {(s["policy"], s["scenario"]): s for s in record["summary"]}
+    for name in names:
+        value = summary[(name, "heldout")]["J_ratio"]
+        assert re.search(rf"\b{re.escape(name)}\b[^\n]*\b{value:.3f}\b", text), (name, f"{value:.3f}")
+
+
+def test_compare_picks_up_the_shipped_agents(tmp_path):
+    """``compare`` evaluates the linear-model agents and says it skips the abs-model ones."""
+    out = tmp_path / "c"
+    p = subprocess.run(
+        [sys.executable, "-m", "train", "compare", "--scenarios", "heldout_random_steps_00", "--policy", "exact",
+         "--horizon", "300", "--no-plots", "--no-progress", "--out", str(out)],
+        capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    record = json.loads((out / "results.json").read_text())
+    linear, abs_ = {_name(f) for f in _shipped("linear")}, {f.name for f in _shipped("abs")}
+    assert set(record["policies"]) == {"exact"} | linear
+    for name in abs_:
+        assert f"skipping agent {name}" in p.stdout
