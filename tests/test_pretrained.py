@@ -5,7 +5,9 @@ up (those trained on the thermal model being compared), and they reproduce the n
 The reference numbers are the committed outputs of the two commands of ``docs/results.md``
 (``docs/results/compare_linear/results.json`` and ``docs/results/compare_abs/results.json``);
 here the held-out episodes are evaluated again from the shipped files, and ``J`` of every agent
-and of the exact LQT must match (deterministic policies on fixed episodes: float rounding only).
+and of the exact LQT must match (deterministic policies on fixed episodes: identical on this
+machine; 1e-6 relative allows for other BLAS kernels on another CPU, far below the 3 decimals
+that ``docs/results.md`` quotes).
 """
 
 from __future__ import annotations
@@ -67,9 +69,9 @@ def test_shipped_agents_reproduce_documented_numbers(thermal):
     checked = 0
     for row in res["rows"]:
         ref = documented[(row["policy"], row["scenario"])]
-        assert row["J"] == pytest.approx(ref["J"], rel=1e-9), (row["policy"], row["scenario"])
-        assert row["J_ratio"] == pytest.approx(ref["J_ratio"], rel=1e-9)
-        assert row["peak_temperature"] == pytest.approx(ref["peak_temperature"], rel=1e-9)
+        assert row["J"] == pytest.approx(ref["J"], rel=1e-6), (row["policy"], row["scenario"])
+        assert row["J_ratio"] == pytest.approx(ref["J_ratio"], rel=1e-6)
+        assert row["peak_temperature"] == pytest.approx(ref["peak_temperature"], rel=1e-6)
         checked += 1
     assert checked == len(scen) * (1 + len(folders))
 
