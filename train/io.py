@@ -16,12 +16,23 @@ from typing import IO, Any
 __all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_writer", "atomic_save"]
 
 
+def _default_mode(fd_or_path: int | str) -> None:
+    """Give the temporary file the mode ``open()`` would (0o666 minus the umask), not mkstemp's 0o600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    if isinstance(fd_or_path, int):
+        os.fchmod(fd_or_path, 0o666 & ~umask)
+    else:
+        os.chmod(fd_or_path, 0o666 & ~umask)
+
+
 @contextlib.contextmanager
 def atomic_writer(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Context manager yielding a file object whose content replaces ``path`` on success only."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    _default_mode(fd)
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
@@ -51,6 +62,7 @@ def atomic_save(path: str | os.PathLike, save: Callable[[str], Any], suffix: str
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp" + (suffix or path.suffix), dir=path.parent)
     os.close(fd)
+    _default_mode(tmp)
     try:
         save(tmp)
         with open(tmp, "rb+") as fh:
