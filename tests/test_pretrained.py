@@ -29,9 +29,10 @@ ALGOS = ("ppo", "sac", "td3")
 
 
 def _shipped(thermal: str) -> list[Path]:
-    from train.compare import find_pretrained, split_by_thermal_model
+    from train.agents import find_agents
+    from train.compare import split_by_thermal_model
 
-    return split_by_thermal_model(find_pretrained(PRETRAINED), thermal)[0]
+    return split_by_thermal_model(find_agents(PRETRAINED), thermal)[0]
 
 
 def _name(folder: Path) -> str:

@@ -39,6 +39,7 @@ __all__ = [
     "TrainedAgent",
     "load_agent",
     "find_agents",
+    "agent_thermal_model",
     "run_episodes",
     "PRETRAINED_DIR",
 ]
@@ -369,6 +370,11 @@ def load_agent(
     if env_kwargs is not None:
         agent.check_env_kwargs(env_kwargs)
     return agent
+
+
+def agent_thermal_model(folder: str | Path) -> str:
+    """The ``thermal_model`` an agent folder was trained on (its ``config.yml``; default ``"linear"``)."""
+    return str((_read_config(Path(folder)).get("env_kwargs") or {}).get("thermal_model", "linear"))
 
 
 def find_agents(folder: str | Path = PRETRAINED_DIR) -> list[Path]:

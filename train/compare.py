@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from .agents import PRETRAINED_DIR, agent_thermal_model, find_agents
 from .evaluation import (
     ANALYTIC,
     Trajectory,
@@ -34,18 +34,10 @@ from .evaluation import (
 )
 from .io import atomic_save, atomic_write_text
 
-__all__ = ["PRETRAINED_DIR", "find_pretrained", "plot_trajectories", "register"]
+__all__ = ["split_by_thermal_model", "plot_trajectories", "register"]
 
-PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 #: One scenario of each kind is plotted.
 PLOT_SCENARIOS = ("fig2_q1=1e8", "fig3_q1=1e8", "heldout_random_steps_00", "heldout_square_00", "heldout_sine_00")
-
-
-def find_pretrained(folder: Path = PRETRAINED_DIR) -> list[Path]:
-    """Agent folders (each with a ``model.zip``) under ``folder``, sorted by name."""
-    if not folder.is_dir():
-        return []
-    return sorted(p.parent for p in folder.glob("*/model.zip"))
 
 
 def split_by_thermal_model(agents: list[Path], thermal_model: str) -> tuple[list[Path], list[tuple[str, str]]]:
@@ -53,9 +45,7 @@ def split_by_thermal_model(agents: list[Path], thermal_model: str) -> tuple[list
     ``"linear"``), and ``(name, thermal model)`` of the others."""
     keep, other = [], []
     for folder in agents:
-        cfg_path = folder / "config.yml"
-        cfg = yaml.safe_load(cfg_path.read_text()) if cfg_path.is_file() else {}
-        model = str(((cfg or {}).get("env_kwargs") or {}).get("thermal_model", "linear"))
+        model = agent_thermal_model(folder)
         if model == thermal_model:
             keep.append(folder)
         else:
@@ -106,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     elif not agent_dir.is_dir() and agent_dir != PRETRAINED_DIR:
         raise CLIError(f"--agents: {agent_dir} is not a folder")
     else:
-        agents = find_pretrained(agent_dir)
+        agents = find_agents(agent_dir)
     if not agents and not args.no_agents:
         print(f"no trained agents found in {agent_dir} (train one: ema-degradation train --algo sac); "
               "comparing the analytic policies only")

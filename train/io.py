@@ -16,14 +16,11 @@ from typing import IO, Any
 __all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_writer", "atomic_save"]
 
 
-def _default_mode(fd_or_path: int | str) -> None:
+def _default_mode(path: str) -> None:
     """Give the temporary file the mode ``open()`` would (0o666 minus the umask), not mkstemp's 0o600."""
     umask = os.umask(0)
     os.umask(umask)
-    if isinstance(fd_or_path, int):
-        os.fchmod(fd_or_path, 0o666 & ~umask)
-    else:
-        os.chmod(fd_or_path, 0o666 & ~umask)
+    os.chmod(path, 0o666 & ~umask)
 
 
 @contextlib.contextmanager
@@ -32,7 +29,7 @@ def atomic_writer(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> It
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    _default_mode(fd)
+    _default_mode(tmp)
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
