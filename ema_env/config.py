@@ -1,13 +1,17 @@
 """Validated configuration of ``EMADegradation-v0``, shared by the single and the vector env.
 
 :func:`make_config` turns the keyword arguments of ``gym.make("EMADegradation-v0", ...)`` into an
-:class:`EnvConfig`: the model, the weights, the reference specification, the operating envelope
-and the spaces. It is the only place where those arguments are checked (SPEC §5).
+:class:`EnvConfig`: the model, the weights, the reference specification, the initial-state
+distribution, the operating envelope and the spaces. It is built from small builders
+(:func:`build_model`, :func:`ema_env.cost.make_weights`, :func:`build_reference`,
+:func:`build_initial_state`, :func:`ema_env.envelope.operating_envelope`), each checking its own
+arguments with the one set of validators in :mod:`ema_env.validate` (docs/model.md §5). An
+``EnvConfig`` is the one description of a task: controllers, the evaluation and the training read
+it (:func:`env_config` finds the one behind any env) rather than re-deriving it.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -15,11 +19,24 @@ import numpy as np
 from gymnasium import spaces
 
 from .cost import CostWeights, make_weights
-from .model import EMAModel, abs_quadrature
+from .envelope import observation_bounds, operating_envelope
+from .model import EMAModel
 from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
+from .validate import boolean, choice, integer, mapping, memory, non_negative_real, positive_real
 
-__all__ = ["EnvConfig", "make_config", "INITIAL_STATES", "INIT_DEFAULTS"]
+__all__ = [
+    "EnvConfig",
+    "make_config",
+    "env_config",
+    "build_model",
+    "build_reference",
+    "build_initial_state",
+    "INITIAL_STATES",
+    "INIT_DEFAULTS",
+    "DEFAULT_ACTION_LIMIT",
+    "DEFAULT_FAILURE_TEMPERATURE",
+]
 
 INITIAL_STATES = ("rest", "random")
 #: Half-widths of the uniform random initial state (``initial_state="random"``): load position
@@ -34,22 +51,6 @@ DEFAULT_ACTION_LIMIT = 50.0
 #: 1-rad reference, N = 300000, T0 = +1e-3) ends near 11 K under the LQT; class-F insulation
 #: allows about 115 K over a 40 °C ambient.
 DEFAULT_FAILURE_TEMPERATURE = 100.0
-#: The envelope is this factor times the worst-case sampled state (see ``_envelope``).
-ENVELOPE_MARGIN = 2.0
-
-
-def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _positive_float(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,10 +102,11 @@ class EnvConfig:
                 return a[:n].copy()
             return np.concatenate([a, np.full(n - a.size, a[-1])])
         r = generate_reference(self.reference_name, n, self.model.dt, rng, self.reference_kwargs)
-        self._check_reference_bounds(r, "reference")
+        self.check_reference_bounds(r)
         return r
 
-    def _check_reference_bounds(self, r: np.ndarray, name: str) -> None:
+    def check_reference_bounds(self, r: np.ndarray, name: str = "reference") -> None:
+        """``ValueError`` if a sample of ``r`` lies outside the load-position envelope."""
         lim = self.obs_high[6]
         bad = np.abs(r) > lim
         if np.any(bad):
@@ -126,9 +128,7 @@ class EnvConfig:
                 f"reset options {sorted(unknown)} not accepted; accepted: "
                 "['d0', 'initial_state', 'x0']"
             )
-        mode = options.get("initial_state", self.initial_state)
-        if mode not in INITIAL_STATES:
-            raise ValueError(f"options['initial_state'] must be one of {INITIAL_STATES}, got {mode!r}")
+        mode = choice("options['initial_state']", options.get("initial_state", self.initial_state), INITIAL_STATES)
         z0 = np.zeros(6)
         if mode == "random":
             p = self.model.params
@@ -180,48 +180,106 @@ class EnvConfig:
         }
 
 
-def _envelope(model: EMAModel, action_limit: float, init: dict[str, float], d_fail: float):
-    """Termination bounds on ``z``: ``ENVELOPE_MARGIN`` × the worst sampled state.
+def build_model(
+    params: EMAParameters | None = None,
+    param_overrides: dict[str, Any] | None = None,
+    dt: Any = 0.01,
+    thermal_model: str = "linear",
+    A2c: Any = None,
+) -> EMAModel:
+    """The model from ``params`` (default Table 1) with fields overridden by name.
 
-    From an initial state in the random-init box and with ``|u_k| ≤ action_limit``, linearity
-    gives ``|x_k[i]| ≤ action_limit·Σ_j|A1^j B1|_i + max over the box's vertices of
-    |A1^k x_0|_i``; both parts are computed here, so an admissible run never leaves the
-    envelope: only a non-finite state or the winding failure ``d > failure_temperature`` ends
-    an episode early (and a user ``x0`` far outside the box).
+    Raises:
+        TypeError: an unknown parameter name. ValueError: a bad value (see :class:`EMAModel`).
     """
-    forced = action_limit * model.impulse_l1_gains()
-    p = model.params
-    ratio = p.N_cl * p.N_cm
-    free = np.zeros(5)
-    th, om = init["theta"], init["omega"]
-    if th > 0 or om > 0:
-        X = np.array(
-            [[0.0, ratio * s1 * th, ratio * s2 * om, s1 * th, s2 * om] for s1 in (-1, 1) for s2 in (-1, 1)]
+    overrides = dict(param_overrides or {})
+    unknown = set(overrides) - set(PARAMETER_NAMES)
+    if unknown:
+        raise TypeError(
+            f"EMADegradation-v0 got unknown keyword argument(s) {sorted(unknown)}; model "
+            f"parameters are {list(PARAMETER_NAMES)}"
         )
-        A1T = model.A1.T
-        for _ in range(20000):
-            free = np.maximum(free, np.abs(X).max(axis=0))
-            X = X @ A1T
-            if np.abs(X).max() < 1e-9 * max(1e-300, free.max()):
-                break
-    env = np.empty(6)
-    env[:5] = ENVELOPE_MARGIN * (forced + free)
-    env[5] = d_fail
-    return env
+    if params is None:
+        params = EMAParameters()
+    elif not isinstance(params, EMAParameters):
+        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
+    if overrides:
+        params = params.replace(**overrides)
+    return EMAModel(params, dt=dt, thermal_model=thermal_model, A2c=A2c)
 
 
-def _max_temperature_step(model: EMAModel, envelope: np.ndarray, action_limit: float) -> float:
-    """Bound on ``|d_{k+1} − d_k|`` over one sample from any ``|z_k| ≤ envelope``, ``|u_k| ≤ action_limit``,
-    for either thermal model (the larger of the two bounds), so that the observation space does not
-    depend on ``thermal_model`` and an agent trained on one model can be evaluated on the other.
+def build_initial_state(
+    task: str, initial_state: str | None, init_kwargs: dict[str, Any] | None, failure_temperature: float
+) -> tuple[str, dict[str, float]]:
+    """``(initial_state, init_kwargs)`` validated, defaults filled in (``rest`` for ``track``,
+    ``random`` for ``regulate``; :data:`INIT_DEFAULTS`)."""
+    if initial_state is None:
+        initial_state = "rest" if task == "track" else "random"
+    choice("initial_state", initial_state, INITIAL_STATES)
+    init = dict(INIT_DEFAULTS)
+    for key, value in mapping("init_kwargs", init_kwargs, INIT_DEFAULTS).items():
+        init[key] = non_negative_real(f"init_kwargs[{key!r}]", value)
+    if init["d"] > failure_temperature:
+        raise ValueError(
+            f"init_kwargs['d'] ({init['d']}) must not exceed failure_temperature ({failure_temperature})"
+        )
+    return initial_state, init
 
-    ``"linear"``: ``Δd = E z + B2 u``. ``"abs"``: ``Δd = (A4 − 1) d + Σ_j w_j |i_m(s_j)|`` (the
-    quadrature of :func:`ema_env.model.abs_quadrature`) with ``|i_m(s_j)| ≤ |ix_j|·|x| + |iu_j|·|u|``.
-    """
-    linear = float(np.abs(model.E[0]) @ envelope + abs(model.B2[0, 0]) * action_limit)
-    _, ix, iu, iw = abs_quadrature(model.params, model.dt, model.abs_panels, model.abs_nodes)
-    i_max = np.abs(ix).T @ envelope[:5] + np.abs(iu) * action_limit
-    return max(linear, float(abs(model._a4 - 1.0) * envelope[5] + i_max @ np.abs(iw)))
+
+def build_reference(
+    task: str, reference: Any, reference_kwargs: dict[str, Any] | None, episode_steps: int, dt: float
+) -> tuple[str | None, dict[str, float], np.ndarray | None]:
+    """``(name, kwargs, array)`` of the reference: a named generator (``array`` None), a user
+    array (``name`` None) or, for ``task="regulate"``, neither (the reference is zero)."""
+    if task == "regulate":
+        if reference is not None:
+            raise ValueError("reference is not used with task='regulate' (the reference is zero); leave it None")
+        if reference_kwargs:
+            raise ValueError("reference_kwargs is not used with task='regulate'; leave it None")
+        return None, {}, None
+    if reference is None or isinstance(reference, str):
+        name = "random_steps" if reference is None else reference
+        if name not in REFERENCE_NAMES:
+            raise ValueError(f"reference must be one of {REFERENCE_NAMES} or an array, got {reference!r}")
+        return name, check_reference_kwargs(name, reference_kwargs, dt), None
+    if reference_kwargs:
+        raise ValueError("reference_kwargs applies to a named reference, not to an array")
+    if np.iscomplexobj(reference):
+        raise ValueError("reference array must be real, got complex values")
+    try:
+        arr = np.array(reference, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"reference must be one of {REFERENCE_NAMES} or an array of numbers, got {type(reference).__name__}"
+        ) from None
+    if arr.ndim == 2 and arr.shape[1] == 1:
+        arr = arr[:, 0]
+    if arr.ndim != 1:
+        raise ValueError(f"reference array must have shape (L,) or (L, 1), got {np.shape(reference)}")
+    if arr.size < episode_steps + 1:
+        raise ValueError(
+            f"reference array is too short: {arr.size} samples, episode_steps + 1 = {episode_steps + 1} needed"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("reference array must be finite (no NaN or inf)")
+    arr.setflags(write=False)
+    return None, {}, arr
+
+
+def _observation_dtype(value: Any) -> type:
+    try:
+        obs_dtype = np.dtype(value).type
+    except TypeError:
+        obs_dtype = None
+    if obs_dtype not in (np.float32, np.float64):
+        raise ValueError(f"observation_dtype must be float32 or float64, got {value!r}")
+    return obs_dtype
+
+
+def episode_bytes(episode_steps: int, preview_steps: int) -> int:
+    """Bytes one episode needs for its reference (generated and kept: twice ``N + 1 + H``
+    float64 samples) and its observation buffers."""
+    return 16 * (episode_steps + 1 + preview_steps) + 48 * (7 + preview_steps)
 
 
 def make_config(
@@ -262,109 +320,33 @@ def make_config(
         failure_temperature=failure_temperature, initial_state=initial_state,
         init_kwargs=init_kwargs, observation_dtype=observation_dtype, **param_overrides,
     )
-    unknown = set(param_overrides) - set(PARAMETER_NAMES)
-    if unknown:
-        raise TypeError(
-            f"EMADegradation-v0 got unknown keyword argument(s) {sorted(unknown)}; model "
-            f"parameters are {list(PARAMETER_NAMES)}"
-        )
     if render_mode is not None:
         raise ValueError(f"render_mode must be None (EMADegradation-v0 does not render), got {render_mode!r}")
-    if task not in ("track", "regulate"):
-        raise ValueError(f"task must be 'track' or 'regulate', got {task!r}")
-    if params is None:
-        params = EMAParameters()
-    elif not isinstance(params, EMAParameters):
-        raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
-    if param_overrides:
-        params = params.replace(**param_overrides)
-    model = EMAModel(params, dt=dt, thermal_model=thermal_model, A2c=A2c)
-    if Q is None:
-        Q = 4000.0
-    weights = make_weights(task, Q=Q, R=R, Q1=Q1, S_N=S_N, P_N=P_N)
-    episode_steps = _positive_int("episode_steps", episode_steps)
-    preview_steps = _positive_int("preview_steps", preview_steps, minimum=0)
-    action_limit = _positive_float("action_limit", action_limit)
-    failure_temperature = _positive_float("failure_temperature", failure_temperature)
-    if not isinstance(terminal_cost, (bool, np.bool_)):
-        raise ValueError(f"terminal_cost must be True or False, got {terminal_cost!r}")
-    try:
-        obs_dtype = np.dtype(observation_dtype).type
-    except TypeError:
-        obs_dtype = None
-    if obs_dtype not in (np.float32, np.float64):
-        raise ValueError(f"observation_dtype must be float32 or float64, got {observation_dtype!r}")
-    if initial_state is None:
-        initial_state = "rest" if task == "track" else "random"
-    if initial_state not in INITIAL_STATES:
-        raise ValueError(f"initial_state must be one of {INITIAL_STATES}, got {initial_state!r}")
-    init = dict(INIT_DEFAULTS)
-    if init_kwargs is not None:
-        if not isinstance(init_kwargs, dict):
-            raise ValueError(f"init_kwargs must be a dict, got {type(init_kwargs).__name__}")
-        bad = set(init_kwargs) - set(INIT_DEFAULTS)
-        if bad:
-            raise ValueError(f"init_kwargs {sorted(bad)} not accepted; accepted: {sorted(INIT_DEFAULTS)}")
-        for key, value in init_kwargs.items():
-            if (isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating))
-                    or not math.isfinite(value) or value < 0):
-                raise ValueError(f"init_kwargs[{key!r}] must be a finite number >= 0, got {value!r}")
-            init[key] = float(value)
-    if init["d"] > failure_temperature:
-        raise ValueError(
-            f"init_kwargs['d'] ({init['d']}) must not exceed failure_temperature ({failure_temperature})"
-        )
-
-    envelope = _envelope(model, action_limit, init, failure_temperature)
-    obs_high = np.concatenate([ENVELOPE_MARGIN * envelope, np.full(1 + preview_steps, envelope[3])])
-    # The step that ends an episode by winding failure starts inside the envelope and overshoots
-    # failure_temperature by up to one sample's heating: its observation must stay in the space.
-    obs_high[5] = max(obs_high[5], envelope[5] + _max_temperature_step(model, envelope, action_limit))
-
-    ref_name: str | None = None
-    ref_kwargs: dict[str, float] = {}
-    ref_array: np.ndarray | None = None
-    if task == "regulate":
-        if reference is not None:
-            raise ValueError("reference is not used with task='regulate' (the reference is zero); leave it None")
-        if reference_kwargs:
-            raise ValueError("reference_kwargs is not used with task='regulate'; leave it None")
-    elif reference is None or isinstance(reference, str):
-        ref_name = "random_steps" if reference is None else reference
-        if ref_name not in REFERENCE_NAMES:
-            raise ValueError(f"reference must be one of {REFERENCE_NAMES} or an array, got {reference!r}")
-        ref_kwargs = check_reference_kwargs(ref_name, reference_kwargs, model.dt)
-    else:
-        if reference_kwargs:
-            raise ValueError("reference_kwargs applies to a named reference, not to an array")
-        try:
-            ref_array = np.array(reference, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"reference must be one of {REFERENCE_NAMES} or an array of numbers, got {type(reference).__name__}"
-            ) from None
-        if ref_array.ndim == 2 and ref_array.shape[1] == 1:
-            ref_array = ref_array[:, 0]
-        if ref_array.ndim != 1:
-            raise ValueError(f"reference array must have shape (L,) or (L, 1), got {np.shape(reference)}")
-        if ref_array.size < episode_steps + 1:
-            raise ValueError(
-                f"reference array is too short: {ref_array.size} samples, episode_steps + 1 = "
-                f"{episode_steps + 1} needed"
-            )
-        if not np.all(np.isfinite(ref_array)):
-            raise ValueError("reference array must be finite (no NaN or inf)")
-        ref_array.setflags(write=False)
-
+    weights = make_weights(task, Q=4000.0 if Q is None else Q, R=R, Q1=Q1, S_N=S_N, P_N=P_N)
+    model = build_model(params, param_overrides, dt, thermal_model, A2c)
+    episode_steps = integer("episode_steps", episode_steps, minimum=1)
+    preview_steps = integer("preview_steps", preview_steps, minimum=0)
+    memory("preview_steps" if preview_steps > episode_steps else "episode_steps",
+           preview_steps if preview_steps > episode_steps else episode_steps,
+           episode_bytes(episode_steps, preview_steps), "one episode's reference and observations")
+    action_limit = positive_real("action_limit", action_limit)
+    failure_temperature = positive_real("failure_temperature", failure_temperature)
+    terminal_cost = boolean("terminal_cost", terminal_cost)
+    obs_dtype = _observation_dtype(observation_dtype)
+    initial_state, init = build_initial_state(weights.task, initial_state, init_kwargs, failure_temperature)
+    envelope = operating_envelope(model, action_limit, init, failure_temperature)
+    obs_high = observation_bounds(model, envelope, action_limit, preview_steps)
+    ref_name, ref_kwargs, ref_array = build_reference(weights.task, reference, reference_kwargs, episode_steps,
+                                                      model.dt)
     cfg = EnvConfig(
-        task=task, model=model, weights=weights, episode_steps=episode_steps,
+        task=weights.task, model=model, weights=weights, episode_steps=episode_steps,
         preview_steps=preview_steps, reference_name=ref_name, reference_kwargs=ref_kwargs,
-        reference_array=ref_array, action_limit=action_limit, terminal_cost=bool(terminal_cost),
+        reference_array=ref_array, action_limit=action_limit, terminal_cost=terminal_cost,
         failure_temperature=failure_temperature, initial_state=initial_state, init_kwargs=init,
         observation_dtype=obs_dtype, envelope=envelope, obs_high=obs_high, kwargs=given,
     )
     if ref_array is not None:
-        cfg._check_reference_bounds(ref_array, "reference")
+        cfg.check_reference_bounds(ref_array)
     elif ref_name is not None:
         peak = reference_peak(ref_name, ref_kwargs)
         if peak > cfg.obs_high[6]:
@@ -373,4 +355,28 @@ def make_config(
                 f"outside the load-position envelope ±{cfg.obs_high[6]:.6g} rad allowed by "
                 f"action_limit={action_limit} (raise action_limit or shrink the reference)"
             )
+    return cfg
+
+
+def env_config(env: Any) -> EnvConfig:
+    """The :class:`EnvConfig` behind ``env``: an ``EnvConfig`` itself, a (wrapped) gymnasium env or
+    native vector env of ``EMADegradation-v0``, or a Stable-Baselines3 ``VecEnv`` over it (any
+    ``VecEnvWrapper`` chain).
+
+    Raises:
+        ValueError: ``env`` is none of these.
+    """
+    if isinstance(env, EnvConfig):
+        return env
+    cfg = getattr(getattr(env, "unwrapped", env), "config", None)
+    if not isinstance(cfg, EnvConfig) and hasattr(env, "get_attr") and hasattr(env, "step_async"):
+        try:
+            cfg = env.get_attr("config", indices=[0])[0]
+        except (AttributeError, TypeError):
+            cfg = None
+    if not isinstance(cfg, EnvConfig):
+        raise ValueError(
+            "env must be EMADegradation-v0 (an EnvConfig, a gymnasium env, its native vector env, or a "
+            f"Stable-Baselines3 VecEnv over it), got {type(env).__name__}"
+        )
     return cfg

@@ -1,6 +1,6 @@
 """The paper's cost: the stage utility (4)/(25) and its terminal term, shared by every consumer.
 
-Tracking task (eq. (25), SPEC §2), with ``Δd_k = d_{k+1} − d_k`` as it happens in the step:
+Tracking task (eq. (25), docs/model.md §2), with ``Δd_k = d_{k+1} − d_k`` as it happens in the step:
 
     U_k = (C1 x_k − r_k)ᵀ Q (C1 x_k − r_k) + u_kᵀ R u_k + Δd_kᵀ Q1 Δd_k
     Φ_N = (C1 x_N − r_N)ᵀ S̄_N (C1 x_N − r_N) + Δd_Nᵀ P̄_N Δd_N,   Δd_N = A3 x_N + (A4 − I) d_N
@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from .validate import choice
+
 __all__ = ["CostWeights", "make_weights", "stage_utility", "terminal_cost", "TASKS"]
 
 TASKS = ("track", "regulate")
@@ -24,8 +26,8 @@ TASKS = ("track", "regulate")
 
 def _as_weight(name: str, value: Any, dim: int, *, positive_definite: bool) -> np.ndarray:
     """A symmetric PSD (or PD) weight of size ``dim``: scalar → ``value·I``, vector → diagonal."""
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number or a {dim}x{dim} matrix, got {value!r}")
+    if isinstance(value, (bool, np.bool_)) or np.iscomplexobj(value):
+        raise ValueError(f"{name} must be a real number or a {dim}x{dim} real matrix, got {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -97,15 +99,14 @@ def make_weights(
     S_N: Any = None,
     P_N: Any = None,
 ) -> CostWeights:
-    """Validate the weights of SPEC §2 (defaults: the paper's ``Q = 4000``, ``R = 1``,
+    """Validate the weights of docs/model.md §2 (defaults: the paper's ``Q = 4000``, ``R = 1``,
     ``Q1 = 1e8``, ``S̄_N = Q``, ``P̄_N = Q1``).
 
     Raises:
         ValueError: unknown ``task``; a weight that is not finite, not symmetric, has the wrong
             shape, is negative (``Q, Q1, S_N, P_N`` must be ≥ 0) or not positive (``R > 0``).
     """
-    if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    choice("task", task, TASKS)
     p = 1 if task == "track" else 5
     Qm = _as_weight("Q", Q, p, positive_definite=False)
     Rm = _as_weight("R", R, 1, positive_definite=True)
@@ -151,11 +152,21 @@ def stage_utility(
     return err + inp + deg, err, inp, deg, dd
 
 
-def terminal_cost(weights: CostWeights, model: Any, z_N: np.ndarray, r_N: Any) -> np.ndarray:
-    """``Φ_N`` of SPEC §2 for final state(s) ``z_N`` (…, 6) and final reference(s) ``r_N``."""
+def terminal_cost(
+    weights: CostWeights, model: Any, z_N: np.ndarray, r_N: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``Φ_N`` of docs/model.md §2 and its terms, for final state(s) ``z_N`` (…, 6) and final
+    reference(s) ``r_N``: ``Φ_N = (C1 x_N − r_N)ᵀ S̄_N (C1 x_N − r_N) + Δd_Nᵀ P̄_N Δd_N`` with
+    ``Δd_N = A3 x_N + (A4 − I) d_N`` (regulator: ``x_Nᵀ S̄_N x_N`` for the first term).
+
+    Returns:
+        ``(Φ_N, tracking_term, degradation_term, Δd_N)``, each of shape ``z_N.shape[:-1]``, as
+        :func:`stage_utility` returns ``U_k`` with its terms.
+    """
     if weights.task == "track":
         err = _error_term(weights.S_N, z_N[..., model.output_index] - r_N)
     else:
         err = _error_term(weights.S_N, z_N[..., :5])
     dd = model.terminal_delta_d(z_N)
-    return err + weights.P_N[0, 0] * dd * dd
+    deg = weights.P_N[0, 0] * dd * dd
+    return err + deg, err, deg, dd

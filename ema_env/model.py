@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from .params import EMAParameters
+from .validate import choice, integer, positive_real
 
 __all__ = ["EMAModel", "THERMAL_MODELS", "abs_quadrature", "continuous_blocks"]
 
@@ -154,17 +155,12 @@ class EMAModel:
             params = EMAParameters()
         if not isinstance(params, EMAParameters):
             raise ValueError(f"params must be an EMAParameters, got {type(params).__name__}")
-        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating, np.integer)):
-            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
-        if thermal_model not in THERMAL_MODELS:
-            raise ValueError(f"thermal_model must be one of {THERMAL_MODELS}, got {thermal_model!r}")
-        for name, val in (("abs_panels", abs_panels), ("abs_nodes", abs_nodes)):
-            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
-                raise ValueError(f"{name} must be a positive integer, got {val!r}")
+        dt = positive_real("dt", dt, unit="seconds")
+        choice("thermal_model", thermal_model, THERMAL_MODELS)
+        abs_panels = integer("abs_panels", abs_panels, minimum=1)
+        abs_nodes = integer("abs_nodes", abs_nodes, minimum=1)
         self.params = params
-        self.dt = float(dt)
+        self.dt = dt
         self.thermal_model = thermal_model
 
         blocks = continuous_blocks(params)
@@ -191,11 +187,23 @@ class EMAModel:
         self.Ac = _readonly(np.block([[self.A1c, self.A2c], [self.A3c, self.A4c]]))
         self.Bc = _readonly(np.vstack([self.B1c, np.zeros((1, 1))]))
 
+        _check_finite_continuous(self.Ac, self.Bc, params)
         # Exact ZOH of the augmented system: expm of the (n+m)x(n+m) block matrix.
         M = np.zeros((7, 7))
         M[:6, :6] = self.Ac
         M[:6, 6:] = self.Bc
-        Md = scipy.linalg.expm(M * self.dt)
+        with np.errstate(over="ignore", invalid="ignore"):
+            Md = scipy.linalg.expm(M * self.dt)
+        if not np.all(np.isfinite(Md)):
+            growth = _growth_rate(self.Ac)
+            why = (f"its growth rate {growth:.4g} 1/s (T0 = {params.T0:g}) times dt is {growth * self.dt:.4g}, "
+                   "beyond exp's range (709)" if growth * self.dt > 700 else
+                   f"its fastest mode is {_fastest_rate(self.Ac):.4g} 1/s")
+            raise ValueError(
+                f"dt = {self.dt!r} s: the zero-order-hold discretisation of the model overflows "
+                f"(non-finite A, B): {why}; choose a smaller dt"
+                + _changed(params, " or less extreme parameters")
+            )
         self.A = _readonly(Md[:6, :6])
         self.B = _readonly(Md[:6, 6:])
         self.A1 = _readonly(self.A[:5, :5])
@@ -218,10 +226,10 @@ class EMAModel:
         self._a4 = float(self.A4[0, 0])
         # Stacked step matrix: [z, u] @ _ABT = z Aᵀ + u Bᵀ (one matmul for a batch).
         self._ABT = np.ascontiguousarray(np.vstack([self.A.T, self.B.T]))
+        self.abs_panels = abs_panels
+        self.abs_nodes = abs_nodes
         if thermal_model == "abs":
-            self._setup_abs_quadrature(int(abs_panels), int(abs_nodes))
-        self.abs_panels = int(abs_panels)
-        self.abs_nodes = int(abs_nodes)
+            self._setup_abs_quadrature(abs_panels, abs_nodes)
 
     # ------------------------------------------------------------------ thermal quadrature
     def _setup_abs_quadrature(self, panels: int, nodes: int) -> None:
@@ -255,40 +263,55 @@ class EMAModel:
         out[..., 5] = self._a4 * z[..., 5] + np.abs(i_nodes) @ self._iw
         return out
 
-    def step_stacked(self, w: np.ndarray) -> np.ndarray:
+    def step_stacked(self, w: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """:meth:`step` for a batch stored as rows ``w = [z_k, u_k]`` (shape (batch, 7)).
 
         Same result as ``step(w[:, :6], w[:, 6])``; for ``"linear"`` it is one matrix product.
+        ``out`` (batch, 6), if given, receives the result (it may be a strided view).
         """
+        if out is None:
+            out = np.empty((w.shape[0], 6))
         if self.thermal_model == "linear":
-            return w @ self._ABT
-        out = np.empty((w.shape[0], 6))
+            np.matmul(w, self._ABT, out=out)
+            return out
         out[:, :5] = w @ self._ABT[:, :5]  # A2 = 0 here: x_{k+1} = A1 x_k + B1 u_k
         i_nodes = w @ self._iw7
         out[:, 5] = self._a4 * w[:, 5] + np.abs(i_nodes, out=i_nodes) @ self._iw
         return out
 
     def terminal_delta_d(self, z: np.ndarray) -> np.ndarray:
-        """``Δd_N = A3 x_N + (A4 − I) d_N`` (SPEC §2), shape ``z.shape[:-1]``."""
+        """``Δd_N = A3 x_N + (A4 − I) d_N`` (docs/model.md §2), shape ``z.shape[:-1]``."""
         return z @ self.E[0]
 
     # ------------------------------------------------------------------ analysis
-    def impulse_l1_gains(self, tol: float = 1e-13, max_steps: int = 1_000_000) -> np.ndarray:
-        """Peak-to-peak gains of the plant part, ``Σ_k |A1^k B1|`` per state (shape (5,)).
+    def impulse_l1_gains(self, rtol: float = 1e-12, max_steps: int = 200_000) -> np.ndarray:
+        """Peak-to-peak gains of the plant part, ``Σ_{k≥0} |A1^k B1|`` per state (shape (5,)).
 
         From rest, with ``|u_k| ≤ a`` for all ``k``, the sampled plant state obeys
         ``|x_k[i]| ≤ a · gains[i]`` (the ℓ1 norm of the impulse response bounds the ℓ∞ gain).
 
+        The terms ``k < K`` are summed exactly; the tail ``k ≥ K`` is bounded from the modal
+        expansion ``A1^k B1 = Σ_j v_j λ_j^k c_j`` (``c = V⁻¹B1``) by
+        ``Σ_j |v_j c_j| |λ_j|^K / (1 − |λ_j|)``, the triangle inequality. ``K`` grows until that
+        tail is below ``rtol`` of the sum, or until ``max_steps`` (small ``dt``: the response then
+        spans many samples); the result is an upper bound for any ``dt`` and equal to the sum to
+        ``rtol`` when the tail is dominated by one real mode (it is for the EMA: its slowest mode
+        is real, about −0.87 1/s).
+
         Raises:
-            ValueError: if ``A1`` is not Schur stable (no finite gain exists).
+            ValueError: if ``A1`` is not Schur stable (no finite gain exists), naming the
+                parameters changed from Table 1.
         """
         rho = float(np.max(np.abs(np.linalg.eigvals(self.A1))))
         if rho >= 1.0:
             raise ValueError(
-                f"the plant part A1 is not Schur stable (spectral radius {rho:.6g}); "
-                "no finite operating envelope exists for these parameters: pass state_bounds"
+                f"the plant part A1 is not Schur stable (spectral radius {rho:.6g}): the actuator does "
+                "not come to rest, so no finite operating envelope exists"
+                f"{_changed(self.params, '', prefix='; parameters changed from Table 1: ')} "
+                "(the load must be held by a spring, K_cs > 0 and K_l > 0, or damped)"
             )
-        x = self.B1[:, 0].copy()
+        tail = _ModalTail(self.A1, self.B1[:, 0])
+        x = self.B1[:, 0].copy()  # the last term summed, k = steps − 1
         total = np.abs(x)
         # Advance 64 samples per iteration (powers of A1 by a precomputed block) for speed.
         A1T = self.A1.T
@@ -298,15 +321,24 @@ class EMAModel:
         P = np.stack(powers[1:])  # (63, 5, 5): A1^1..A1^63 transposed
         A64T = powers[-1] @ A1T
         steps = 1
-        while steps < max_steps:
-            block = x @ P  # (63, 5)
+        while True:
+            if tail.reliable:
+                bound, excess = tail(steps)
+                if np.all(excess <= rtol * total) or steps >= max_steps:
+                    return total + bound
+            elif steps >= max_steps or np.max(np.abs(x)) * 64 / (1.0 - rho**64) < 1e-3 * rtol * np.max(total):
+                if steps >= max_steps:
+                    raise ValueError(
+                        f"dt = {self.dt!r} s: the plant's impulse response did not decay within "
+                        f"{max_steps} samples and A1 is too close to defective to bound the rest; "
+                        "choose a larger dt"
+                    )
+                return total
+            block = x @ P  # terms k = steps … steps + 62
             total += np.abs(block).sum(axis=0)
-            x = x @ A64T
+            x = x @ A64T  # term k = steps + 63
             total += np.abs(x)
             steps += 64
-            if np.max(np.abs(x)) * 64 / (1.0 - rho ** 64 + 1e-300) < tol * np.max(total):
-                break
-        return total
 
     def __repr__(self) -> str:
         return f"EMAModel(dt={self.dt}, thermal_model={self.thermal_model!r}, params={self.params})"
@@ -321,3 +353,77 @@ class EMAModel:
 
 def _rebuild_model(params, dt, thermal_model, A2c, abs_panels, abs_nodes) -> EMAModel:
     return EMAModel(params, dt, thermal_model, A2c, abs_panels, abs_nodes)
+
+
+class _ModalTail:
+    """Upper bound of ``Σ_{k≥K} |A1^k b|`` from the modal expansion (see ``impulse_l1_gains``).
+
+    ``__call__(K)`` returns ``(bound, excess)``: the bound per state and the part of it that does
+    not come from the dominant mode. When the dominant mode is real, its own tail is exact, so
+    ``excess`` bounds how much ``bound`` can overstate the true tail. ``reliable`` is False when
+    the eigenvector basis is too ill-conditioned for the expansion to reproduce ``A1^64 b``.
+    """
+
+    def __init__(self, A1: np.ndarray, b: np.ndarray) -> None:
+        lam, V = np.linalg.eig(A1)
+        try:
+            c = np.linalg.solve(V, b.astype(complex))
+        except np.linalg.LinAlgError:
+            self.reliable = False
+            return
+        self.mag = np.abs(lam)
+        self.weight = np.abs(V * c[None, :])  # (5 states, 5 modes): |v_ij c_j|
+        check = (V * (lam**64)[None, :]) @ c
+        direct = np.linalg.matrix_power(A1, 64) @ b
+        scale = max(np.max(np.abs(direct)), np.finfo(float).tiny)
+        self.reliable = bool(np.max(np.abs(check.real - direct)) <= 1e-8 * max(scale, np.max(np.abs(b))))
+        dominant = int(np.argmax(self.mag))
+        self.others = np.ones(lam.size, dtype=bool)
+        if abs(lam[dominant].imag) <= 1e-12 * self.mag[dominant]:
+            self.others[dominant] = False
+
+    def __call__(self, K: int) -> tuple[np.ndarray, np.ndarray]:
+        per_mode = self.weight * (self.mag**K / (1.0 - self.mag))[None, :]
+        return per_mode.sum(axis=1), per_mode[:, self.others].sum(axis=1)
+
+
+def _fastest_rate(Ac: np.ndarray) -> float:
+    with np.errstate(all="ignore"):
+        return float(np.max(np.abs(np.linalg.eigvals(Ac))))
+
+
+def _growth_rate(Ac: np.ndarray) -> float:
+    with np.errstate(all="ignore"):
+        return float(np.max(np.linalg.eigvals(Ac).real))
+
+
+def _changed(params: EMAParameters, suffix: str, prefix: str = " (parameters changed from Table 1: ") -> str:
+    """``" (parameters changed from Table 1: K_cs=0, K_l=0)"`` + suffix, or ``suffix`` alone."""
+    default = EMAParameters()
+    diff = [f"{k}={v!r}" for k, v in params.as_dict().items() if v != getattr(default, k)]
+    if not diff:
+        return suffix
+    close = ")" if prefix.startswith(" (") else ""
+    return f"{suffix}{prefix}{', '.join(diff)}{close}"
+
+
+#: Which parameters enter each non-zero entry of the continuous model (eqs. (40), (41), (43)).
+_ENTRY_PARAMETERS = {
+    (0, 0): "R_tt/L_tt", (0, 1): "K_p1·K_p2/L_tt", (0, 2): "(K_p1 + K_e)/L_tt",
+    (2, 0): "K_t/J_m", (2, 1): "K_cs/(J_m·N_cm²)", (2, 2): "b_m/J_m", (2, 3): "K_cs·N_cl/(J_m·N_cm)",
+    (4, 1): "K_cs·N_cl/(J_l·N_cm)", (4, 3): "(K_l + K_cs·N_cl²)/J_l", (4, 4): "b_l/J_l",
+    (5, 0): "R0", (5, 5): "T0",
+}
+
+
+def _check_finite_continuous(Ac: np.ndarray, Bc: np.ndarray, params: EMAParameters) -> None:
+    """``ValueError`` naming the parameters behind any non-finite entry of ``Ac``/``Bc``."""
+    if np.all(np.isfinite(Ac)) and np.all(np.isfinite(Bc)):
+        return
+    bad = [f"Ac[{i},{j}] = {_ENTRY_PARAMETERS.get((i, j), '?')}" for i, j in zip(*np.nonzero(~np.isfinite(Ac)))]
+    if not np.all(np.isfinite(Bc)):
+        bad.append("Bc[0] = K_p1·K_p2·N_cm/(L_tt·N_cl)")
+    raise ValueError(
+        "the continuous model overflows: " + ", ".join(bad) + " is not finite"
+        + _changed(params, "", prefix="; parameters changed from Table 1: ")
+    )

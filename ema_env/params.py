@@ -13,9 +13,10 @@ stable thermal time constant ``-1/T0``.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
+
+from .validate import finite_real
 
 __all__ = ["EMAParameters", "PARAMETER_NAMES"]
 
@@ -48,7 +49,8 @@ class EMAParameters:
         T0: signed thermal coefficient of eq. (43) (1/s); the paper's ``+1e-3`` is unstable.
 
     Raises:
-        ValueError: if a field is not a finite real number, or is zero/negative where the model
+        ValueError: if a field is not a finite real number (Python or numpy; not a bool or a
+            complex number), or is zero/negative where the model
             divides by it (``J_l, J_m, L_tt, N_cl, N_cm``), or negative where it is a physical
             magnitude (all other fields except ``T0``).
     """
@@ -72,15 +74,8 @@ class EMAParameters:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(
-                    f"EMAParameters.{f.name} must be a real number, got {value!r} "
-                    f"({type(value).__name__})"
-                )
-            if not math.isfinite(value):
-                raise ValueError(f"EMAParameters.{f.name} must be finite, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            value = finite_real(f"EMAParameters.{f.name}", getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
         for name in _POSITIVE:
             if getattr(self, name) <= 0.0:
                 raise ValueError(

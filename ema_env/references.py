@@ -20,11 +20,12 @@ an array           the user's samples, shape (L,) or (L, 1), L ≥ ``episode_ste
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from .validate import finite_real
 
 __all__ = ["REFERENCE_DEFAULTS", "REFERENCE_NAMES", "check_reference_kwargs", "generate_reference", "reference_peak"]
 
@@ -59,11 +60,7 @@ def check_reference_kwargs(name: str, kwargs: dict[str, Any] | None, dt: float) 
             f"accepted: {sorted(out)}"
         )
     for key, value in kwargs.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise ValueError(f"reference_kwargs[{key!r}] must be a real number, got {value!r}")
-        if not math.isfinite(value):
-            raise ValueError(f"reference_kwargs[{key!r}] must be finite, got {value!r}")
-        out[key] = float(value)
+        out[key] = finite_real(f"reference_kwargs[{key!r}]", value)
     if name in ("square", "sine") and out["period"] <= 0:
         raise ValueError(f"reference_kwargs['period'] must be > 0 s, got {out['period']}")
     if name == "random_steps":
@@ -121,8 +118,7 @@ def _random_steps(n, dt, rng, low: float, high: float, min_dwell: float, max_dwe
     n_seg = n // lo + 1
     dwell = rng.integers(lo, hi + 1, size=n_seg)
     levels = rng.uniform(low, high, size=n_seg)
-    seg = np.searchsorted(np.cumsum(dwell), np.arange(n), side="right")
-    return levels[seg]
+    return np.repeat(levels, dwell)[:n]
 
 
 _GENERATORS: dict[str, Callable[..., np.ndarray]] = {

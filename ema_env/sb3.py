@@ -19,8 +19,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from .batched import BatchedEMA, parse_batch_actions
 from .config import make_config
-from .envs._batched import BatchedEMA, parse_batch_actions
 
 __all__ = ["EMADegradationSB3VecEnv", "make_sb3_vec_env"]
 

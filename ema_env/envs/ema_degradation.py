@@ -63,7 +63,7 @@ class EMADegradationEnv(gym.Env):
 
     ## Rewards
 
-    ``reward = −U_k`` with (SPEC §2, eq. (25); ``Δd_k = d_{k+1} − d_k`` as simulated)
+    ``reward = −U_k`` with (docs/model.md §2, eq. (25); ``Δd_k = d_{k+1} − d_k`` as simulated)
 
         U_k = (C1 x_k − r_k)ᵀ Q (C1 x_k − r_k) + u_kᵀ R u_k + Δd_kᵀ Q1 Δd_k        (task="track")
         U_k = x_kᵀ Q x_k + u_kᵀ R u_k + Δd_kᵀ Q1 Δd_k                            (task="regulate")
@@ -71,7 +71,8 @@ class EMADegradationEnv(gym.Env):
     ``info`` holds ``utility`` and its terms ``tracking_cost``, ``input_cost``,
     ``degradation_cost``, and ``delta_d``. With ``terminal_cost=True`` the last step of a
     truncated episode also subtracts ``Φ_N = (C1 x_N − r_N)ᵀ S̄_N (C1 x_N − r_N) + Δd_Nᵀ P̄_N Δd_N``
-    (``info["terminal_cost"]``), so that the return is ``−J`` of eq. (25) without the ``½``.
+    (``info["terminal_cost"]``, with its two terms in ``info["terminal_tracking_cost"]`` and
+    ``info["terminal_degradation_cost"]``), so that the return is ``−J`` of eq. (25) without the ``½``.
 
     ## Starting State
 
@@ -189,9 +190,11 @@ class EMADegradationEnv(gym.Env):
         if terminated:
             info["termination_reason"] = reason
         elif truncated and self.config.terminal_cost:
-            phi = float(terminal_cost(self.weights, self.model, zn, self._ref[k1]))
-            info["terminal_cost"] = phi
-            reward -= phi
+            phi, phi_tracking, phi_degradation, _ = terminal_cost(self.weights, self.model, zn, self._ref[k1])
+            info["terminal_cost"] = float(phi)
+            info["terminal_tracking_cost"] = float(phi_tracking)
+            info["terminal_degradation_cost"] = float(phi_degradation)
+            reward -= float(phi)
         self._done = terminated or truncated
         return self._observe(zn, k1), reward, terminated, truncated, info
 
@@ -217,16 +220,16 @@ class EMADegradationEnv(gym.Env):
 
 
 def _parse_action(action: Any) -> float:
-    """The scalar normalised action; raises ``ValueError`` naming what is accepted."""
-    if type(action) is np.ndarray and action.shape == (1,):
+    """The scalar normalised action; raises ``ValueError`` naming what is accepted (a real number
+    or a real array of shape (1,): strings, booleans, complex numbers and objects are refused)."""
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
         a = float(action[0])
     else:
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
+        arr = np.asarray(action) if not isinstance(action, (str, bytes)) else None
+        if arr is None or arr.dtype.kind not in "iuf":
             raise ValueError(
-                f"action must be a number or an array of shape (1,), got {action!r}"
-            ) from None
+                f"action must be a real number or a real array of shape (1,), got {action!r}"
+            )
         if arr.shape not in ((1,), ()):
             raise ValueError(f"action must have shape (1,) (or be a scalar), got shape {arr.shape}")
         a = float(arr.reshape(()))

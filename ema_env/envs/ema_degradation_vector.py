@@ -8,8 +8,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..batched import BatchedEMA, parse_batch_actions
 from ..config import make_config
-from ._batched import BatchedEMA, parse_batch_actions
+from ..validate import integer
 
 __all__ = ["EMADegradationVectorEnv"]
 
@@ -41,7 +42,7 @@ class EMADegradationVectorEnv(VectorEnv):
     sub-environments and ``info["_" + key]`` says which entries are set. Per-step keys are those
     of the single env (``state``, ``utility``, ``tracking_cost``, ``input_cost``,
     ``degradation_cost``, ``delta_d``, ``reference``, ``u``, ``action_clipped``, ``step``, and
-    ``terminal_cost``/``termination_reason`` where they apply). In ``"same_step"`` mode
+    ``terminal_cost`` with its terms and ``termination_reason`` where they apply). In ``"same_step"`` mode
     ``final_obs`` and ``final_info`` hold the last observation and info of finished episodes.
     """
 
@@ -159,14 +160,15 @@ class EMADegradationVectorEnv(VectorEnv):
 
 
 def _expand_seeds(seed: Any, n: int) -> list[int | None]:
+    """One seed (or None) per sub-environment, all validated before any is used."""
     if seed is None:
         return [None] * n
-    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-        if seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        return [int(seed) + i for i in range(n)]
-    if isinstance(seed, (list, tuple)) and len(seed) == n:
-        return [None if s is None else int(s) for s in seed]
+    if isinstance(seed, (list, tuple)):
+        if len(seed) != n:
+            raise ValueError(f"seed must be None, an int or a list of {n} ints, got a list of {len(seed)}")
+        return [None if s is None else integer(f"seed[{i}]", s, minimum=0) for i, s in enumerate(seed)]
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+        return [integer("seed", seed, minimum=0) + i for i in range(n)]
     raise ValueError(f"seed must be None, an int or a list of {n} ints, got {seed!r}")
 
 
@@ -181,8 +183,10 @@ def _step_info(out: dict[str, np.ndarray], active: np.ndarray | None) -> dict[st
         info[key] = out[key]
         info[f"_{key}"] = mask
     if out["terminal_cost"] is not None:
-        info["terminal_cost"] = out["terminal_cost"]
-        info["_terminal_cost"] = out["truncated"] & ~out["terminated"]
+        ended = out["truncated"] & ~out["terminated"]
+        for key in ("terminal_cost", "terminal_tracking_cost", "terminal_degradation_cost"):
+            info[key] = out[key]
+            info[f"_{key}"] = ended
     if out["termination_reason"] is not None:
         info["termination_reason"] = out["termination_reason"]
         info["_termination_reason"] = out["terminated"].copy()

@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 from gymnasium.utils import seeding
 
-from ..config import EnvConfig
-from ..cost import stage_utility, terminal_cost
+from .config import EnvConfig, episode_bytes
+from .cost import stage_utility, terminal_cost
+from .validate import integer, memory
 
 __all__ = ["BatchedEMA", "parse_batch_actions"]
 
@@ -23,11 +24,12 @@ REASONS = np.array(["", "envelope", "winding_failure", "non_finite_state"], dtyp
 
 
 def parse_batch_actions(actions: Any, n: int) -> np.ndarray:
-    """Normalised actions as float64 of shape (n,); raises ``ValueError`` naming the shape."""
-    try:
-        a = np.asarray(actions, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"actions must be an array of shape ({n}, 1), got {actions!r}") from None
+    """Normalised actions as float64 of shape (n,); raises ``ValueError`` naming the shape (and
+    for strings, booleans, complex numbers or objects)."""
+    raw = None if isinstance(actions, (str, bytes)) else np.asarray(actions)
+    if raw is None or raw.dtype.kind not in "iuf":
+        raise ValueError(f"actions must be a real array of shape ({n}, 1), got {actions!r}")
+    a = raw.astype(np.float64, copy=False)
     if a.shape == (n, 1):
         a = a[:, 0]
     elif a.shape != (n,):
@@ -49,8 +51,9 @@ class BatchedEMA:
     """
 
     def __init__(self, config: EnvConfig, num_envs: int) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        num_envs = integer("num_envs", num_envs, minimum=1)
+        memory("num_envs", num_envs, num_envs * episode_bytes(config.episode_steps, config.preview_steps),
+               f"{num_envs} episodes' references and observations")
         self.config = config
         self.model = config.model
         self.weights = config.weights
@@ -73,7 +76,6 @@ class BatchedEMA:
         self._terminal = config.terminal_cost
         self._limit = config.action_limit
         self._obs_dtype = config.observation_dtype
-        self._linear = self.model.thermal_model == "linear"
 
     @property
     def z(self) -> np.ndarray:
@@ -104,6 +106,13 @@ class BatchedEMA:
         """Reference samples ``r_0 … r_{N+H}`` of sub-environment ``i`` (a copy)."""
         return self._refs_t[:, i].copy()
 
+    def observe64(self) -> np.ndarray:
+        """Observations ``[z, r_k … r_{k+H}]`` of all sub-environments in float64, shape
+        (n, 7 + H): a read-only view of the state buffer, valid until the next :meth:`step`."""
+        view = self._w.view()
+        view.setflags(write=False)
+        return view
+
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Observations ``[z, r_k … r_{k+H}]`` of the sub-environments ``idx`` (all by default)."""
         w = self._w if idx is None else self._w[idx]
@@ -123,7 +132,8 @@ class BatchedEMA:
         ``a``: parsed normalised actions, shape (n,). Inactive rows keep their state and get
         zero utility. Returns arrays of shape (n,) (``state``: (n, 6), a column-major copy): ``reward``,
         ``terminated``, ``truncated``, ``utility``, its terms, ``delta_d``, ``reference``,
-        ``u``, ``action_clipped``, ``step``, ``terminal_cost`` and ``termination_reason``
+        ``u``, ``action_clipped``, ``step``, ``terminal_cost`` with its terms
+        ``terminal_tracking_cost`` and ``terminal_degradation_cost``, and ``termination_reason``
         (an object array of reasons, or ``None`` when no sub-environment terminated).
         """
         if active is None and self.done.any():
@@ -134,10 +144,7 @@ class BatchedEMA:
         u = np.minimum(np.maximum(a, -1.0), 1.0) * self._limit
         r_k = w[:, 6].copy()
         w[:, 6] = u
-        if self._linear:
-            np.matmul(w[:, :7], self.model._ABT, out=nxt[:, :6])
-        else:
-            nxt[:, :6] = self.model.step_stacked(w[:, :7])
+        self.model.step_stacked(w[:, :7], out=nxt[:, :6])
         z, zn = w[:, :6], nxt[:, :6]
         U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn)
         if active is not None:
@@ -172,13 +179,14 @@ class BatchedEMA:
             terminated &= active
             truncated &= active
         reward = -U
-        phi = None
+        phi = phi_tracking = phi_degradation = None
         if self._terminal:
             last = truncated & ~terminated
             if last.any():
-                phi = np.zeros(self.n)
+                phi, phi_tracking, phi_degradation = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
                 idx = np.flatnonzero(last)
-                phi[idx] = terminal_cost(self.weights, self.model, zn[idx], self._ref_at(self.k[idx], idx))
+                terms = terminal_cost(self.weights, self.model, zn[idx], self._ref_at(self.k[idx], idx))
+                phi[idx], phi_tracking[idx], phi_degradation[idx] = terms[:3]
                 reward = reward - phi
         self.done |= terminated | truncated
         return {
@@ -196,5 +204,7 @@ class BatchedEMA:
             "action_clipped": clipped,
             "step": self.k.copy(),
             "terminal_cost": phi,  # None when no episode ended with a terminal cost
+            "terminal_tracking_cost": phi_tracking,  # its terms (docs/model.md §2), or None
+            "terminal_degradation_cost": phi_degradation,
             "termination_reason": reason,  # None when no sub-environment terminated
         }

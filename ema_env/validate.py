@@ -1,0 +1,161 @@
+"""The one set of argument validators of ``EMADegradation-v0`` (docs/model.md §5).
+
+Every check of a keyword argument in :mod:`ema_env` goes through these functions, so that the same
+kind of mistake gets the same message everywhere: the argument's name, what was given and what is
+accepted. Each raises ``ValueError`` (``TypeError`` is reserved for unknown keyword names).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "REAL_TYPES",
+    "INT_TYPES",
+    "is_real",
+    "real",
+    "finite_real",
+    "positive_real",
+    "non_negative_real",
+    "integer",
+    "boolean",
+    "choice",
+    "mapping",
+    "available_memory",
+    "memory",
+]
+
+#: Types accepted as a real number: Python and numpy floats and integers (not bool, not complex).
+REAL_TYPES = (int, float, np.integer, np.floating)
+#: Types accepted as an integer.
+INT_TYPES = (int, np.integer)
+
+
+def is_real(value: Any) -> bool:
+    """Whether ``value`` is a real scalar (a bool or a complex number is not)."""
+    return isinstance(value, REAL_TYPES) and not isinstance(value, (bool, np.bool_))
+
+
+def real(name: str, value: Any, what: str = "a real number") -> float:
+    """``value`` as a float; ``ValueError`` naming ``name`` unless it is a real scalar."""
+    if not is_real(value):
+        raise ValueError(f"{name} must be {what}, got {value!r} ({type(value).__name__})")
+    return float(value)
+
+
+def finite_real(name: str, value: Any) -> float:
+    """A finite real number."""
+    v = real(name, value)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def positive_real(name: str, value: Any, unit: str = "") -> float:
+    """A finite real number > 0 (``unit`` is named in the message, e.g. ``"s"``)."""
+    what = "a positive finite number" + (f" of {unit}" if unit else "")
+    v = real(name, value, what)
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return v
+
+
+def non_negative_real(name: str, value: Any) -> float:
+    """A finite real number ≥ 0."""
+    v = real(name, value, "a finite number >= 0")
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+    return v
+
+
+def integer(name: str, value: Any, minimum: int | None = None, maximum: int | None = None) -> int:
+    """An integer (not a bool, not a float such as ``10.0``) in ``[minimum, maximum]``."""
+    bounds = ""
+    if minimum is not None and maximum is not None:
+        bounds = f" in [{minimum}, {maximum}]"
+    elif minimum is not None:
+        bounds = f" >= {minimum}"
+    elif maximum is not None:
+        bounds = f" <= {maximum}"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, INT_TYPES):
+        raise ValueError(f"{name} must be an integer{bounds}, got {value!r}")
+    v = int(value)
+    if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+        raise ValueError(f"{name} must be an integer{bounds}, got {value!r}")
+    return v
+
+
+def boolean(name: str, value: Any) -> bool:
+    """``True`` or ``False`` (Python or numpy bool; not 0/1, not a string)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
+def choice(name: str, value: Any, accepted: Sequence[Any]) -> Any:
+    """One of ``accepted`` (compared with ``==``; strings are matched exactly, case included)."""
+    try:
+        ok = any(type(value) is type(a) and value == a for a in accepted)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be one of {tuple(accepted)}, got {value!r}")
+    return value
+
+
+def mapping(name: str, value: Any, accepted: Sequence[str] | None = None) -> dict[str, Any]:
+    """A dict (``None`` gives ``{}``) whose keys are among ``accepted`` (if given)."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValueError(f"{name} must be a dict, got {type(value).__name__}")
+    if accepted is not None:
+        unknown = sorted(set(value) - set(accepted), key=str)
+        if unknown:
+            raise ValueError(f"{name} {unknown} not accepted; accepted: {sorted(accepted)}")
+    return dict(value)
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``; else physical)."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        return 2**62
+
+
+#: A request may use at most this fraction of the available memory (the rest of the process —
+#: controllers' gains, trajectories, an agent — needs room too).
+MEMORY_FRACTION = 0.5
+
+
+def memory(name: str, value: Any, nbytes: int, what: str) -> None:
+    """``ValueError`` naming ``name`` if ``nbytes`` (for ``what``) exceeds
+    :data:`MEMORY_FRACTION` of :func:`available_memory`."""
+    limit = int(MEMORY_FRACTION * available_memory())
+    if nbytes > limit:
+        raise ValueError(
+            f"{name}={value!r} needs {_human(nbytes)} for {what}, more than this machine can give "
+            f"({_human(limit)}: half of the {_human(available_memory())} available); choose a smaller {name}"
+        )
+
+
+def _human(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} TiB"  # pragma: no cover
