@@ -10,7 +10,6 @@ classical variants, and :class:`LQTPolicy`, which runs any of them as an SB3-sty
 from .causal import DEFAULT_GAMMA, causal_gain, shift_generator
 from .dare import DAREError, DAREInfo, dare_residual, solve_dare
 from .exact import (
-    LQDesign,
     classical_design,
     exact_design,
     lq_design,
@@ -19,6 +18,7 @@ from .exact import (
     steady_state_design,
     steady_state_lq_design,
 )
+from .law import FeedbackLaw, LQDesign, affine_feedback
 from .paper import paper_design, paper_steady_state, paper_steady_state_design
 from .policy import HORIZONS, METHODS, LQTPolicy
 from .problem import AugmentedLQ, augmented_lq, plant_lq, tracking_terms
@@ -30,8 +30,10 @@ __all__ = [
     "AugmentedLQ",
     "DAREError",
     "DAREInfo",
+    "FeedbackLaw",
     "LQDesign",
     "LQTPolicy",
+    "affine_feedback",
     "augmented_lq",
     "causal_gain",
     "classical_design",

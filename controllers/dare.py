@@ -49,6 +49,8 @@ class DAREInfo:
 
 
 def _as_matrix(name: str, M: Any, shape: tuple[int, int] | None = None) -> np.ndarray:
+    if np.iscomplexobj(M):
+        raise ValueError(f"{name} must be a real matrix, got complex entries")
     try:
         arr = np.array(M, dtype=np.float64, ndmin=2)
     except (TypeError, ValueError):
@@ -174,8 +176,8 @@ def solve_dare(
         ``(P, K, info)``.
 
     Raises:
-        ValueError: wrong shapes, non-finite entries, non-symmetric ``Q``/``R``, ``R`` not
-            positive definite.
+        ValueError: wrong shapes, complex or non-finite entries, non-symmetric ``Q``/``R``, ``R``
+            not positive definite.
         DAREError: no stabilising solution to ``rtol`` (an unstabilisable mode is named).
     """
     A = _as_matrix("A", A)

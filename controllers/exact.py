@@ -1,4 +1,4 @@
-"""The exact optimum of SPEC §2 on the simulated discrete model, finite and infinite horizon.
+"""The exact optimum of docs/model.md §2 on the simulated discrete model, finite and infinite horizon.
 
 Problem (:mod:`controllers.problem`): minimise over ``u_0 … u_{N−1}``
 
@@ -28,8 +28,6 @@ prices a heating that lasts for ever and wrecks the tracking within the episode.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from ema_env.cost import CostWeights
@@ -37,6 +35,7 @@ from ema_env.model import EMAModel
 
 from . import _kernels
 from .dare import solve_dare
+from .law import LQDesign
 from .problem import AugmentedLQ, augmented_lq, plant_lq, tracking_terms
 
 __all__ = [
@@ -49,44 +48,6 @@ __all__ = [
     "steady_state_lq_design",
     "optimal_cost",
 ]
-
-
-@dataclass(frozen=True, eq=False)
-class LQDesign:
-    """A time-varying affine state feedback ``u_k = −K_k z_k + f_k`` on ``z`` (float64).
-
-    Attributes:
-        K: (N, m, n) gains, or (1, m, n) for constant gains.
-        f: (N, m) feed-forward.
-        P0, v0, c0: value function at ``k = 0`` when the design is optimal for its cost
-            (``None`` otherwise): ``J*(z_0) = z_0ᵀP0z_0 − 2v0ᵀz_0 + c0``.
-        meta: how it was designed (method, horizon, weights …).
-    """
-
-    K: np.ndarray
-    f: np.ndarray
-    P0: np.ndarray | None = None
-    v0: np.ndarray | None = None
-    c0: float | None = None
-    meta: dict = field(default_factory=dict)
-
-    @property
-    def N(self) -> int:
-        return self.f.shape[0]
-
-    def gain(self, k: int) -> np.ndarray:
-        return self.K[0 if self.K.shape[0] == 1 else k]
-
-    def control(self, k: int, z: np.ndarray) -> np.ndarray:
-        """``u_k`` (m,) for state(s) ``z`` (n,) or (batch, n) → (m,) or (batch, m)."""
-        return -(z @ self.gain(k).T) + self.f[k]
-
-    def cost_to_go(self, z0: np.ndarray) -> float:
-        """``J*(z_0)`` of the design's own problem (raises if the design is not optimal)."""
-        if self.P0 is None:
-            raise ValueError("this design carries no value function (it is not the exact optimum)")
-        z0 = np.asarray(z0, dtype=np.float64)
-        return float(z0 @ self.P0 @ z0 - 2.0 * self.v0 @ z0 + self.c0)
 
 
 def _contig(a: np.ndarray) -> np.ndarray:
@@ -139,7 +100,7 @@ def _pad_d(design: LQDesign) -> LQDesign:
 
 
 def exact_design(model: EMAModel, weights: CostWeights, reference: np.ndarray) -> LQDesign:
-    """The exact finite-horizon LQT (``task="track"``) or LQR (``task="regulate"``) of SPEC §3
+    """The exact finite-horizon LQT (``task="track"``) or LQR (``task="regulate"``) of docs/model.md §3
     for references ``r_0 … r_N`` (for the regulator pass ``np.zeros(N + 1)``)."""
     lq = augmented_lq(model, weights)
     return lq_design(lq, reference, meta={"method": "exact", "horizon": "finite"})
@@ -156,9 +117,15 @@ def classical_design(model: EMAModel, weights: CostWeights, reference: np.ndarra
     return _pad_d(d)
 
 
-def steady_state_lq_design(lq: AugmentedLQ, reference: np.ndarray, meta: dict | None = None) -> LQDesign:
-    """Fixed gains ``K∞`` (verified DARE) and the backward feed-forward for ``r_0 … r_N``."""
-    P, K = solve_dare(lq.A, lq.B, lq.Qz, lq.Ru, lq.Nzu)
+def steady_state_lq_design(lq: AugmentedLQ, reference: np.ndarray, meta: dict | None = None,
+                           solution: tuple[np.ndarray, np.ndarray] | None = None) -> LQDesign:
+    """Fixed gains ``K∞`` (verified DARE, or its ``solution`` ``(P, K)`` from :func:`solve_dare`
+    when the caller has it) and the backward feed-forward for ``r_0 … r_N``.
+
+    Raises:
+        controllers.DAREError: the DARE has no accurate stabilising solution.
+    """
+    P, K = solve_dare(lq.A, lq.B, lq.Qz, lq.Ru, lq.Nzu) if solution is None else solution
     n, m = lq.B.shape
     M = lq.Ru + lq.B.T @ P @ lq.B
     L = np.linalg.solve(M, lq.B.T)
@@ -179,5 +146,5 @@ def steady_state_design(model: EMAModel, weights: CostWeights, reference: np.nda
 
 
 def optimal_cost(model: EMAModel, weights: CostWeights, reference: np.ndarray, z0: np.ndarray) -> float:
-    """``J*`` of SPEC §2 (with terminal term) from ``z0`` for references ``r_0 … r_N``."""
+    """``J*`` of docs/model.md §2 (with terminal term) from ``z0`` for references ``r_0 … r_N``."""
     return exact_design(model, weights, reference).cost_to_go(z0)

@@ -1,4 +1,4 @@
-"""The paper's degradation-tolerant LQR and LQT, as printed (typos of SPEC §2 fixed).
+"""The paper's degradation-tolerant LQR and LQT, as printed (typos of docs/model.md §2 fixed).
 
 On the discrete blocks ``A1 … A4, B1`` of the simulated model (the paper's form (1), (3): the
 input's heating ``B2`` is dropped and the costate of ``d`` is not carried), backwards from
@@ -25,7 +25,7 @@ from ema_env.cost import CostWeights
 from ema_env.model import EMAModel
 
 from . import _kernels
-from .exact import LQDesign
+from .law import LQDesign
 
 __all__ = ["PaperBlocks", "paper_blocks", "paper_design", "paper_steady_state", "paper_steady_state_design"]
 

@@ -2,12 +2,14 @@
 
 ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)`` has SB3's
 signature, so ``stable_baselines3.common.evaluation.evaluate_policy(LQTPolicy(env), env)`` runs it
-like a trained agent. At each episode start it reads the model, the weights and the episode's
-reference from the environment it was given (a ``gym.Env``, the native vector env or any SB3
-``VecEnv`` over ``EMADegradation-v0``), designs the controller, and from then on acts on the
-observation alone: ``u_k = −K_k z_k + f_k`` with ``z_k = obs[:6]`` (the causal LQT uses the
-observed reference window instead of ``f_k``). It returns the normalised action ``u / action_limit``
-clipped to ``[-1, 1]``; ``clip_fraction`` says how often it had to clip.
+like a trained agent. The policy is built from an :class:`ema_env.config.EnvConfig` (the one
+description of a task) or from an environment that holds one (a ``gym.Env``, the native vector env
+or any SB3 ``VecEnv`` over ``EMADegradation-v0``). At each episode start it designs the controller
+for the episode's reference — read from the environment, or given to :meth:`LQTPolicy.reset` when
+the policy was built from a configuration — and from then on acts on the observation alone by the
+affine law of :mod:`controllers.law`, ``u_k = −K_k z_k + f_k`` with ``z_k = obs[:6]`` (the causal
+LQT uses the observed reference window instead of ``f_k``). It returns the normalised action
+``u / action_limit`` clipped to ``[-1, 1]``; ``clip_fraction`` says how often it had to clip.
 
 Methods (``task="regulate"`` gives the corresponding LQR):
 
@@ -24,20 +26,17 @@ Methods (``task="regulate"`` gives the corresponding LQR):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from ema_env.config import EnvConfig
+from ema_env.config import EnvConfig, env_config
 
 from .causal import DEFAULT_GAMMA, causal_gain
-from .exact import (
-    LQDesign,
-    classical_design,
-    lq_design,
-    riccati_gains,
-    steady_state_lq_design,
-)
+from .dare import solve_dare
+from .exact import classical_design, lq_design, riccati_gains, steady_state_lq_design
+from .law import FeedbackLaw, LQDesign
 from .paper import paper_design, paper_steady_state_design
 from .problem import augmented_lq
 
@@ -47,73 +46,45 @@ METHODS = ("exact", "paper", "causal", "classical")
 HORIZONS = ("finite", "infinite")
 
 
-class _EnvAccess:
-    """Reads the configuration and the per-episode reference of the env(s) behind ``env``."""
+def _is_sb3_vec_env(env: Any) -> bool:
+    """Whether ``env`` is a Stable-Baselines3 ``VecEnv`` (checked without importing SB3 unless the
+    object comes from it)."""
+    if not type(env).__module__.startswith("stable_baselines3") and not hasattr(env, "step_async"):
+        return False
+    from stable_baselines3.common.vec_env import VecEnv
 
-    def __init__(self, env: Any) -> None:
-        self.env = env
-        self.kind, self.config = self._probe(env)
-        self.vecnormalize = self._find_vecnormalize(env)
+    return isinstance(env, VecEnv)
 
-    @staticmethod
-    def _probe(env: Any) -> tuple[str, EnvConfig]:
-        if hasattr(env, "get_attr") and hasattr(env, "num_envs") and hasattr(env, "step_async"):
-            try:
-                cfg = env.get_attr("config", indices=[0])[0]
-            except AttributeError:
-                cfg = None
-            if isinstance(cfg, EnvConfig):
-                return "sb3", cfg
-        unwrapped = getattr(env, "unwrapped", env)
-        cfg = getattr(unwrapped, "config", None)
-        if isinstance(cfg, EnvConfig):
-            if hasattr(unwrapped, "reference_trajectories"):
-                return "gym_vector", cfg
-            return "gym", cfg
-        raise ValueError(
-            "env must be EMADegradation-v0 (a gymnasium env, its native vector env, or a "
-            f"Stable-Baselines3 VecEnv over it), got {type(env).__name__}"
-        )
 
-    @staticmethod
-    def _find_vecnormalize(env: Any):
-        try:
-            from stable_baselines3.common.vec_env import VecNormalize
-        except ImportError:  # pragma: no cover
-            return None
-        e = env
-        while e is not None:
-            if isinstance(e, VecNormalize):
-                return e if e.norm_obs else None
-            e = getattr(e, "venv", None)
+def _observation_normalizer(env: Any) -> Any:
+    """The ``VecNormalize`` (normalising observations) in an SB3 ``VecEnv`` chain, or None."""
+    if not _is_sb3_vec_env(env):
         return None
+    from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
-    @property
-    def num_envs(self) -> int:
-        return int(getattr(self.env, "num_envs", 1))
+    vecnorm = unwrap_vec_normalize(env)
+    return vecnorm if vecnorm is not None and vecnorm.norm_obs else None
 
-    def reference(self, i: int) -> np.ndarray:
-        if self.kind == "sb3":
-            ref = self.env.get_attr("reference_trajectory", indices=[i])[0]
-        elif self.kind == "gym_vector":
-            ref = self.env.unwrapped.reference_trajectories[i]
-        else:
-            ref = self.env.unwrapped.reference_trajectory
-        if ref is None:
-            raise RuntimeError("the environment has no reference yet: reset it before predict()")
-        return np.asarray(ref, dtype=np.float64).reshape(-1)
 
-    def raw_obs(self, obs: np.ndarray) -> np.ndarray:
-        if self.vecnormalize is not None:
-            return self.vecnormalize.unnormalize_obs(obs)
-        return obs
+def _episode_reference(env: Any, i: int) -> np.ndarray:
+    """References ``r_0 … r_N`` of sub-environment ``i`` of ``env`` (its current episode)."""
+    if _is_sb3_vec_env(env):
+        ref = env.get_attr("reference_trajectory", indices=[i])[0]
+    elif hasattr(env.unwrapped, "reference_trajectories"):
+        ref = env.unwrapped.reference_trajectories[i]
+    else:
+        ref = env.unwrapped.reference_trajectory
+    if ref is None:
+        raise RuntimeError("the environment has no reference yet: reset it before predict()")
+    return np.asarray(ref, dtype=np.float64).reshape(-1)
 
 
 class LQTPolicy:
     """An analytic LQT/LQR as an SB3-style policy on ``EMADegradation-v0`` (module docstring).
 
     Args:
-        env: the environment the policy will act on (it is read at each episode start).
+        env: an :class:`EnvConfig`, or the environment the policy will act on (its configuration
+            is read once; its references at each episode start).
         method: ``"exact"`` | ``"paper"`` | ``"causal"`` | ``"classical"``.
         horizon: ``"finite"`` | ``"infinite"`` (``"causal"``: infinite only).
         gamma: discount of the causal LQT (default :data:`controllers.causal.DEFAULT_GAMMA`).
@@ -123,6 +94,8 @@ class LQTPolicy:
     Raises:
         ValueError: unknown ``method``/``horizon``, a combination that does not exist, or an
             ``env`` that is not ``EMADegradation-v0``.
+        controllers.DAREError: an infinite-horizon design whose Riccati equation has no accurate
+            stabilising solution for this configuration.
     """
 
     def __init__(
@@ -142,42 +115,50 @@ class LQTPolicy:
         self.method = method
         self.horizon = horizon
         self.gamma = DEFAULT_GAMMA if gamma is None else float(gamma)
-        self._access = _EnvAccess(env)
-        cfg = self._access.config
+        cfg = env_config(env)
         self.config = cfg
+        self._env = None if isinstance(env, EnvConfig) else env
+        self._vecnormalize = _observation_normalizer(env)
         self.model = cfg.model
         self.weights = cfg.weights
         self.action_limit = cfg.action_limit
         self.observation_space = cfg.observation_space()
         self.action_space = cfg.action_space()
         self._obs_dim = cfg.obs_dim
+        self._window = cfg.preview_steps + 1
         self._lq = augmented_lq(self.model, self.weights)
         self._gains_cache: dict[int, tuple] = {}
-        self._designs: list[LQDesign | None] = []
+        self._law: FeedbackLaw | None = None
         self._k = np.zeros(0, dtype=np.int64)
         self._causal: tuple[np.ndarray, np.ndarray] | None = None
         if method == "causal":
-            W = cfg.preview_steps + 1
             if F is not None:
                 F = np.asarray(F, dtype=np.float64)
-                if F.shape != (W, W):
+                if F.shape != (self._window, self._window):
                     raise ValueError(
-                        f"F must be {W}x{W} (the observed reference window r_k … r_(k+H), H = "
-                        f"preview_steps = {cfg.preview_steps}), got shape {F.shape}"
+                        f"F must be {self._window}x{self._window} (the observed reference window r_k … "
+                        f"r_(k+H), H = preview_steps = {cfg.preview_steps}), got shape {F.shape}"
                     )
-            self._causal = causal_gain(self.model, self.weights, F=F, gamma=self.gamma, window=W)
+            self._causal = causal_gain(self.model, self.weights, F=F, gamma=self.gamma, window=self._window)
+        self._dare = None
+        if method == "exact" and horizon == "infinite":  # solved (and checked) once, here
+            self._dare = solve_dare(self._lq.A, self._lq.B, self._lq.Qz, self._lq.Ru, self._lq.Nzu)
         self.n_predictions = 0
         self.n_clipped = 0
 
     # ------------------------------------------------------------------ design
-    def design(self, reference: np.ndarray) -> LQDesign:
-        """The controller for one episode with references ``r_0 … r_N`` (not used by ``causal``)."""
+    def design(self, reference: np.ndarray) -> LQDesign | tuple[np.ndarray, np.ndarray]:
+        """The controller for one episode with references ``r_0 … r_N``: an :class:`LQDesign`, or
+        for ``causal`` its constant gains ``(K_z, K_w)`` (which do not depend on the reference)."""
+        if self._causal is not None:
+            return self._causal
         r = np.asarray(reference, dtype=np.float64).reshape(-1)
         if self.weights.task == "regulate":
             r = np.zeros_like(r)
         if self.method == "exact":
             if self.horizon == "infinite":
-                return steady_state_lq_design(self._lq, r, meta={"method": "exact", "horizon": "infinite"})
+                return steady_state_lq_design(self._lq, r, meta={"method": "exact", "horizon": "infinite"},
+                                              solution=self._dare)
             N = r.size - 1
             if N not in self._gains_cache:
                 self._gains_cache = {N: riccati_gains(self._lq, N)}
@@ -186,9 +167,18 @@ class LQTPolicy:
             if self.horizon == "infinite":
                 return paper_steady_state_design(self.model, self.weights, r)
             return paper_design(self.model, self.weights, r)
-        if self.method == "classical":
-            return classical_design(self.model, self.weights, r, horizon=self.horizon)
-        raise ValueError("the causal LQT has no per-episode design")  # pragma: no cover
+        return classical_design(self.model, self.weights, r, horizon=self.horizon)
+
+    def law(self, references: Sequence[np.ndarray]) -> FeedbackLaw:
+        """The stacked law of episodes with references ``references[i]`` (each ``r_0 … r_N``)."""
+        N = self.config.episode_steps
+        return FeedbackLaw.from_designs([self.design(r) for r in references], N=N, window=self._window)
+
+    def reset(self, references: Sequence[np.ndarray]) -> None:
+        """Start episodes in ``len(references)`` sub-environments with these references (for a
+        policy built from an :class:`EnvConfig`; with an env, :meth:`predict` reads them itself)."""
+        self._law = self.law(references)
+        self._k = np.zeros(len(references), dtype=np.int64)
 
     # ------------------------------------------------------------------ SB3 API
     def predict(
@@ -210,39 +200,43 @@ class LQTPolicy:
             raise ValueError(
                 f"observation must have shape ({self._obs_dim},) or (n_envs, {self._obs_dim}), got {obs.shape}"
             )
-        obs2 = self._access.raw_obs(obs.reshape(-1, self._obs_dim)).astype(np.float64)
+        obs2 = obs.reshape(-1, self._obs_dim)
+        if self._vecnormalize is not None:
+            obs2 = self._vecnormalize.unnormalize_obs(obs2)
+        obs2 = obs2.astype(np.float64)
         n = obs2.shape[0]
-        if len(self._designs) != n:
-            self._designs = [None] * n
-            self._k = np.zeros(n, dtype=np.int64)
-            starts = np.ones(n, dtype=bool)
-        elif episode_start is None:
-            starts = np.zeros(n, dtype=bool)
+        fresh = self._law is None or self._k.size != n
+        if episode_start is None:
+            starts = np.ones(n, dtype=bool) if fresh else np.zeros(n, dtype=bool)
         else:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.shape != (n,):
                 raise ValueError(f"episode_start must have shape ({n},), got {np.shape(episode_start)}")
-        for i in np.flatnonzero(starts):
-            self._k[i] = 0
-            if self._causal is None:
-                self._designs[i] = self.design(self._access.reference(int(i)))
-        z = obs2[:, :6]
-        if self._causal is not None:
-            Kz, Kw = self._causal
-            u = -(z @ Kz.T)[:, 0]
-            if Kw.shape[1]:
-                u -= (obs2[:, 6 : 6 + Kw.shape[1]] @ Kw.T)[:, 0]
-        else:
-            u = np.empty(n)
-            for i in range(n):
-                d = self._designs[i]
-                k = int(self._k[i])
-                if k >= d.N:
-                    raise RuntimeError(
-                        f"sub-environment {i} is at step {k} but its design covers N = {d.N} steps; "
-                        "pass episode_start at resets"
-                    )
-                u[i] = d.control(k, z[i])[0]
+            if fresh:
+                starts = np.ones(n, dtype=bool)
+        if starts.any():
+            if self._env is None and fresh:
+                raise RuntimeError(
+                    "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
+                )
+            if fresh:
+                self._law = self.law([_episode_reference(self._env, i) for i in range(n)])
+                self._k = np.zeros(n, dtype=np.int64)
+            else:
+                for i in np.flatnonzero(starts):
+                    if self._env is None:
+                        raise RuntimeError(
+                            "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
+                        )
+                    self._law.set_row(int(i), self.design(_episode_reference(self._env, int(i))))
+                    self._k[i] = 0
+        if self._k.max() >= self._law.N:
+            i = int(np.argmax(self._k))
+            raise RuntimeError(
+                f"sub-environment {i} is at step {int(self._k[i])} but its design covers N = {self._law.N} "
+                "steps; pass episode_start at resets"
+            )
+        u = self._law.control(self._k, obs2)
         self._k += 1
         a = u / self.action_limit
         clipped = np.abs(a) > 1.0
@@ -260,10 +254,6 @@ class LQTPolicy:
     def clip_fraction(self) -> float:
         """Fraction of predicted actions that had to be clipped to [-1, 1]."""
         return self.n_clipped / self.n_predictions if self.n_predictions else 0.0
-
-    def reset_stats(self) -> None:
-        self.n_predictions = 0
-        self.n_clipped = 0
 
     def __repr__(self) -> str:
         return f"LQTPolicy(method={self.method!r}, horizon={self.horizon!r})"

@@ -1,4 +1,4 @@
-"""The cost of SPEC §2 written on the augmented state ``z = [x; d]`` of the simulated model.
+"""The cost of docs/model.md §2 written on the augmented state ``z = [x; d]`` of the simulated model.
 
 With ``Δd_k = E z_k + B2 u_k`` (``E = [A3, A4 − I]``, :attr:`ema_env.EMAModel.E`), the stage
 utility (25) and the terminal term become
@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ema_env.cost import CostWeights, make_weights
+from ema_env.cost import CostWeights
 from ema_env.model import EMAModel
 
-__all__ = ["AugmentedLQ", "augmented_lq", "plant_lq", "tracking_terms", "zero_q1"]
+__all__ = ["AugmentedLQ", "augmented_lq", "plant_lq", "tracking_terms"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,11 +86,6 @@ def tracking_terms(lq: AugmentedLQ, r: np.ndarray) -> tuple[np.ndarray, np.ndarr
     v_N = lq.Cy.T @ SR
     c_N = float(R2[N] @ SR)
     return np.ascontiguousarray(q), rho, v_N, c_N
-
-
-def zero_q1(weights: CostWeights) -> CostWeights:
-    """The same weights with ``Q1 = 0`` and ``P̄_N = 0``: the degradation-blind design."""
-    return make_weights(weights.task, Q=weights.Q, R=weights.R, Q1=0.0, S_N=weights.S_N, P_N=0.0)
 
 
 def plant_lq(model: EMAModel, weights: CostWeights) -> AugmentedLQ:
