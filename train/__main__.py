@@ -1,3 +1,5 @@
+"""``python -m train`` is the ``ema-degradation`` console script."""
+
 import sys
 
 from .cli import main

@@ -12,23 +12,25 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
 
 from __future__ import annotations
 
-import argparse
-import json
+import os
 import platform
 import time
 from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
-__all__ = ["register", "bench_env", "bench_lqt"]
+import ema_env  # noqa: F401  (registers the id)
+from controllers.bench import bench_lqt_design
+
+__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "print_report", "run_benchmarks"]
 
 
 def _interleaved_best(runs: dict[str, Callable[[], int]], repeats: int) -> dict[str, float]:
     """Best rate (units per second) of each run over ``repeats`` rounds, the runs interleaved
     within each round so that a slow spell of the shared machine hits all of them alike."""
-    from tqdm import tqdm
-
     best = {name: 0.0 for name in runs}
     with tqdm(total=repeats * len(runs), desc="bench env", unit="run", leave=False) as bar:
         for _ in range(repeats):
@@ -72,10 +74,6 @@ def _vector_env_run(venv: Any, steps: int, seed: int = 0) -> Callable[[], int]:
 
 def bench_env(quick: bool = False) -> dict[str, Any]:
     """Measure the env throughputs and their ratios (see module docstring)."""
-    import gymnasium as gym
-
-    import ema_env  # noqa: F401  (registers the id)
-
     steps = 4_000 if quick else 20_000
     reps = 3 if quick else 7
     vsteps = 100 if quick else 500
@@ -115,12 +113,10 @@ def bench_env(quick: bool = False) -> dict[str, Any]:
 
 def bench_lqt(quick: bool = False) -> dict[str, Any]:
     """Exact finite-horizon LQT design at N = 300000 against a per-stage numpy recursion."""
-    from controllers.bench import bench_lqt_design
-
     return bench_lqt_design(quick=quick)
 
 
-def _print_report(title: str, res: dict[str, Any]) -> None:
+def print_report(title: str, res: dict[str, Any]) -> None:
     print(f"\n== {title} ==")
     for key, value in res.items():
         if key in ("ratios", "goals", "lower_is_better"):
@@ -142,34 +138,19 @@ def _print_report(title: str, res: dict[str, Any]) -> None:
         print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
-def run(args: argparse.Namespace) -> int:
+BENCHMARKS = ("env", "lqt", "all")
+
+
+def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
+    """Run the benchmark(s) ``which`` (:data:`BENCHMARKS`), printing each report; returns them all
+    with the machine they ran on."""
     report: dict[str, Any] = {
-        "command": "ema-degradation bench " + args.which + (" --quick" if args.quick else ""),
-        "machine": {"python": platform.python_version(), "processor": platform.machine(),
-                    "cpus": __import__("os").cpu_count()},
+        "machine": {"python": platform.python_version(), "processor": platform.machine(), "cpus": os.cpu_count()},
     }
-    if args.which in ("env", "all"):
-        report["env"] = bench_env(quick=args.quick)
-        _print_report("env step throughput (steps/s)", report["env"])
-    if args.which in ("lqt", "all"):
-        report["lqt"] = bench_lqt(quick=args.quick)
-        _print_report("exact LQT design, N = 300000", report["lqt"])
-    if args.json:
-        from .io import atomic_write_text
-
-        atomic_write_text(args.json, json.dumps(report, indent=2, default=float))
-        print(f"\nwrote {args.json}")
-    return 0
-
-
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "bench",
-        help="performance benchmarks (ratios against baselines timed in the same run)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("which", choices=("env", "lqt", "all"), help="which benchmark to run")
-    p.add_argument("--quick", action="store_true", help="fewer steps and repeats (noisier)")
-    p.add_argument("--json", metavar="PATH", help="also write the report as JSON to PATH (atomically)")
-    p.set_defaults(func=run)
+    if which in ("env", "all"):
+        report["env"] = bench_env(quick=quick)
+        print_report("env step throughput (steps/s)", report["env"])
+    if which in ("lqt", "all"):
+        report["lqt"] = bench_lqt(quick=quick)
+        print_report("exact LQT design, N = 300000", report["lqt"])
+    return report

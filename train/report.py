@@ -1,6 +1,6 @@
 """RL results across seeds, next to the analytic controllers (the tables of ``docs/results.md``).
 
-    python -m train.report RUN_DIR [RUN_DIR ...] --out results/rl [--suite default]
+    ema-degradation report RUN_DIR [RUN_DIR ...] --out results/rl [--suite default]
 
 Every run folder (``ema-degradation train`` output, or a ``train/pretrained/<name>/`` folder) is
 evaluated on the suite (:mod:`train.evaluation`) with the thermal model it was trained on, next to
@@ -14,26 +14,26 @@ RMSE and peak temperature (held-out means), and the training steps and wall time
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from .evaluation import evaluate, make_policies, select_scenarios, summarise
-from .io import atomic_write_text
+from .evaluation.metrics import summarise
+from .evaluation.policies import make_policies
+from .evaluation.protocol import evaluate
+from .evaluation.scenarios import select_scenarios
+from .provenance import portable_path
+from .rl.agents import agent_thermal_model, read_agent_config
 
-__all__ = ["iqm", "iqm_ci", "report"]
+__all__ = ["ANALYTIC_IN_REPORT", "iqm", "iqm_ci", "run_info", "report", "to_markdown"]
 
 ANALYTIC_IN_REPORT = ("exact", "paper", "causal", "classical")
 
 
 def iqm(x: np.ndarray) -> float:
     """Interquartile mean: the mean of the middle 50 % (``scipy.stats.trim_mean(x, 0.25)``)."""
-    from scipy.stats import trim_mean
+    from scipy.stats import trim_mean  # (scipy.stats takes a second to import)
 
     return float(trim_mean(np.asarray(x, dtype=np.float64), 0.25))
 
@@ -50,41 +50,37 @@ def iqm_ci(x: np.ndarray, confidence: float = 0.95, seed: int = 0) -> tuple[floa
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def _run_info(folder: Path) -> dict[str, Any]:
-    cfg = yaml.safe_load((folder / "config.yml").read_text())
-    metrics = {}
-    for candidate in (folder / "metrics.json", folder.parent / "metrics.json"):
-        if candidate.is_file():
-            metrics = json.loads(candidate.read_text())
-            break
+def run_info(folder: Path) -> dict[str, Any]:
+    """What the report needs of a run or agent folder: algorithm, seed, thermal model, training
+    steps and wall time (from its ``metrics.json`` or its run's), env kwargs."""
+    from .rl.trainer import read_metrics  # (imports Stable-Baselines3)
+
+    cfg = read_agent_config(folder)
+    metrics = read_metrics(folder) or read_metrics(folder.parent) or {}
     env_kwargs = dict(cfg.get("env_kwargs") or {})
     return {
         "algo": cfg["algo"],
         "seed": cfg.get("seed"),
-        "thermal_model": env_kwargs.get("thermal_model", "linear"),
+        "thermal_model": agent_thermal_model(folder),
         "timesteps": metrics.get("timesteps"),
         "wall_time_s": metrics.get("wall_time_s"),
         "env_kwargs": env_kwargs,
     }
 
 
-def _label(folder: Path) -> str:
-    """A run's name: its folder, or ``<run>/best`` for the best model of a run."""
-    return f"{folder.parent.name}/{folder.name}" if folder.name == "best" else folder.name
-
-
 def report(runs: list[Path], suite_name: str = "default", horizon: int | None = None,
            progress: bool = True) -> dict[str, Any]:
     """Evaluate the runs and the analytic policies; aggregate per (algo, thermal model)."""
-    infos = {str(r): _run_info(r) for r in runs}
+    infos = {str(r): run_info(r) for r in runs}
     scen = select_scenarios(suite_name, None, horizon)
-    out: dict[str, Any] = {"suite": suite_name, "runs": infos, "by_thermal_model": {}}
+    out: dict[str, Any] = {"suite": suite_name, "runs": {portable_path(k): v for k, v in infos.items()},
+                           "by_thermal_model": {}}
     for tm in sorted({i["thermal_model"] for i in infos.values()}):
         mine = [r for r in runs if infos[str(r)]["thermal_model"] == tm]
         pols = make_policies(list(ANALYTIC_IN_REPORT), [str(r) for r in mine])
-        # name agents by their folder so that seeds stay apart
+        names = {}  # agents by their run's name (load_agent's), so that seeds stay apart
         for p, r in zip(pols[len(ANALYTIC_IN_REPORT):], mine):
-            p.name = f"{infos[str(r)]['algo']}:{_label(r)}"
+            p.name = names[str(r)] = f"{infos[str(r)]['algo']}:{p.name}"
         res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress)
         rows = list(res["rows"])
         # the causal LQT with each agent's preview window: the same information as that agent
@@ -101,11 +97,10 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             per_policy.setdefault(s["policy"], {})[s["scenario"]] = s
         algos: dict[str, Any] = {}
         for r in mine:
-            name = f"{infos[str(r)]['algo']}:{_label(r)}"
-            algos.setdefault(infos[str(r)]["algo"], []).append((r, per_policy[name]))
+            algos.setdefault(infos[str(r)]["algo"], []).append((r, per_policy[names[str(r)]]))
         agg: dict[str, Any] = {}
         for algo, items in algos.items():
-            entry: dict[str, Any] = {"seeds": len(items), "runs": [str(r) for r, _ in items]}
+            entry: dict[str, Any] = {"seeds": len(items), "runs": [portable_path(r) for r, _ in items]}
             for scenario in items[0][1]:
                 for metric in ("J_ratio", "rmse", "peak_temperature"):
                     vals = np.array([d[scenario][metric] for _, d in items], dtype=np.float64)
@@ -146,27 +141,3 @@ def to_markdown(rep: dict[str, Any]) -> str:
                          f" | {rm['iqm']:.4g} | {pk['iqm']:.4g} | {steps} | {wall} |")
         lines.append("")
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m train.report", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("runs", nargs="+", type=Path, help="run or agent folders")
-    ap.add_argument("--out", "-o", type=Path, default=Path("results/rl"), help="output folder")
-    ap.add_argument("--suite", default="default", help="scenario suite (default: %(default)s)")
-    ap.add_argument("--horizon", type=int, help="cap episodes at N steps (smoke runs)")
-    args = ap.parse_args(argv)
-    for r in args.runs:
-        if not (r / "model.zip").is_file():
-            ap.error(f"runs: {r} has no model.zip")
-    rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty())
-    rep["command"] = "python -m train.report " + " ".join(sys.argv[1:] if argv is None else argv)
-    atomic_write_text(args.out / "report.json", json.dumps(rep, indent=1, default=float) + "\n")
-    md = to_markdown(rep)
-    atomic_write_text(args.out / "report.md", md + "\n")
-    print(md)
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

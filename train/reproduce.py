@@ -20,27 +20,28 @@ the maximal temperature value decreases"; "for Q1 = 1e9 the settling time is gre
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .evaluation import Scenario, Trajectory, evaluate, make_policies, suite
-from .io import atomic_save, atomic_write_text
+from .evaluation.plots import plot_trajectories
+from .evaluation.policies import make_policies
+from .evaluation.protocol import evaluate, scenario_configs
+from .evaluation.rollout import Episode
+from .evaluation.scenarios import Scenario, cap_horizon, paper_scenarios
 
-__all__ = ["figure_scenarios", "claim_metrics", "check_claims", "plot_figure", "register"]
+__all__ = ["METHODS", "COLORS", "figure_scenarios", "claim_metrics", "check_claims", "reproduce", "plot_figure"]
 
 METHODS = ("paper", "exact")
+#: Line colours per Q1 in the reproduced figures.
+COLORS = {"Q1 = 100": "tab:blue", "Q1 = 1e+08": "tab:orange", "Q1 = 1e+09": "tab:green"}
 
 
 def figure_scenarios(figure: int, horizon: int | None = None) -> list[Scenario]:
-    scen = suite(f"fig{figure}")
-    if horizon is not None:
-        scen = [Scenario(s.name, s.group, {**s.env_kwargs, "episode_steps": horizon}, s.seed) for s in scen]
-    return scen
+    """The scenarios of Fig. ``figure`` (2 or 3), capped at ``horizon`` steps."""
+    return cap_horizon(paper_scenarios(figure), horizon)
 
 
 def _settling_time(y: np.ndarray, start: int, stop: int, size: float, dt: float) -> float:
@@ -49,7 +50,7 @@ def _settling_time(y: np.ndarray, start: int, stop: int, size: float, dt: float)
     return float(inside[0] * dt)
 
 
-def claim_metrics(traj: Trajectory, figure: int, dt: float) -> dict[str, float]:
+def claim_metrics(traj: Episode, figure: int, dt: float) -> dict[str, float]:
     """Peak temperature, steady-state error and settling time of one run (module docstring)."""
     y = traj.Z[:, 3]
     e = y - traj.r[: traj.Z.shape[0]]
@@ -84,88 +85,24 @@ def check_claims(per_q1: dict[float, dict[str, float]]) -> dict[str, dict[str, A
     return out
 
 
-def plot_figure(path: Path, figure: int, runs: dict[str, dict[float, Trajectory]], dt: float) -> None:
-    """Load position (with the reference) and winding temperature against time, one line per Q1."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, len(runs), figsize=(6.5 * len(runs), 6.5), sharex=True, squeeze=False)
-    colors = {1e2: "tab:blue", 1e8: "tab:orange", 1e9: "tab:green"}
-    for col, (method, per_q1) in enumerate(runs.items()):
-        ax_pos, ax_tmp = axes[0, col], axes[1, col]
-        first = next(iter(per_q1.values()))
-        n = first.Z.shape[0]
-        step = max(1, n // 20000)  # plot at most ~20000 points per line
-        t = np.arange(n)[::step] * dt
-        ax_pos.plot(t, first.r[:n:step], "k--", lw=1.0, label="reference $r$")
-        for q1, tr in per_q1.items():
-            ax_pos.plot(t, tr.Z[::step, 3], color=colors.get(q1), lw=1.2, label=f"$Q_1$ = {q1:g}")
-            ax_tmp.plot(t, tr.Z[::step, 5], color=colors.get(q1), lw=1.2, label=f"$Q_1$ = {q1:g}")
-        ax_pos.set_ylabel("load position $\\theta_l$ (rad)")
-        ax_tmp.set_ylabel("winding temperature above ambient $d$ (K)")
-        ax_tmp.set_xlabel("time (s)")
-        ax_pos.set_title(f"{method} LQT")
-        for ax in (ax_pos, ax_tmp):
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="best", fontsize=8)
-    ref = "square reference, amplitude 1 rad, period 100 s" if figure == 2 else "constant 1-rad reference"
-    fig.suptitle(f"Fig. {figure} reproduced: {ref}, N = {n - 1} (T$_s$ = {dt} s)")
-    fig.tight_layout()
-    atomic_save(path, lambda p: fig.savefig(p, dpi=110, format="png"), suffix=".png")
-    plt.close(fig)
-
-
-def reproduce(figure: int, methods: list[str], horizon: int | None = None, progress: bool = False):
+def reproduce(figure: int, methods: Sequence[str], horizon: int | None = None, progress: bool = False,
+              ) -> tuple[list[Scenario], dict[str, Any], dict[str, dict[float, Episode]]]:
+    """Run Fig. ``figure`` with ``methods``; returns the scenarios, the evaluation result and the
+    episodes as ``{method: {Q1: Episode}}``."""
     scen = figure_scenarios(figure, horizon)
-    pols = make_policies(methods)
-    res = evaluate(scen, pols, keep_trajectories=[s.name for s in scen], progress=progress)
-    runs: dict[str, dict[float, Trajectory]] = {m: {} for m in methods}
+    res = evaluate(scen, make_policies(list(methods)), keep_trajectories=[s.name for s in scen], progress=progress)
+    runs: dict[str, dict[float, Episode]] = {m: {} for m in methods}
     for s in scen:
         for m in methods:
             runs[m][s.env_kwargs["Q1"]] = res["trajectories"][s.name][m]
     return scen, res, runs
 
 
-def run(args: argparse.Namespace) -> int:
-    from .cli import CLIError
-
-    if args.horizon is not None and args.horizon < 10:
-        raise CLIError(f"--horizon must be >= 10 steps, got {args.horizon}")
-    t0 = time.perf_counter()
-    scen, res, runs = reproduce(args.figure, args.method, args.horizon, progress=not args.no_progress)
-    dt = 0.01
-    out = Path(args.out)
-    png = out / f"fig{args.figure}.png"
-    plot_figure(png, args.figure, runs, dt)
-    report: dict[str, Any] = {
-        "command": f"ema-degradation reproduce --figure {args.figure} --method {' '.join(args.method)}"
-                   + (f" --horizon {args.horizon}" if args.horizon else ""),
-        "scenarios": [s.as_dict() for s in scen],
-        "claims": {},
-    }
-    for m in args.method:
-        per_q1 = {q1: claim_metrics(tr, args.figure, dt) for q1, tr in runs[m].items()}
-        report["claims"][m] = check_claims(per_q1)
-    atomic_write_text(out / f"fig{args.figure}_claims.json", json.dumps(report, indent=1, default=float) + "\n")
-    print(f"Fig. {args.figure}: wrote {png} and {out / f'fig{args.figure}_claims.json'}")
-    for m, claims in report["claims"].items():
-        print(f"\n{m} LQT — the paper's claims (§4.3), Q1 = 1e2 → 1e8 → 1e9:")
-        for c in claims.values():
-            vals = " → ".join(f"{v:.4g}" for v in c["values"].values())
-            print(f"  {'HOLDS ' if c['holds'] else 'FAILS '} {c['claim']:42s} {vals}")
-    print(f"\n({time.perf_counter() - t0:.1f} s)")
-    return 0
-
-
-def register(sub: Any) -> None:
-    p = sub.add_parser("reproduce", help="the paper's Fig. 2 / Fig. 3 and a check of its claims",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--figure", type=int, choices=(2, 3), required=True, help="which figure")
-    p.add_argument("--method", nargs="+", choices=METHODS, default=["paper", "exact"],
-                   help="controllers to plot (default: paper exact)")
-    p.add_argument("--out", "-o", default="results/reproduce", metavar="DIR", help="output folder (default: %(default)s)")
-    p.add_argument("--horizon", type=int, metavar="N", help="shorter horizon than the paper's (smoke runs)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
+def plot_figure(path: str | Path, figure: int, scenarios: Sequence[Scenario], runs: dict[str, dict[float, Episode]]) -> Path:
+    """The reproduced figure: one column per method, a line per ``Q1`` (:func:`plot_trajectories`)."""
+    dt = scenario_configs(scenarios[:1])[0].model.dt
+    first = next(iter(next(iter(runs.values())).values()))
+    ref = "square reference, amplitude 1 rad, period 100 s" if figure == 2 else "constant 1-rad reference"
+    panels = {f"{m} LQT": {f"Q1 = {q1:g}": ep for q1, ep in per_q1.items()} for m, per_q1 in runs.items()}
+    return plot_trajectories(path, panels, dt, f"Fig. {figure} reproduced: {ref}, N = {first.steps} (Ts = {dt} s)",
+                             colors=COLORS, dpi=110)

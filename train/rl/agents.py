@@ -4,8 +4,9 @@ An agent folder (a run folder written by ``ema-degradation train``, its ``best/`
 shipped ``train/pretrained/<name>/``) holds ``model.zip``, ``vecnormalize.pkl`` (the frozen
 observation normalisation) and ``config.yml`` (algorithm and env kwargs it was trained with)::
 
-    from train.agents import load_agent, find_agents
-    agent = load_agent("train/pretrained/sac_default", env_kwargs={"episode_steps": 3000})
+    from train.rl.agents import load_agent, find_agents
+    agent = load_agent("train/pretrained/sac", env_kwargs={"episode_steps": 3000, "preview_steps": 20,
+                                                          "action_limit": 10.0})
     action, _ = agent.predict(raw_obs, deterministic=True)   # raw env observations
 
 :meth:`TrainedAgent.predict` has Stable-Baselines3's signature and applies the observation
@@ -16,86 +17,63 @@ An agent only fits an env whose observation and action spaces equal the ones it 
 (``preview_steps`` sets the observation size, ``action_limit`` the meaning of the action and the
 observation bounds): :meth:`TrainedAgent.check_env` (and ``load_agent(path, env_kwargs=...)``)
 raise a ``ValueError`` naming both spaces and the env kwargs that differ.
+
+Loading checks every file and raises :class:`AgentLoadError` (a :class:`train.errors.UsageError`)
+naming the file and what is wrong with it. ``vecnormalize.pkl`` and ``model.zip`` are pickles:
+load agent folders from sources you trust, as with any Stable-Baselines3 model.
 """
 
 from __future__ import annotations
 
 import pickle
-from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from gymnasium import spaces
 
 from ema_env import ENV_ID
-from ema_env.config import EnvConfig, make_config
+from ema_env.config import EnvConfig, env_config, make_config
+
+from ..errors import UsageError
+from ..io import read_yaml
+from .algorithms import ALGOS, algorithm_class
 
 __all__ = [
-    "ALGOS",
     "AGENT_FILES",
     "TASK_KWARGS",
+    "PRETRAINED_DIR",
+    "AgentLoadError",
     "TrainedAgent",
     "load_agent",
+    "load_normalizer",
     "find_agents",
     "agent_thermal_model",
-    "run_episodes",
-    "PRETRAINED_DIR",
+    "read_agent_config",
 ]
 
 #: Files of an agent folder.
 AGENT_FILES = ("model.zip", "vecnormalize.pkl", "config.yml")
-PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+PRETRAINED_DIR = Path(__file__).resolve().parent.parent / "pretrained"
 
 #: Env kwargs that set the task or the episode distribution but neither space nor the action
-#: scale: an agent may be evaluated with other values of these (see :attr:`TrainedAgent.interface_kwargs`).
+#: scale: an agent may be evaluated with other values of these.
 TASK_KWARGS = frozenset(
     {"task", "Q", "R", "Q1", "S_N", "P_N", "reference", "reference_kwargs", "episode_steps",
-     "terminal_cost", "initial_state"}
+     "terminal_cost", "initial_state", "thermal_model"}
 )
 
 
-def _algo_classes() -> dict[str, type]:
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}
-
-
-ALGOS = ("ppo", "sac", "td3")
+class AgentLoadError(UsageError):
+    """An agent folder, or one of its files, that cannot be loaded (the message says which and why)."""
 
 
 # ---------------------------------------------------------------------- env inspection
-def _env_config(env: Any) -> EnvConfig | None:
-    """The :class:`EnvConfig` behind a gymnasium env / vector env or an SB3 VecEnv, if any."""
-    if hasattr(env, "get_attr") and hasattr(env, "step_async"):
-        try:
-            cfg = env.get_attr("config", indices=[0])[0]
-        except (AttributeError, TypeError):
-            cfg = None
-        if isinstance(cfg, EnvConfig):
-            return cfg
-    cfg = getattr(getattr(env, "unwrapped", env), "config", None)
-    return cfg if isinstance(cfg, EnvConfig) else None
-
-
 def _env_spaces(env: Any) -> tuple[spaces.Space, spaces.Space]:
     """(single) observation and action spaces of ``env``."""
     if hasattr(env, "single_observation_space"):  # gymnasium vector env
         return env.single_observation_space, env.single_action_space
     return env.observation_space, env.action_space
-
-
-def _obs_normalising_wrapper(env: Any) -> bool:
-    """Whether ``env`` is (wrapped in) an SB3 VecNormalize that normalises observations."""
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    e = env
-    while e is not None:
-        if isinstance(e, VecNormalize):
-            return bool(e.norm_obs)
-        e = getattr(e, "venv", None)
-    return False
 
 
 def _box_summary(space: spaces.Space) -> str:
@@ -176,6 +154,7 @@ class TrainedAgent:
         config: dict[str, Any],
         name: str = "agent",
         path: Path | None = None,
+        trained_config: EnvConfig | None = None,
     ) -> None:
         self.model = model
         self.normalizer = normalizer
@@ -187,7 +166,7 @@ class TrainedAgent:
         self.observation_space: spaces.Box = model.observation_space
         self.action_space: spaces.Box = model.action_space
         self._obs_dim = int(np.prod(self.observation_space.shape))
-        self._trained_config: EnvConfig | None = None
+        self._trained_config: EnvConfig | None = trained_config
 
     # ------------------------------------------------------------------ interface
     @property
@@ -201,18 +180,6 @@ class TrainedAgent:
     def preview_steps(self) -> int:
         return self._obs_dim - 7
 
-    @property
-    def interface_kwargs(self) -> dict[str, Any]:
-        """The training env kwargs an env must share to fit this agent (all but :data:`TASK_KWARGS`):
-        ``gym.make(ENV_ID, **{**task_kwargs, **agent.interface_kwargs})`` builds a compatible env."""
-        return {k: v for k, v in self.env_kwargs.items() if k not in TASK_KWARGS}
-
-    def env_kwargs_for(self, **task_kwargs: Any) -> dict[str, Any]:
-        """Env kwargs for evaluating this agent on the task ``task_kwargs`` (default: the default
-        env): ``task_kwargs`` plus :attr:`interface_kwargs`, which take precedence only for keys
-        the caller did not give."""
-        return {**self.interface_kwargs, **task_kwargs}
-
     def check_env(self, env: Any) -> None:
         """Raise ``ValueError`` unless ``env`` has the spaces this agent was trained on.
 
@@ -224,9 +191,17 @@ class TrainedAgent:
         if isinstance(env, EnvConfig):
             cfg, obs_space, act_space = env, env.observation_space(), env.action_space()
         else:
-            cfg = _env_config(env)
+            try:
+                cfg = env_config(env)
+            except ValueError:
+                cfg = None
             obs_space, act_space = _env_spaces(env)
-            if _obs_normalising_wrapper(env):
+            vecnorm = None
+            if hasattr(env, "step_async"):  # an SB3 VecEnv: SB3 is imported already
+                from stable_baselines3.common.vec_env import unwrap_vec_normalize
+
+                vecnorm = unwrap_vec_normalize(env)
+            if vecnorm is not None and vecnorm.norm_obs:
                 raise ValueError(
                     f"agent {self.name!r} normalises raw observations itself; the env is wrapped in a "
                     "VecNormalize with norm_obs=True: evaluate it on the un-normalised env"
@@ -304,22 +279,46 @@ class TrainedAgent:
 
 
 # ---------------------------------------------------------------------- loading
-def _read_config(folder: Path) -> dict[str, Any]:
-    with open(folder / "config.yml", encoding="utf-8") as fh:
-        cfg = yaml.safe_load(fh)
+def read_agent_config(folder: str | Path) -> dict[str, Any]:
+    """The ``config.yml`` of an agent folder, checked (:class:`AgentLoadError` naming what is wrong)."""
+    path = Path(folder) / "config.yml"
+    try:
+        cfg = read_yaml(path, "agent configuration")
+    except UsageError as exc:
+        raise AgentLoadError(str(exc)) from None
     if not isinstance(cfg, dict) or "algo" not in cfg:
-        raise ValueError(f"{folder / 'config.yml'} is not an agent configuration (no 'algo' key)")
+        raise AgentLoadError(f"{path} is not an agent configuration (no 'algo' key)")
+    if cfg["algo"] not in ALGOS:
+        raise AgentLoadError(f"{path}: algo must be one of {ALGOS}, got {cfg['algo']!r}")
+    env_kwargs = cfg.get("env_kwargs")
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        raise AgentLoadError(f"{path}: env_kwargs must be a mapping, got {env_kwargs!r}")
     return cfg
 
 
 def load_normalizer(path: str | Path) -> Any:
-    """The frozen ``VecNormalize`` statistics of ``path`` (no env attached: normalize_obs only)."""
+    """The frozen ``VecNormalize`` statistics of ``path`` (no env attached: normalize_obs only).
+
+    Raises:
+        AgentLoadError: the file is missing, not a pickle of ``VecNormalize`` statistics, or its
+            statistics are not finite.
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
-    with open(path, "rb") as fh:
-        norm = pickle.load(fh)
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            norm = pickle.load(fh)
+    except OSError as exc:
+        raise AgentLoadError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except Exception as exc:  # noqa: BLE001 - unpickling garbage raises almost anything
+        raise AgentLoadError(f"{path} is not VecNormalize statistics ({type(exc).__name__}: {exc})") from None
     if not isinstance(norm, VecNormalize):
-        raise ValueError(f"{path} does not hold VecNormalize statistics (got {type(norm).__name__})")
+        raise AgentLoadError(f"{path} does not hold VecNormalize statistics (got {type(norm).__name__})")
+    rms = getattr(norm, "obs_rms", None)
+    if norm.norm_obs and (rms is None or not np.all(np.isfinite(rms.mean)) or not np.all(np.isfinite(rms.var))
+                          or np.any(np.asarray(rms.var) < 0)):
+        raise AgentLoadError(f"{path}: the observation statistics are not finite (NaN/inf mean or variance)")
     norm.training = False
     norm.norm_reward = False
     return norm
@@ -340,8 +339,10 @@ def load_agent(
         device: torch device of the model.
 
     Raises:
-        FileNotFoundError: the folder lacks one of ``model.zip``, ``vecnormalize.pkl``, ``config.yml``.
-        ValueError: a config that is not an agent's, or an ``env_kwargs`` env that does not fit.
+        AgentLoadError: a missing folder or file, a file that cannot be read or is not what it
+            should be, env kwargs in ``config.yml`` that the env rejects, a model whose spaces do
+            not match them, normalisation statistics of another size or not finite.
+        ValueError: an ``env_kwargs`` env that does not fit.
     """
     folder = Path(path)
     if not folder.exists() and not folder.is_absolute() and len(folder.parts) == 1:
@@ -350,23 +351,39 @@ def load_agent(
     if folder.is_file() and folder.name == "model.zip":
         folder = folder.parent
     if not folder.is_dir():
-        raise FileNotFoundError(f"agent folder {str(path)!r} does not exist")
+        raise AgentLoadError(f"agent folder {str(path)!r} does not exist")
     missing = [f for f in AGENT_FILES if not (folder / f).is_file()]
     if missing:
         hint = ""
         if (folder / "checkpoints").is_dir() and "model.zip" in missing:
             hint = (" (the run has not finished: continue it with `ema-degradation train --resume -o "
                     f"{folder}`)")
-        raise FileNotFoundError(f"agent folder {str(folder)!r} lacks {', '.join(missing)}{hint}")
-    config = _read_config(folder)
-    algo = config["algo"]
-    classes = _algo_classes()
-    if algo not in classes:
-        raise ValueError(f"{folder / 'config.yml'}: algo must be one of {ALGOS}, got {algo!r}")
-    model = classes[algo].load(folder / "model.zip", device=device)
+        raise AgentLoadError(f"agent folder {str(folder)!r} lacks {', '.join(missing)}{hint}")
+    config = read_agent_config(folder)
+    env_kw = dict(config.get("env_kwargs") or {})
+    try:
+        trained = make_config(**env_kw)
+    except (TypeError, ValueError) as exc:
+        raise AgentLoadError(f"{folder / 'config.yml'}: its env_kwargs are not valid for this env: {exc}") from None
+    try:
+        model = algorithm_class(config["algo"]).load(folder / "model.zip", device=device)
+    except Exception as exc:  # noqa: BLE001 - a damaged zip/pickle raises almost anything
+        raise AgentLoadError(f"{folder / 'model.zip'} is not a loadable {config['algo']} model "
+                             f"({type(exc).__name__}: {exc})") from None
     normalizer = load_normalizer(folder / "vecnormalize.pkl")
+    obs_shape = trained.observation_space().shape
+    if model.observation_space.shape != obs_shape:
+        raise AgentLoadError(
+            f"{folder}: model.zip takes observations of shape {model.observation_space.shape}, but config.yml's "
+            f"env_kwargs give {obs_shape} (preview_steps={trained.preview_steps}): the files do not belong together"
+        )
+    if normalizer.norm_obs and np.shape(normalizer.obs_rms.mean) != obs_shape:
+        raise AgentLoadError(
+            f"{folder / 'vecnormalize.pkl'}: statistics of shape {np.shape(normalizer.obs_rms.mean)}, the model "
+            f"takes {obs_shape}: the files do not belong together"
+        )
     name = config.get("name") or (f"{folder.parent.name}-best" if folder.name == "best" else folder.name)
-    agent = TrainedAgent(model, normalizer, config, name=str(name), path=folder)
+    agent = TrainedAgent(model, normalizer, config, name=str(name), path=folder, trained_config=trained)
     if env_kwargs is not None:
         agent.check_env_kwargs(env_kwargs)
     return agent
@@ -374,7 +391,7 @@ def load_agent(
 
 def agent_thermal_model(folder: str | Path) -> str:
     """The ``thermal_model`` an agent folder was trained on (its ``config.yml``; default ``"linear"``)."""
-    return str((_read_config(Path(folder)).get("env_kwargs") or {}).get("thermal_model", "linear"))
+    return str((read_agent_config(Path(folder)).get("env_kwargs") or {}).get("thermal_model", "linear"))
 
 
 def find_agents(folder: str | Path = PRETRAINED_DIR) -> list[Path]:
@@ -384,48 +401,3 @@ def find_agents(folder: str | Path = PRETRAINED_DIR) -> list[Path]:
     if not root.is_dir():
         return []
     return sorted(p for p in root.iterdir() if p.is_dir() and all((p / f).is_file() for f in AGENT_FILES))
-
-
-# ---------------------------------------------------------------------- evaluation helper
-def run_episodes(
-    policy: Any | Callable[..., tuple[np.ndarray, Any]],
-    env_kwargs: dict[str, Any] | None = None,
-    seeds: Sequence[int] | Iterable[int] = range(10000, 10010),
-    deterministic: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One episode per seed, all in one batched env: ``(returns float64, lengths)``.
-
-    ``policy``: an object with SB3's ``predict(obs, state, episode_start, deterministic)`` acting
-    on raw observations (a :class:`TrainedAgent`, which is checked against the env first), or
-    such a callable. Episode ``i`` is ``gym.make(ENV_ID, **env_kwargs)`` reset with ``seeds[i]``;
-    returns are summed in float64 (``J = −return``).
-    """
-    from ema_env.sb3 import make_sb3_vec_env
-
-    seeds = [int(s) for s in seeds]
-    if not seeds:
-        raise ValueError("seeds must name at least one episode")
-    predict = policy.predict if hasattr(policy, "predict") else policy
-    venv = make_sb3_vec_env(n_envs=len(seeds), seed=None, **(env_kwargs or {}))
-    if isinstance(policy, TrainedAgent):
-        policy.check_env(venv)
-    n = len(seeds)
-    if seeds == list(range(seeds[0], seeds[0] + n)):
-        venv.seed(seeds[0])
-    else:  # SB3's VecEnv keeps the seeds of the next reset in ``_seeds``
-        venv._seeds = list(seeds)
-    obs = venv.reset()
-    returns = np.zeros(n)
-    lengths = np.zeros(n, dtype=np.int64)
-    active = np.ones(n, dtype=bool)
-    starts = np.ones(n, dtype=bool)
-    state = None
-    while active.any():
-        action, state = predict(obs, state=state, episode_start=starts, deterministic=deterministic)
-        obs, reward, dones, _ = venv.step(action)
-        returns[active] += reward[active]
-        lengths[active] += 1
-        active &= ~dones
-        starts = dones
-    venv.close()
-    return returns, lengths

@@ -55,11 +55,10 @@ test:
   - 10009
 checkpoint_freq: 500000
 keep_checkpoints: 0
-hyperparams_file: /work/main/train/hyperparams/ppo.yml
+hyperparams_file: train/hyperparams/ppo.yml
 name: ppo_linear_s0
-command: /work/venv/bin/ema-degradation train --algo ppo --seed 0 --eval-freq 100000
-  --checkpoint-freq 500000 --threads 1 -o runs/final2/ppo_linear_s0
-cwd: /work/main
+command: ema-degradation train --algo ppo --seed 0 --eval-freq 100000 --checkpoint-freq
+  500000 --threads 1 -o runs/final2/ppo_linear_s0
 created: '2026-12-13T14:34:54'
 versions:
   python: 3.11.7

@@ -57,11 +57,10 @@ test:
   - 10009
 checkpoint_freq: 500000
 keep_checkpoints: 0
-hyperparams_file: /work/main/train/hyperparams/ppo.yml
+hyperparams_file: train/hyperparams/ppo.yml
 name: ppo_abs_s1
-command: /work/venv/bin/ema-degradation train --algo ppo --seed 1 --env-kwargs thermal_model:abs
+command: ema-degradation train --algo ppo --seed 1 --env-kwargs thermal_model:abs
   --eval-freq 100000 --checkpoint-freq 500000 --threads 1 -o runs/final2/ppo_abs_s1
-cwd: /work/main
 created: '2026-12-13T14:45:08'
 versions:
   python: 3.11.7

@@ -53,11 +53,10 @@ test:
   - 10009
 checkpoint_freq: 50000
 keep_checkpoints: 0
-hyperparams_file: /work/main/train/hyperparams/sac.yml
+hyperparams_file: train/hyperparams/sac.yml
 name: sac_linear_s2
-command: /work/venv/bin/ema-degradation train --algo sac --seed 2 --eval-freq 10000
-  --checkpoint-freq 50000 --threads 1 -o runs/final2/sac_linear_s2
-cwd: /work/main
+command: ema-degradation train --algo sac --seed 2 --eval-freq 10000 --checkpoint-freq
+  50000 --threads 1 -o runs/final2/sac_linear_s2
 created: '2026-12-13T14:25:37'
 versions:
   python: 3.11.7

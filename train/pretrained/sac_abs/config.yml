@@ -55,11 +55,10 @@ test:
   - 10009
 checkpoint_freq: 50000
 keep_checkpoints: 0
-hyperparams_file: /work/main/train/hyperparams/sac.yml
+hyperparams_file: train/hyperparams/sac.yml
 name: sac_abs_s2
-command: /work/venv/bin/ema-degradation train --algo sac --seed 2 --env-kwargs thermal_model:abs
+command: ema-degradation train --algo sac --seed 2 --env-kwargs thermal_model:abs
   --eval-freq 10000 --checkpoint-freq 50000 --threads 1 -o runs/final2/sac_abs_s2
-cwd: /work/main
 created: '2026-12-13T14:34:45'
 versions:
   python: 3.11.7

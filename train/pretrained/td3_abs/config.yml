@@ -57,11 +57,10 @@ test:
   - 10009
 checkpoint_freq: 50000
 keep_checkpoints: 0
-hyperparams_file: /work/main/train/hyperparams/td3.yml
+hyperparams_file: train/hyperparams/td3.yml
 name: td3_abs_s1
-command: /work/venv/bin/ema-degradation train --algo td3 --seed 1 --env-kwargs thermal_model:abs
+command: ema-degradation train --algo td3 --seed 1 --env-kwargs thermal_model:abs
   --eval-freq 10000 --checkpoint-freq 50000 --threads 1 -o runs/final2/td3_abs_s1
-cwd: /work/main
 created: '2026-12-13T15:07:20'
 versions:
   python: 3.11.7

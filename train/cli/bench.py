@@ -1,0 +1,35 @@
+"""``ema-degradation bench``: performance benchmarks (:mod:`train.bench`)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import train.bench as bench_module
+
+from ..bench import BENCHMARKS, run_benchmarks
+from ..io import check_output_dir, write_json
+from ..provenance import command_line
+
+__all__ = ["register", "run"]
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("bench", help="performance benchmarks (ratios against baselines timed in the same run)",
+                       description=bench_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("which", choices=BENCHMARKS, help="which benchmark to run")
+    p.add_argument("--quick", action="store_true", help="fewer steps and repeats (noisier)")
+    p.add_argument("--json", metavar="PATH", help="also write the report as JSON to PATH (atomically)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    if args.json:
+        check_output_dir(Path(args.json).parent, "--json")
+    report = {"command": command_line(), **run_benchmarks(args.which, quick=args.quick)}
+    if args.json:
+        write_json(args.json, report, indent=2)
+        print(f"\nwrote {args.json}")
+    return 0

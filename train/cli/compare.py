@@ -1,0 +1,85 @@
+"""``ema-degradation compare``: the main job, every policy side by side (:mod:`train.compare`)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import train.compare as compare_module
+
+from ..compare import compare, split_by_thermal_model
+from ..errors import UsageError, user_input
+from ..evaluation import ANALYTIC, make_policies, print_tables, select_scenarios, summarise
+from ..evaluation.protocol import check_inputs, scenario_configs
+from ..io import StagedDir
+from ..provenance import command_line, portable_path
+from ..rl.agents import PRETRAINED_DIR, find_agents
+from .options import add_evaluation_flags, parse_key_values
+
+__all__ = ["register", "run"]
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("compare", help="the main job: analytic policies and trained agents, side by side",
+                       description=compare_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="the 'quick' suite (Fig. 2 and 5 held-out episodes)")
+    p.add_argument("--policy", nargs="+", choices=list(ANALYTIC), metavar="NAME",
+                   help=f"analytic policies (default: all of {list(ANALYTIC)})")
+    p.add_argument("--agents", metavar="DIR",
+                   help="folder of trained agents, one sub-folder each (default: train/pretrained)")
+    p.add_argument("--no-agents", action="store_true", help="analytic policies only")
+    p.add_argument("--no-plots", action="store_true", help="do not write trajectory plots")
+    p.add_argument("--out", "-o", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
+    add_evaluation_flags(p, suite_help="scenario suite (default: default; --quick: quick)")
+    p.set_defaults(func=run, suite=None)
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    if args.quick and args.suite is not None:
+        raise UsageError(f"--quick is the suite 'quick'; it cannot be combined with --suite {args.suite}")
+    if args.no_agents and args.agents is not None:
+        raise UsageError("--no-agents and --agents exclude each other")
+    suite_name = "quick" if args.quick else (args.suite or "default")
+    with user_input("--scenarios"):
+        scen = select_scenarios(suite_name, args.scenarios, args.horizon)
+    overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
+    with user_input("--env-kwargs"):
+        thermal = scenario_configs(scen[:1], overrides)[0].model.thermal_model
+    agent_dir = Path(args.agents) if args.agents is not None else PRETRAINED_DIR
+    agents: list[Path] = []
+    if not args.no_agents:
+        if args.agents is not None and not agent_dir.is_dir():
+            raise UsageError(f"--agents: {agent_dir} is not a folder")
+        agents = find_agents(agent_dir)
+        if not agents:
+            print(f"no trained agents found in {agent_dir} (train one: ema-degradation train --algo sac); "
+                  "comparing the analytic policies only")
+    with user_input("--agents"):
+        agents, other = split_by_thermal_model(agents, thermal)
+        policies = make_policies(args.policy or list(ANALYTIC), [str(a) for a in agents])
+    for name, model in other:
+        print(f"skipping agent {name}: trained on thermal_model={model!r}, this comparison runs "
+              f"thermal_model={thermal!r} (compare it with --env-kwargs thermal_model:{model})")
+    with user_input("--env-kwargs"):
+        check_inputs(scen, policies, overrides)
+    out = Path(args.out)
+    record = {
+        "command": command_line(),
+        "suite": suite_name,
+        "scenarios": [s.as_dict() for s in scen],
+        "policies": [p.name for p in policies],
+        "agents": [portable_path(a, out) for a in agents],
+        "env_overrides": overrides,
+    }
+    with StagedDir(out) as stage:
+        result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides, plots=not args.no_plots,
+                                progress=not args.no_progress)
+        final = stage.commit()
+    title = f"compare: suite {suite_name!r}" + (f", overrides {overrides}" if overrides else "")
+    print_tables(summarise(result["rows"]), result["rows"], title=title, per_scenario=args.per_scenario)
+    print("wrote " + ", ".join(str(final / p.name) for p in paths))
+    print(f"compared {len(policies)} policies on {len(scen)} scenarios in {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -1,0 +1,76 @@
+"""``ema-degradation evaluate``: run policies on the evaluation suite and write CSV/JSON."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import time
+from pathlib import Path
+from typing import Any
+
+from ..errors import user_input
+from ..evaluation import (
+    ANALYTIC,
+    evaluate,
+    make_policies,
+    print_tables,
+    select_scenarios,
+    summarise,
+    write_results,
+)
+from ..evaluation.protocol import check_inputs
+from ..io import StagedDir, write_json
+from ..provenance import command_line, portable_path
+from .options import add_evaluation_flags, parse_key_values
+
+__all__ = ["register", "run"]
+
+
+def register(sub: Any) -> None:
+    import train.evaluation
+
+    p = sub.add_parser("evaluate", help="run policies on the evaluation suite and write CSV/JSON",
+                       description=train.evaluation.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", nargs="+", metavar="NAME", choices=list(ANALYTIC),
+                   help=f"analytic policies (default: all of {list(ANALYTIC)})")
+    p.add_argument("--agent", nargs="+", metavar="PATH", help="trained agent folders (model + VecNormalize stats)")
+    p.add_argument("--no-exact", action="store_true", help="with --agent: do not add the exact LQT (no J/J_exact)")
+    p.add_argument("--out", "-o", metavar="DIR", help="write results.csv, summary.csv, results.json here")
+    add_evaluation_flags(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    with user_input("--scenarios"):
+        scen = select_scenarios(args.suite, args.scenarios, args.horizon)
+    overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
+    names = list(args.policy or []) if (args.policy or args.agent) else list(ANALYTIC)
+    if args.agent and "exact" not in names and not args.no_exact:
+        names = ["exact", *names]
+    with user_input("--agent"):
+        policies = make_policies(names, args.agent or [])
+    with user_input("--env-kwargs"):
+        check_inputs(scen, policies, overrides)
+    stage = StagedDir(args.out) if args.out else None
+    with stage if stage is not None else contextlib.nullcontext():
+        t0 = time.perf_counter()
+        result = evaluate(scen, policies, env_overrides=overrides, progress=not args.no_progress)
+        wall = time.perf_counter() - t0
+        summary = summarise(result["rows"])
+        print_tables(summary, result["rows"], title=f"suite {args.suite!r}" + (f", overrides {overrides}" if overrides
+                                                                             else ""), per_scenario=args.per_scenario)
+        if stage is not None:
+            record = {
+                "command": command_line(),
+                "suite": args.suite,
+                "scenarios": [s.as_dict() for s in scen],
+                "policies": [p.name for p in policies],
+                "agents": [portable_path(p.spec.path, Path(args.out)) for p in policies if p.kind == "agent"],
+                "env_overrides": overrides,
+            }
+            paths = write_results(stage.path, result, record)
+            write_json(stage.path / "timing.json", {"wall_time_s": wall})
+            out = stage.commit()
+            print("wrote " + ", ".join(str(out / p.name) for p in paths))
+    print(f"evaluated {len(policies)} policies on {len(scen)} scenarios in {wall:.1f} s")
+    return 0

@@ -1,0 +1,48 @@
+"""``ema-degradation report``: RL results across seeds next to the analytic policies
+(:mod:`train.report`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import train.report as report_module
+
+from ..errors import UsageError, user_input
+from ..evaluation.scenarios import SUITES
+from ..io import StagedDir, atomic_write_text, write_json
+from ..provenance import command_line
+from ..report import report, to_markdown
+from ..rl.agents import read_agent_config
+from .options import positive_int
+
+__all__ = ["register", "run"]
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("report", help="RL results across seeds (IQM, bootstrap CI) next to the analytic policies",
+                       description=report_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", type=Path, help="run or agent folders")
+    p.add_argument("--out", "-o", type=Path, default=Path("results/rl"), help="output folder (default: %(default)s)")
+    p.add_argument("--suite", default="default", choices=SUITES, help="scenario suite (default: %(default)s)")
+    p.add_argument("--horizon", type=positive_int, help="cap episodes at N steps (smoke runs)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    for r in args.runs:
+        if not (r / "model.zip").is_file():
+            raise UsageError(f"runs: {r} has no model.zip")
+        with user_input("runs"):
+            read_agent_config(r)
+    with StagedDir(args.out) as stage:
+        rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty())
+        rep["command"] = command_line()
+        write_json(stage.path / "report.json", rep)
+        md = to_markdown(rep)
+        atomic_write_text(stage.path / "report.md", md + "\n")
+        stage.commit()
+    print(md)
+    return 0

@@ -1,0 +1,91 @@
+"""Metrics of an episode and their summaries: what answers "how do these policies trade tracking
+against winding wear?".
+
+Per policy and scenario (:func:`episode_metrics`): ``J`` and its terms ``J_tracking``,
+``J_input``, ``J_degradation`` (terminal parts included), ``rmse`` (tracking RMSE of θ_l over
+k = 0…T, rad; for the regulator the RMSE of ``‖x‖``), ``peak_temperature`` and
+``final_temperature`` (K above ambient), ``sum_dd2`` (``Σ Δd_k²``, K²), ``input_energy``
+(``Σ u_k² dt``, rad²·s), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
+(1 if the episode terminated before N) and ``steps``. :func:`ratio` divides two costs and says
+``None`` (undefined) when the denominator is zero or not finite.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ema_env.config import EnvConfig
+
+from .rollout import Episode
+
+__all__ = ["METRICS", "SUMMARY_METRICS", "episode_metrics", "ratio", "summary_group", "summarise"]
+
+METRICS = ("J", "J_tracking", "J_input", "J_degradation", "rmse", "peak_temperature", "final_temperature",
+           "sum_dd2", "input_energy", "saturated_fraction", "ended_early", "steps")
+#: Metrics averaged per (policy, group) by :func:`summarise`.
+SUMMARY_METRICS = ("J_ratio", "J", "rmse", "peak_temperature", "sum_dd2", "input_energy",
+                   "saturated_fraction", "ended_early")
+
+
+def episode_metrics(ep: Episode, config: EnvConfig) -> dict[str, float]:
+    """The metrics of the module docstring for one episode run under ``config``."""
+    m = config.model
+    T = ep.steps
+    J_tr = float(ep.tracking.sum()) + ep.terminal_tracking
+    J_in = float(ep.input.sum())
+    J_de = float(ep.degradation.sum()) + ep.terminal_degradation
+    if config.task == "track":
+        err = ep.Z[:, m.output_index] - ep.r[: T + 1]
+    else:
+        err = np.linalg.norm(ep.Z[:, :5], axis=1)
+    limit = config.action_limit
+    return {
+        "J": J_tr + J_in + J_de,
+        "J_tracking": J_tr,
+        "J_input": J_in,
+        "J_degradation": J_de,
+        "rmse": float(np.sqrt(np.mean(err**2))),
+        "peak_temperature": float(ep.Z[:, 5].max()),
+        "final_temperature": float(ep.Z[-1, 5]),
+        "sum_dd2": float(np.sum(ep.delta_d**2)),
+        "input_energy": float(np.sum(ep.U**2) * m.dt),
+        "saturated_fraction": float(np.mean(np.abs(ep.U) >= limit * (1 - 1e-12))) if T else 0.0,
+        "ended_early": float(ep.terminated),
+        "steps": float(T),
+    }
+
+
+def ratio(num: float | None, den: float | None) -> float | None:
+    """``num / den``, or ``None`` (undefined) if either is missing or ``den`` is zero or not finite."""
+    if num is None or den is None or not np.isfinite(den) or den == 0.0:
+        return None
+    return float(num) / float(den)
+
+
+def summary_group(row: dict[str, Any]) -> str:
+    """The column a row is summarised in: its scenario, except that the held-out episodes are one
+    group."""
+    return row["group"] if row["group"] == "heldout" else row["scenario"]
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean of each metric per (policy, group) (the held-out group averages its 20 episodes;
+    ``J_ratio`` is the mean of the per-episode ratios). Rows of a policy that was not available
+    for a scenario (``available`` false) are left out of the means; a group where it was never
+    available gets ``None`` metrics and the reason."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["policy"], summary_group(r)), []).append(r)
+    out = []
+    for (policy, group), rs in groups.items():
+        ok = [r for r in rs if r.get("available", True)]
+        s: dict[str, Any] = {"policy": policy, "scenario": group, "episodes": len(ok)}
+        for name in SUMMARY_METRICS:
+            vals = [r[name] for r in ok if r.get(name) is not None]
+            s[name] = float(np.mean(vals)) if vals else None
+        reasons = sorted({r["unavailable"] for r in rs if not r.get("available", True)})
+        s["unavailable"] = "; ".join(reasons) if reasons else ""
+        out.append(s)
+    return out

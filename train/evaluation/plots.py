@@ -1,0 +1,64 @@
+"""Trajectory plots: load position (with the reference) and winding temperature against time, one
+line per run. ``compare`` draws one panel pair per scenario (a line per policy), ``reproduce`` one
+per method (a line per ``Q1``): both through :func:`plot_trajectories`.
+
+Figures are built with :class:`matplotlib.figure.Figure` directly (no ``pyplot``), so a library
+call never switches the caller's matplotlib backend, and saved atomically.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ..io import atomic_save
+from .rollout import Episode
+
+__all__ = ["plot_trajectories", "MAX_POINTS"]
+
+#: At most this many points per line (long episodes are decimated for the plot only).
+MAX_POINTS = 20_000
+
+
+def plot_trajectories(
+    path: str | Path,
+    panels: Mapping[str, Mapping[str, Episode]],
+    dt: float,
+    title: str,
+    colors: Mapping[str, str] | None = None,
+    dpi: int = 100,
+) -> Path:
+    """One column per panel (``{panel title: {line label: episode}}``): the load position θ_l with
+    the reference (dashed) above, the winding temperature d below; time axis ``k · dt`` s.
+    Written as a PNG, atomically; returns ``path``."""
+    path = Path(path)
+    n = len(panels)
+    fig = Figure(figsize=(10 if n == 1 else 6.5 * n, 6.5))
+    axes = fig.subplots(2, n, sharex=True, squeeze=False)
+    for col, (panel, runs) in enumerate(panels.items()):
+        ax_pos, ax_tmp = axes[0, col], axes[1, col]
+        first = next(iter(runs.values()))
+        length = first.Z.shape[0]
+        step = max(1, length // MAX_POINTS)
+        t = np.arange(length)[::step] * dt
+        ax_pos.plot(t, first.r[:length:step], "k--", lw=1.2, label="reference")
+        for label, ep in runs.items():
+            tt = np.arange(ep.Z.shape[0])[::step] * dt
+            color = None if colors is None else colors.get(label)
+            ax_pos.plot(tt, ep.Z[::step, 3], lw=1.0, color=color, label=label)
+            ax_tmp.plot(tt, ep.Z[::step, 5], lw=1.0, color=color, label=label)
+        ax_pos.set_ylabel("load position $\\theta_l$ (rad)")
+        ax_tmp.set_ylabel("winding temperature above ambient $d$ (K)")
+        ax_tmp.set_xlabel("time (s)")
+        if n > 1:
+            ax_pos.set_title(panel)
+        for ax in (ax_pos, ax_tmp):
+            ax.grid(True, alpha=0.3)
+        ax_pos.legend(loc="best", fontsize=7, ncol=2)
+    fig.suptitle(title)
+    fig.tight_layout()
+    atomic_save(path, lambda p: fig.savefig(p, dpi=dpi, format="png"), suffix=".png")
+    return path

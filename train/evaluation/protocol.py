@@ -1,0 +1,179 @@
+"""The evaluation protocol: every policy on every scenario, on exactly the same episodes (same
+reference, same initial state), deterministically, through the one rollout engine.
+
+``J_ratio = J / J_exact`` divides by the exact finite-horizon LQT of the same episode (``None`` if
+``exact`` is not evaluated, could not be designed, or its cost is zero). A policy that cannot be
+designed for a scenario (e.g. an infinite-horizon design whose Riccati equation has no accurate
+stabilising solution there) gets a row with ``available = False`` and the reason; the others
+still run.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from tqdm import tqdm
+
+from ema_env.config import EnvConfig, make_config
+
+from .metrics import METRICS, episode_metrics, ratio
+from .policies import AGENT_INTERFACE_KEYS, AgentRows, AnalyticRows, PolicyEntry, design_policies
+from .rollout import Episode, simulate
+from .scenarios import Scenario
+
+__all__ = ["WEIGHT_KEYS", "scenario_configs", "agent_config", "check_inputs", "evaluate"]
+
+#: Weight kwargs: they change the cost, not the dynamics (a trajectory of a weight-blind policy
+#: can be re-costed under other weights instead of re-simulated).
+WEIGHT_KEYS = ("Q", "R", "Q1", "S_N", "P_N", "terminal_cost")
+
+
+def scenario_configs(scenarios: Sequence[Scenario], env_overrides: dict[str, Any] | None = None) -> list[EnvConfig]:
+    """The configuration of every scenario with the overrides applied, all validated before any
+    episode runs.
+
+    Raises:
+        ValueError, TypeError: from :func:`ema_env.make_config`, prefixed with the scenario's name.
+    """
+    out = []
+    for sc in scenarios:
+        try:
+            out.append(make_config(**{**sc.env_kwargs, **(env_overrides or {})}))
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"scenario {sc.name}: {exc}") from None
+    return out
+
+
+def agent_config(agent: Any, kwargs: dict[str, Any]) -> EnvConfig:
+    """The configuration an agent runs a scenario with: the scenario's kwargs and the agent's
+    observation/action interface (:data:`AGENT_INTERFACE_KEYS`), checked against the spaces it was
+    trained on (``ValueError`` naming what differs)."""
+    interface = {k: agent.env_kwargs[k] for k in AGENT_INTERFACE_KEYS if k in agent.env_kwargs}
+    config = make_config(**{**kwargs, **interface})
+    agent.check_env(config)
+    return config
+
+
+def check_inputs(
+    scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry], env_overrides: dict[str, Any] | None = None,
+) -> tuple[list[EnvConfig], dict[tuple[str, str], EnvConfig]]:
+    """Every scenario's configuration and every agent's configuration for it, validated before any
+    episode runs: ``(configs, {(agent, scenario): config})``.
+
+    Raises:
+        ValueError, TypeError: naming the scenario (and agent) and the argument.
+    """
+    env_overrides = dict(env_overrides or {})
+    configs = scenario_configs(scenarios, env_overrides)
+    agent_configs = {}
+    for sc in scenarios:
+        for p in policies:
+            if p.kind != "agent":
+                continue
+            try:
+                agent_configs[p.name, sc.name] = agent_config(p.spec, {**sc.env_kwargs, **env_overrides})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"scenario {sc.name}, agent {p.name}: {exc}") from None
+    return configs, agent_configs
+
+
+def _dynamics_key(kwargs: dict[str, Any], seed: int) -> str:
+    dyn = {k: v for k, v in kwargs.items() if k not in WEIGHT_KEYS}
+    return json.dumps(dyn, sort_keys=True, default=str) + f"|{seed}"
+
+
+def evaluate(
+    scenarios: Sequence[Scenario],
+    policies: Sequence[PolicyEntry],
+    *,
+    env_overrides: dict[str, Any] | None = None,
+    keep_trajectories: Sequence[str] = (),
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...}}``.
+
+    ``rows``: one dict per (policy, scenario): the metrics of :mod:`train.evaluation.metrics`,
+    ``J_ratio``, ``available`` and ``unavailable`` (the reason, or ""). ``env_overrides`` (e.g.
+    ``{"thermal_model": "abs"}``) apply to every scenario; every scenario's configuration is
+    validated before the first step (and each agent's fit to it). Episodes of the scenarios named
+    in ``keep_trajectories`` are returned as ``{scenario: {policy: Episode}}``.
+    """
+    env_overrides = dict(env_overrides or {})
+    configs, agent_configs = check_inputs(scenarios, policies, env_overrides)
+    analytic = [p for p in policies if p.kind == "analytic"]
+    agents = [p for p in policies if p.kind == "agent"]
+    # Scenarios that differ only in their weights share the dynamics and the episode: their
+    # analytic designs (which do depend on the weights) run as rows of one batched simulation,
+    # and each episode is costed under its own scenario's weights.
+    groups: dict[str, list[int]] = {}
+    for i, sc in enumerate(scenarios):
+        groups.setdefault(_dynamics_key({**sc.env_kwargs, **env_overrides}, sc.seed), []).append(i)
+    episodes: list[dict[str, Episode]] = [{} for _ in scenarios]
+    unavailable: list[dict[str, str]] = [{} for _ in scenarios]
+    total = sum(configs[g[0]].episode_steps for g in groups.values()) * (1 if analytic else 0)
+    total += sum(c.episode_steps for c in configs) * len(agents)
+    bar = tqdm(total=total, unit="step", unit_scale=True, desc="evaluating", file=sys.stderr, leave=False,
+               disable=not progress)
+    try:
+        for members in groups.values():
+            if analytic:
+                _run_analytic(scenarios, configs, members, analytic, episodes, unavailable, bar.update)
+            for p in agents:
+                first = None
+                for i in members:  # the agent ignores the weights: simulate once, cost per scenario
+                    aconfig = agent_configs[p.name, scenarios[i].name]
+                    if first is None:
+                        first = simulate(aconfig, scenarios[i].seed, [AgentRows(p.spec)], progress=bar.update)[0]
+                        episodes[i][p.name] = first
+                    else:
+                        episodes[i][p.name] = first.recosted(aconfig)
+                        bar.update(aconfig.episode_steps)
+    finally:
+        bar.close()
+    rows: list[dict[str, Any]] = []
+    kept: dict[str, dict[str, Episode]] = {}
+    for i, (sc, config) in enumerate(zip(scenarios, configs)):
+        metrics = {name: episode_metrics(ep, agent_configs.get((name, sc.name), config))
+                   for name, ep in episodes[i].items()}
+        J_exact = metrics["exact"]["J"] if "exact" in metrics else None
+        for p in policies:
+            row: dict[str, Any] = {"policy": p.name, "scenario": sc.name, "group": sc.group}
+            if p.name in metrics:
+                row.update(metrics[p.name])
+                row["J_ratio"] = ratio(row["J"], J_exact)
+                row.update(available=True, unavailable="")
+            else:
+                row.update({m: None for m in METRICS})
+                row.update(J_ratio=None, available=False, unavailable=unavailable[i][p.name])
+            rows.append(row)
+        if sc.name in keep_trajectories:
+            kept[sc.name] = {p.name: episodes[i][p.name] for p in policies if p.name in episodes[i]}
+    return {"rows": rows, "trajectories": kept}
+
+
+def _run_analytic(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], members: list[int],
+                  analytic: Sequence[PolicyEntry], episodes: list[dict[str, Episode]],
+                  unavailable: list[dict[str, str]], progress: Any) -> None:
+    """The analytic policies of the scenarios ``members`` (same dynamics and episode) as the rows of
+    one simulation under the first one's configuration; results into ``episodes``/``unavailable``."""
+    owners: list[tuple[int, str]] = []  # (scenario index, policy name) of each row
+    pols_all: list[Any] = []
+    for i in members:
+        pols, failed = design_policies(analytic, configs[i])
+        unavailable[i].update(failed)
+        runnable = [p for p in analytic if p.name not in failed]
+        owners += [(i, p.name) for p in runnable]
+        pols_all += pols
+    if not owners:
+        return
+    base = configs[members[0]]
+    rows_ctl = AnalyticRows(pols_all, base)
+    eps = simulate(base, scenarios[members[0]].seed, [rows_ctl], progress=progress)
+    for r, ((i, name), ep) in enumerate(zip(owners, eps)):
+        if r in rows_ctl.failed:
+            unavailable[i][name] = rows_ctl.failed[r]
+        else:
+            episodes[i][name] = ep if i == members[0] else ep.recosted(configs[i])

@@ -1,0 +1,183 @@
+"""The rollout engine: many episodes of one configuration stepped together, every policy on the
+same episodes. It is the only place where the project runs policies for evaluation — ``evaluate``,
+``compare``, ``reproduce``, the RL report and the validation episodes during training all call
+:func:`simulate`.
+
+Each row of the batch is one episode of :class:`ema_env.batched.BatchedEMA` (the simulator
+of the vector env): row ``i`` is reset with ``seeds[i]`` and draws exactly what
+``gym.make("EMADegradation-v0", **kwargs).reset(seed=seeds[i])`` draws. Controllers own
+consecutive rows (:class:`RowController`); at every step each gives the normalised actions of its
+rows from the observations, the engine clips them to ``[-1, 1]`` as the env does and steps all rows
+at once. The cost terms are recorded from the simulator's own step output (``info`` of the env),
+not recomputed; an episode that terminates early keeps its state and adds no cost after its end.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Protocol
+
+import numpy as np
+
+from ema_env.batched import BatchedEMA
+from ema_env.config import EnvConfig
+from ema_env.cost import stage_utility, terminal_cost
+
+__all__ = ["RowController", "Episode", "simulate"]
+
+
+class RowController(Protocol):
+    """What the engine needs of a policy that acts on ``rows`` consecutive rows."""
+
+    rows: int
+    #: Whether :meth:`act` reads ``obs`` (the env's observation dtype); if no controller does, the
+    #: engine skips that cast.
+    needs_env_observation: bool
+
+    def start(self, references: Sequence[np.ndarray]) -> None:
+        """Episodes begin; ``references[i]`` is ``r_0 … r_N`` of row ``i``."""
+
+    def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Normalised actions (rows,) at step ``k`` from the observations ``[z, r_k … r_{k+H}]`` in
+        float64 (``obs64``) and as the env returns them (``obs``, the configuration's dtype)."""
+
+
+@dataclass
+class Episode:
+    """One simulated episode of ``T ≤ N`` steps (``T < N``: it terminated early).
+
+    Attributes:
+        Z: states ``z_0 … z_T`` (T + 1, 6). U: inputs ``u_0 … u_{T−1}`` in rad (T,).
+        r: references ``r_0 … r_N`` (N + 1,).
+        tracking, input, degradation, delta_d: the terms of ``U_k`` and ``Δd_k`` per step (T,), as
+            the environment's ``info`` reports them.
+        terminal_tracking, terminal_degradation: the terms of ``Φ_N`` (0 without a terminal cost,
+            or if the episode terminated early).
+        terminated, reason: whether and why it ended early.
+        seed: the seed it was reset with.
+    """
+
+    Z: np.ndarray
+    U: np.ndarray
+    r: np.ndarray
+    tracking: np.ndarray
+    input: np.ndarray
+    degradation: np.ndarray
+    delta_d: np.ndarray
+    terminal_tracking: float
+    terminal_degradation: float
+    terminated: bool
+    reason: str
+    seed: int
+
+    @property
+    def steps(self) -> int:
+        return int(self.U.shape[0])
+
+    @property
+    def J(self) -> float:
+        """``J = Σ U_k + Φ_N`` (docs/model.md §2): the negated return."""
+        return float(self.tracking.sum() + self.input.sum() + self.degradation.sum()
+                     + self.terminal_tracking + self.terminal_degradation)
+
+    def recosted(self, config: EnvConfig) -> Episode:
+        """The same trajectory costed under ``config``'s weights and terminal setting (the same
+        dynamics): for a policy that does not read the weights, an episode under other weights
+        need not be simulated again."""
+        T = self.steps
+        _, e, ui, de, dd = stage_utility(config.weights, config.model, self.Z[:-1], self.U, self.r[:T], self.Z[1:])
+        phi_e = phi_d = 0.0
+        if config.terminal_cost and not self.terminated:
+            _, pe, pd, _ = terminal_cost(config.weights, config.model, self.Z[-1], self.r[T])
+            phi_e, phi_d = float(pe), float(pd)
+        return replace(self, tracking=e, input=ui, degradation=de, delta_d=dd, terminal_tracking=phi_e,
+                       terminal_degradation=phi_d)
+
+
+def simulate(
+    config: EnvConfig,
+    seeds: int | Sequence[int],
+    controllers: Sequence[RowController],
+    progress: Callable[[int], object] | None = None,
+) -> list[Episode]:
+    """Run ``sum(c.rows)`` episodes of ``config`` in lock-step (module docstring).
+
+    Args:
+        seeds: one seed for every row, or one per row.
+        controllers: their rows are consecutive, in this order.
+        progress: called with a number of steps done, about 100 times per run.
+
+    Returns:
+        One :class:`Episode` per row, in row order.
+    """
+    n = int(sum(c.rows for c in controllers))
+    if n < 1:
+        raise ValueError("simulate needs at least one row")
+    row_seeds = [int(seeds)] * n if isinstance(seeds, (int, np.integer)) else [int(s) for s in seeds]
+    if len(row_seeds) != n:
+        raise ValueError(f"seeds: {len(row_seeds)} given for {n} rows")
+    N = config.episode_steps
+    core = BatchedEMA(config, n)
+    for i, s in enumerate(row_seeds):
+        core.seed(i, s)
+        core.reset_env(i)
+    refs = [core.reference(i)[: N + 1] for i in range(n)]
+    bounds = np.cumsum([0] + [c.rows for c in controllers])
+    for j, c in enumerate(controllers):
+        c.start(refs[bounds[j] : bounds[j + 1]])
+    Z = np.empty((N + 1, n, 6))
+    U = np.zeros((N, n))
+    terms = {key: np.zeros((n, N)) for key in ("tracking_cost", "input_cost", "degradation_cost", "delta_d")}
+    phi = np.zeros((2, n))
+    Z[0] = core.z
+    T = np.full(n, N)
+    reasons = [""] * n
+    alive = np.ones(n, dtype=bool)
+    a = np.zeros(n)
+    tick = max(1, N // 100)
+    cast = any(c.needs_env_observation for c in controllers)
+    recorded = [(terms[key], key) for key in terms]
+    everyone = True  # no row has ended yet (the common case: one array product per step)
+    for k in range(N):
+        obs64 = core.observe64()
+        obs = core.observe() if cast else obs64
+        for j, c in enumerate(controllers):
+            s = slice(bounds[j], bounds[j + 1])
+            a[s] = c.act(k, obs64[s], obs[s])
+        np.clip(a, -1.0, 1.0, out=a)
+        if everyone:
+            out = core.step(a)
+            U[k] = out["u"]
+        else:
+            a[~alive] = 0.0
+            out = core.step(a, active=alive.copy())
+            U[k] = out["u"] * alive
+        Z[k + 1] = core.z
+        for arr, key in recorded:
+            arr[:, k] = out[key]
+        if out["terminal_cost"] is not None:
+            phi[0] += out["terminal_tracking_cost"]
+            phi[1] += out["terminal_degradation_cost"]
+        if out["termination_reason"] is not None:
+            ended = out["terminated"] & alive
+            for i in np.flatnonzero(ended):
+                T[i] = k + 1
+                reasons[i] = str(out["termination_reason"][i])
+            alive &= ~ended
+            core.done[~alive] = True
+            everyone = bool(alive.all())
+            if not alive.any():
+                break
+        if progress is not None and (k + 1) % tick == 0:
+            progress(tick)
+    return [
+        Episode(
+            Z=Z[: T[i] + 1, i].copy(), U=U[: T[i], i].copy(), r=refs[i],
+            tracking=terms["tracking_cost"][i, : T[i]].copy(), input=terms["input_cost"][i, : T[i]].copy(),
+            degradation=terms["degradation_cost"][i, : T[i]].copy(), delta_d=terms["delta_d"][i, : T[i]].copy(),
+            terminal_tracking=float(phi[0, i]), terminal_degradation=float(phi[1, i]),
+            terminated=bool(T[i] < N), reason=reasons[i], seed=row_seeds[i],
+        )
+        for i in range(n)
+    ]

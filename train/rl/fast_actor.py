@@ -1,0 +1,136 @@
+"""A numpy copy of a trained agent's deterministic actor, for fast evaluation.
+
+SB3's ``model.predict`` costs ~100-200 µs per call on this CPU for a small MLP (torch's per-op
+overhead), which dominates long evaluations (the paper's Fig. 3 is 300000 steps). The
+deterministic policies of SB3's MLP actors are compositions of ``Linear``, ``ReLU`` and ``Tanh``
+layers; :func:`numpy_actor` rebuilds that composition with numpy (~10 µs per call) and checks it
+against ``agent.predict`` on random observations before it is used. Anything it does not recognise
+falls back to ``agent.predict``.
+
+- SAC: ``tanh(mu(latent_pi(x)))`` (``squash_output``: actions already in [-1, 1]).
+- TD3: ``mu(x)`` (its last layer is a ``Tanh``).
+- PPO: ``action_net(mlp_extractor.policy_net(x))``, clipped to the action bounds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+__all__ = ["numpy_actor"]
+
+
+def _layers(module: Any) -> list[tuple[str, Any]] | None:
+    import torch.nn as nn
+
+    out: list[tuple[str, Any]] = []
+    mods = list(module) if isinstance(module, nn.Sequential) else [module]
+    for m in mods:
+        if isinstance(m, nn.Sequential):
+            sub = _layers(m)
+            if sub is None:
+                return None
+            out += sub
+        elif isinstance(m, nn.Linear):
+            W = m.weight.detach().cpu().numpy().astype(np.float64)
+            b = (m.bias.detach().cpu().numpy().astype(np.float64) if m.bias is not None
+                 else np.zeros(W.shape[0]))
+            out.append(("linear", (np.ascontiguousarray(W.T), b)))
+        elif isinstance(m, nn.ReLU):
+            out.append(("relu", None))
+        elif isinstance(m, nn.Tanh):
+            out.append(("tanh", None))
+        elif isinstance(m, nn.Identity):
+            continue
+        else:
+            return None
+    return out
+
+
+def _run(layers: list[tuple[str, Any]], x: np.ndarray) -> np.ndarray:
+    for kind, p in layers:
+        if kind == "linear":
+            x = x @ p[0] + p[1]
+        elif kind == "relu":
+            np.maximum(x, 0.0, out=x)
+        else:
+            np.tanh(x, out=x)
+    return x
+
+
+def _actor_layers(model: Any) -> tuple[list[tuple[str, Any]], str] | None:
+    """(layers, post) with post "none" (already in [-1, 1]) or "clip"."""
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    pol = model.policy
+    if isinstance(model, SAC):
+        actor = pol.actor
+        if not isinstance(actor.features_extractor, FlattenExtractor):
+            return None
+        a, b = _layers(actor.latent_pi), _layers(actor.mu)
+        return (None if a is None or b is None else (a + b + [("tanh", None)], "none"))
+    if isinstance(model, TD3):
+        actor = pol.actor
+        if not isinstance(actor.features_extractor, FlattenExtractor):
+            return None
+        a = _layers(actor.mu)
+        return None if a is None else (a, "none")
+    if isinstance(model, PPO):
+        if not isinstance(pol.pi_features_extractor, FlattenExtractor) or pol.squash_output:
+            return None
+        a, b = _layers(pol.mlp_extractor.policy_net), _layers(pol.action_net)
+        return None if a is None or b is None else (a + b, "clip")
+    return None
+
+
+def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
+    """``act(raw_obs (n, d)) -> actions (n, m)`` equal to ``agent.predict(raw_obs, deterministic=True)``.
+
+    The copy is verified on ``check_samples`` random observations (within the training
+    observation box's plausible range: the normalisation's mean ± 3 std); if it differs by more
+    than ``tol`` anywhere, or the architecture is not recognised, ``agent.predict`` is returned
+    instead.
+    """
+    def slow(obs: np.ndarray) -> np.ndarray:
+        a, _ = agent.predict(obs, deterministic=True)
+        return np.asarray(a, dtype=np.float64).reshape(obs.shape[0], -1)
+
+    try:
+        found = _actor_layers(agent.model)
+    except Exception:  # noqa: BLE001 - any surprise: use the exact path
+        found = None
+    if found is None:
+        return slow
+    layers, post = found
+    norm = agent.normalizer
+    if norm is not None and getattr(norm, "norm_obs", False):
+        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
+        std = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
+        clip = float(norm.clip_obs)
+    else:
+        mean, std, clip = None, None, None
+    low = np.asarray(agent.action_space.low, dtype=np.float64)
+    high = np.asarray(agent.action_space.high, dtype=np.float64)
+
+    def fast(obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32).astype(np.float64)  # SB3 feeds float32
+        if mean is not None:
+            x = np.clip((x - mean) / std, -clip, clip)
+        y = _run(layers, x)
+        if post == "clip":
+            y = np.clip(y, low, high)
+        return y
+
+    rng = np.random.default_rng(seed)
+    d = agent.observation_space.shape[0]
+    if mean is not None:
+        probe = mean + 3.0 * std * rng.uniform(-1, 1, size=(check_samples, d))
+    else:
+        probe = rng.uniform(-1, 1, size=(check_samples, d))
+    probe = probe.astype(np.float32)
+    if not np.allclose(fast(probe), slow(probe), rtol=0, atol=tol):
+        return slow
+    return fast

@@ -1,0 +1,297 @@
+"""Hyperparameters in the format of rl-baselines3-zoo: reading, checking, and turning them into an
+algorithm's constructor arguments.
+
+A file ``train/hyperparams/<algo>.yml`` maps an env id to a mapping of: ``n_envs``,
+``n_timesteps``, ``policy``, ``normalize`` (bool, a mapping or a ``"dict(...)"`` string of
+``VecNormalize`` keywords), ``env_kwargs``, ``eval_env_kwargs``, ``policy_kwargs`` (a mapping or a
+string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``noise_type`` /
+``noise_std`` for TD3/SAC, any keyword of the algorithm's constructor, and two extensions:
+``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``).
+
+Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
+``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
+Every error is a :class:`train.errors.UsageError` naming the key and its source.
+"""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ema_env import ENV_ID
+
+from ..errors import UsageError
+from ..io import read_yaml
+from .algorithms import OFF_POLICY, algorithm_class
+
+__all__ = [
+    "HYPERPARAMS_DIR",
+    "ZOO_KEYS",
+    "RANGES",
+    "load_hyperparams",
+    "accepted_hyperparams",
+    "check_hyperparams",
+    "normalize_kwargs",
+    "algo_kwargs",
+    "reward_scaling",
+]
+
+HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+
+#: Zoo keys handled here rather than passed to the algorithm's constructor.
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
+            "noise_type", "noise_std", "reward_scale", "reward_clip")
+_NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
+_SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
+_NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
+
+#: Documented ranges (Stable-Baselines3's docstrings and the algorithms' papers):
+#: (kind, low, high, low_inclusive) with kind "real" or "int"; None: unbounded.
+RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
+    "gamma": ("real", 0.0, 1.0, False),
+    "gae_lambda": ("real", 0.0, 1.0, True),
+    "tau": ("real", 0.0, 1.0, False),
+    "learning_rate": ("real", 0.0, None, False),
+    "clip_range": ("real", 0.0, None, False),
+    "clip_range_vf": ("real", 0.0, None, False),
+    "ent_coef": ("real", 0.0, None, True),
+    "vf_coef": ("real", 0.0, None, True),
+    "max_grad_norm": ("real", 0.0, None, False),
+    "target_kl": ("real", 0.0, None, False),
+    "target_policy_noise": ("real", 0.0, None, True),
+    "target_noise_clip": ("real", 0.0, None, True),
+    "noise_std": ("real", 0.0, None, False),
+    "reward_scale": ("real", 0.0, None, False),
+    "reward_clip": ("real", 0.0, None, False),
+    "batch_size": ("int", 1, None, True),
+    "n_steps": ("int", 1, None, True),
+    "n_epochs": ("int", 1, None, True),
+    "buffer_size": ("int", 1, None, True),
+    "learning_starts": ("int", 0, None, True),
+    "policy_delay": ("int", 1, None, True),
+    "target_update_interval": ("int", 1, None, True),
+    "n_envs": ("int", 1, None, True),
+    "n_timesteps": ("int", 1, None, True),
+    "stats_window_size": ("int", 1, None, True),
+}
+
+
+def load_hyperparams(algo: str, path: str | Path | None = None, env_id: str = ENV_ID) -> dict[str, Any]:
+    """The hyperparameters of ``env_id`` in the zoo-format YAML file of ``algo``.
+
+    Raises:
+        UsageError: the file cannot be read, is not YAML (or not text), has no mapping for
+            ``env_id``, or its ``env_kwargs``/``eval_env_kwargs`` are not mappings.
+    """
+    path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
+    data = read_yaml(path, "hyperparameters file")
+    if not isinstance(data, dict) or env_id not in data:
+        keys = sorted(map(str, data)) if isinstance(data, dict) else []
+        raise UsageError(f"{path} has no entry for {env_id!r} (keys: {keys})")
+    hp = data[env_id] or {}
+    if not isinstance(hp, dict):
+        raise UsageError(f"{path}: the entry for {env_id!r} must be a mapping, got {type(hp).__name__}")
+    for key in ("env_kwargs", "eval_env_kwargs"):
+        if key in hp and hp[key] is not None and not isinstance(hp[key], dict):
+            raise UsageError(f"{path}: {key} must be a mapping of env keyword arguments, got {hp[key]!r}")
+    return dict(hp)
+
+
+def accepted_hyperparams(algo: str) -> list[str]:
+    """Keys accepted in the hyperparameters of ``algo``: its constructor's keywords and the zoo keys."""
+    params = inspect.signature(algorithm_class(algo).__init__).parameters
+    keys = [k for k in params if k not in _NOT_HYPERPARAMS]
+    zoo = [k for k in ZOO_KEYS if algo in OFF_POLICY or not k.startswith("noise_")]
+    return sorted(set(keys) | set(zoo))
+
+
+def _algo_default(algo: str, key: str) -> Any:
+    return inspect.signature(algorithm_class(algo).__init__).parameters[key].default
+
+
+_EVAL_NAMESPACE: dict[str, Any] | None = None
+
+
+def _eval_expr(text: str, what: str) -> Any:
+    """Evaluate a config expression such as ``dict(net_arch=[64, 64], activation_fn=nn.Tanh)``."""
+    global _EVAL_NAMESPACE
+    if _EVAL_NAMESPACE is None:
+        import torch
+
+        _EVAL_NAMESPACE = {"dict": dict, "list": list, "tuple": tuple, "nn": torch.nn, "th": torch,
+                           "torch": torch, "True": True, "False": False, "None": None}
+    try:
+        return eval(text, {"__builtins__": {}}, dict(_EVAL_NAMESPACE))  # noqa: S307 (user config)
+    except Exception as exc:  # noqa: BLE001 - any failure of the user's expression
+        raise UsageError(f"{what}: cannot evaluate {text!r}: {exc}") from None
+
+
+def _check_layers(layers: Any, what: str) -> None:
+    if not isinstance(layers, (list, tuple)) or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in layers
+    ):
+        raise UsageError(f"{what} must be a list of positive layer widths, got {layers!r}")
+
+
+def _policy_kwargs(value: Any) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if isinstance(value, str):
+        value = _eval_expr(value, "policy_kwargs")
+    if not isinstance(value, dict):
+        raise UsageError(f"policy_kwargs must be a mapping or a 'dict(...)' string, got {value!r}")
+    out = dict(value)
+    if isinstance(out.get("activation_fn"), str):
+        out["activation_fn"] = _eval_expr(out["activation_fn"], "policy_kwargs activation_fn")
+    arch = out.get("net_arch")
+    if isinstance(arch, dict):
+        for k, layers in arch.items():
+            _check_layers(layers, f"policy_kwargs net_arch[{k!r}]")
+    elif arch is not None:
+        _check_layers(arch, "policy_kwargs net_arch")
+    return out
+
+
+def _schedule(key: str, value: Any) -> Any:
+    from stable_baselines3.common.utils import LinearSchedule
+
+    if isinstance(value, str):
+        try:
+            if value.startswith("lin_"):
+                return LinearSchedule(float(value[4:]), 0.0, 1.0)  # zoo: value · progress_remaining
+            return float(value)
+        except ValueError:
+            raise UsageError(f"{key} must be a number or 'lin_<number>', got {value!r}") from None
+    return value
+
+
+def _in_range(key: str, value: Any, source: str) -> None:
+    kind, lo, hi, lo_incl = RANGES[key]
+    if kind == "int":
+        ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) or (
+            isinstance(value, float) and value.is_integer())
+        what = "an integer"
+    else:
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) and bool(
+            np.isfinite(value))
+        what = "a finite number"
+    if ok:
+        v = float(value)
+        ok = (lo is None or (v >= lo if lo_incl else v > lo)) and (hi is None or v <= hi)
+    if not ok:
+        low = "" if lo is None else ("[" if lo_incl else "(") + f"{lo:g}"
+        high = "∞)" if hi is None else f"{hi:g}]"
+        raise UsageError(f"{source}: {key} must be {what} in {low}, {high}, got {value!r}")
+
+
+def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
+    """Keys known to ``algo`` and values in their documented ranges (:data:`RANGES`); schedules
+    (``lin_<x>``) are checked at their initial value; ``ent_coef`` may be ``"auto"``/``"auto_<x>"``,
+    ``gradient_steps`` an integer ≥ 1 or −1, ``train_freq`` an integer ≥ 1 or ``[n, "step"|"episode"]``.
+
+    Raises:
+        UsageError: naming ``source`` and the key.
+    """
+    accepted = accepted_hyperparams(algo)
+    bad = sorted(set(hp) - set(accepted))
+    if bad:
+        raise UsageError(f"{source}: unknown hyperparameter(s) {bad} for {algo}; accepted: {accepted}")
+    for key, value in hp.items():
+        if key in ("env_kwargs", "eval_env_kwargs"):
+            if value is not None and not isinstance(value, dict):
+                raise UsageError(f"{source}: {key} must be a mapping of env keyword arguments, got {value!r}")
+            continue
+        if key in _SCHEDULE_KEYS and isinstance(value, str) and value.startswith("lin_"):
+            try:
+                value = float(value[4:])
+            except ValueError:
+                raise UsageError(f"{source}: {key} must be a number or 'lin_<number>', got {value!r}") from None
+        if key == "ent_coef" and isinstance(value, str):
+            if not (value == "auto" or value.startswith("auto_")):
+                raise UsageError(f"{source}: ent_coef must be a number >= 0, 'auto' or 'auto_<x>', got {value!r}")
+            continue
+        if key == "gradient_steps":
+            if not (isinstance(value, int) and not isinstance(value, bool) and (value >= 1 or value == -1)):
+                raise UsageError(f"{source}: gradient_steps must be an integer >= 1 or -1, got {value!r}")
+            continue
+        if key == "train_freq":
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+            if isinstance(value, (list, tuple)) and len(value) == 2:
+                ok = isinstance(value[0], int) and value[0] >= 1 and value[1] in ("step", "episode")
+            if not ok:
+                raise UsageError(f"{source}: train_freq must be an integer >= 1 or [n, 'step'|'episode'], got {value!r}")
+            continue
+        if key in RANGES:
+            _in_range(key, value, source)
+    if algo == "ppo":
+        n_steps, batch = hp.get("n_steps"), hp.get("batch_size")
+        n_envs = hp.get("n_envs", 1)
+        if isinstance(n_steps, int) and isinstance(batch, int) and isinstance(n_envs, int) and batch > n_steps * n_envs:
+            raise UsageError(f"{source}: batch_size ({batch}) must be <= n_steps × n_envs ({n_steps} × {n_envs})")
+
+
+def normalize_kwargs(algo: str, hp: dict[str, Any]) -> dict[str, Any]:
+    """VecNormalize keywords from the ``normalize`` entry (bool, ``"dict(...)"`` or a mapping)."""
+    value = hp.get("normalize", True)
+    if isinstance(value, str):
+        value = _eval_expr(value, "normalize")
+    if isinstance(value, bool):
+        value = {"norm_obs": value, "norm_reward": value}
+    if not isinstance(value, dict):
+        raise UsageError(f"normalize must be true/false, a mapping or a 'dict(...)' string, got {value!r}")
+    bad = sorted(set(value) - set(_NORMALIZE_KEYS))
+    if bad:
+        raise UsageError(f"normalize: unknown key(s) {bad}; accepted: {list(_NORMALIZE_KEYS)}")
+    out = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "clip_reward": 10.0,
+           "gamma": float(hp.get("gamma", _algo_default(algo, "gamma"))), "epsilon": 1e-8}
+    out.update(value)
+    for key in ("clip_obs", "clip_reward", "epsilon"):
+        v = out[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            raise UsageError(f"normalize: {key} must be a positive number, got {v!r}")
+    for key in ("norm_obs", "norm_reward"):
+        if not isinstance(out[key], bool):
+            raise UsageError(f"normalize: {key} must be true or false, got {out[key]!r}")
+    return out
+
+
+def algo_kwargs(algo: str, hp: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``(policy, constructor kwargs)`` from resolved hyperparameters (schedules, policy_kwargs,
+    action noise built here)."""
+    kwargs: dict[str, Any] = {}
+    for key, value in hp.items():
+        if key in ZOO_KEYS:
+            continue
+        if key in _SCHEDULE_KEYS:
+            kwargs[key] = _schedule(key, value)
+        elif key == "policy_kwargs":
+            kwargs[key] = _policy_kwargs(value)
+        elif key == "train_freq" and isinstance(value, list):
+            kwargs[key] = tuple(value)
+        else:
+            kwargs[key] = value
+    noise_type = hp.get("noise_type")
+    if noise_type is not None:
+        from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+        std = float(hp.get("noise_std", 0.1))
+        if noise_type == "normal":
+            kwargs["action_noise"] = NormalActionNoise(np.zeros(1), std * np.ones(1))
+        elif noise_type == "ornstein-uhlenbeck":
+            kwargs["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(1), std * np.ones(1))
+        else:
+            raise UsageError(f"noise_type must be 'normal' or 'ornstein-uhlenbeck', got {noise_type!r}")
+    return str(hp.get("policy", "MlpPolicy")), kwargs
+
+
+def reward_scaling(scale: Any, clip: Any) -> tuple[float, float | None]:
+    """``(scale, clip)`` of the training reward (defaults 1 and no clipping)."""
+    def ok(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0
+
+    if (scale is not None and not ok(scale)) or (clip is not None and not ok(clip)):
+        raise UsageError(f"reward_scale and reward_clip must be positive numbers, got {scale!r} and {clip!r}")
+    return (1.0 if scale is None else float(scale)), (None if clip is None else float(clip))

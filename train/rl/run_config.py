@@ -1,0 +1,182 @@
+"""The configuration of a training run: resolved once from the hyperparameters file and the
+overrides, validated, and recorded in the run folder's ``config.yml``.
+
+A run configuration is a plain mapping (YAML-safe): ``algo``, ``env_id``, ``seed``,
+``n_timesteps``, ``n_envs``, ``env_kwargs``, ``eval_env_kwargs`` (the training kwargs with the
+evaluation overrides), ``hyperparams`` (the rest of the zoo entry, overrides applied),
+``normalize`` (VecNormalize keywords), ``eval`` (``freq``, ``episodes``, first ``seed``),
+``test`` (``seeds``), ``checkpoint_freq``, ``keep_checkpoints`` and ``hyperparams_file`` (relative
+to the repository, :func:`train.provenance.portable_path`); when the run starts, ``name``,
+``command`` (as typed), ``created`` and ``versions`` are added.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ema_env import ENV_ID
+from ema_env.config import make_config
+
+from ..errors import UsageError, user_input
+from ..io import read_yaml, to_jsonable
+from ..provenance import portable_path
+from .algorithms import ALGOS
+from .hyperparams import (
+    HYPERPARAMS_DIR,
+    algo_kwargs,
+    check_hyperparams,
+    load_hyperparams,
+    normalize_kwargs,
+    reward_scaling,
+)
+
+__all__ = [
+    "EVAL_SEED",
+    "TEST_SEED",
+    "DEFAULT_EVAL_FREQ",
+    "DEFAULT_EVAL_EPISODES",
+    "DEFAULT_CHECKPOINT_FREQ",
+    "DEFAULT_TEST_EPISODES",
+    "resolve_config",
+    "read_run_config",
+    "dump_config",
+    "now",
+]
+
+#: First seed of the validation episodes evaluated during training (model selection).
+EVAL_SEED = 20_000
+#: First seed of the held-out test episodes evaluated at the end.
+TEST_SEED = 10_000
+DEFAULT_EVAL_FREQ = 25_000
+DEFAULT_EVAL_EPISODES = 10
+DEFAULT_CHECKPOINT_FREQ = 25_000
+DEFAULT_TEST_EPISODES = 10
+
+
+def now() -> str:
+    return _dt.datetime.now().isoformat(timespec="seconds")
+
+
+def _positive_integer(name: str, value: Any, source: str) -> int:
+    try:
+        ok = value is not None and not isinstance(value, bool) and float(value).is_integer() and float(value) >= 1
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise UsageError(f"{name} ({source}) must be a positive integer, got {value!r}")
+    return int(float(value))
+
+
+def resolve_config(
+    algo: str | None,
+    *,
+    hyperparams_file: str | Path | None = None,
+    hyperparams: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    eval_env_kwargs: dict[str, Any] | None = None,
+    timesteps: int | None = None,
+    seed: int | None = None,
+    n_envs: int | None = None,
+    eval_freq: int | None = None,
+    eval_episodes: int | None = None,
+    test_episodes: int | None = None,
+    checkpoint_freq: int | None = None,
+    keep_checkpoints: int | None = None,
+) -> dict[str, Any]:
+    """The run configuration (module docstring) from the YAML file of ``algo`` (or
+    ``hyperparams_file``) and the overrides; every value is checked here, before training.
+
+    Raises:
+        UsageError: any bad value, naming the flag or file it came from.
+    """
+    if algo is None:
+        raise UsageError(f"--algo is required (one of {', '.join(ALGOS)})")
+    if algo not in ALGOS:
+        raise UsageError(f"--algo must be one of {ALGOS}, got {algo!r}")
+    yml = Path(hyperparams_file) if hyperparams_file else HYPERPARAMS_DIR / f"{algo}.yml"
+    hp = load_hyperparams(algo, yml)
+    cli_hp = dict(hyperparams or {})
+    check_hyperparams(algo, hp, str(yml))
+    check_hyperparams(algo, cli_hp, "--hyperparams")
+    env_kw = dict(hp.pop("env_kwargs", None) or {})
+    env_kw.update(cli_hp.pop("env_kwargs", None) or {})
+    env_kw.update(env_kwargs or {})
+    eval_over = dict(hp.pop("eval_env_kwargs", None) or {})
+    eval_over.update(cli_hp.pop("eval_env_kwargs", None) or {})
+    eval_over.update(eval_env_kwargs or {})
+    hp.update(cli_hp)
+    env_kw, eval_over = to_jsonable(env_kw), to_jsonable(eval_over)
+    with user_input("--env-kwargs" if env_kwargs else f"env_kwargs ({yml})"):
+        make_config(**env_kw)
+    eval_kw = {**env_kw, **eval_over}
+    with user_input("--eval-env-kwargs"):
+        make_config(**eval_kw)
+
+    steps = timesteps if timesteps is not None else hp.get("n_timesteps")
+    hp.pop("n_timesteps", None)
+    envs = n_envs if n_envs is not None else hp.get("n_envs", 1)
+    hp.pop("n_envs", None)
+    steps = _positive_integer("n_timesteps", steps, f"--timesteps or {yml}")
+    envs = _positive_integer("n_envs", envs, f"--n-envs or {yml}")
+    check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml} / --hyperparams")
+    hp.setdefault("policy", "MlpPolicy")
+    hp = to_jsonable(hp)
+    norm = normalize_kwargs(algo, hp)
+    algo_kwargs(algo, hp)  # validates schedules, policy_kwargs, noise
+    reward_scaling(hp.get("reward_scale"), hp.get("reward_clip"))
+    return {
+        "algo": algo,
+        "env_id": ENV_ID,
+        "seed": 0 if seed is None else int(seed),
+        "n_timesteps": steps,
+        "n_envs": envs,
+        "env_kwargs": env_kw,
+        "eval_env_kwargs": eval_kw,
+        "hyperparams": hp,
+        "normalize": norm,
+        "eval": {"freq": DEFAULT_EVAL_FREQ if eval_freq is None else int(eval_freq),
+                 "episodes": DEFAULT_EVAL_EPISODES if eval_episodes is None else int(eval_episodes),
+                 "seed": EVAL_SEED},
+        "test": {"seeds": list(range(TEST_SEED, TEST_SEED + (DEFAULT_TEST_EPISODES if test_episodes is None
+                                                              else int(test_episodes))))},
+        "checkpoint_freq": DEFAULT_CHECKPOINT_FREQ if checkpoint_freq is None else int(checkpoint_freq),
+        "keep_checkpoints": int(keep_checkpoints or 0),
+        "hyperparams_file": portable_path(yml),
+    }
+
+
+#: Keys a run's ``config.yml`` must hold, and their types.
+_REQUIRED = {"algo": str, "n_timesteps": int, "n_envs": int, "seed": int, "env_kwargs": dict,
+             "eval_env_kwargs": dict, "hyperparams": dict, "normalize": dict, "eval": dict, "test": dict}
+
+
+def read_run_config(run_dir: str | Path) -> dict[str, Any]:
+    """A run's ``config.yml``, checked enough to resume from it.
+
+    Raises:
+        UsageError: the file is missing, not YAML, or lacks (or has a wrong type for) a key.
+    """
+    path = Path(run_dir) / "config.yml"
+    if not path.is_file():
+        raise UsageError(f"--resume: {path} does not exist (not a run folder, or the run was killed before it "
+                         "started: start it again without --resume)")
+    with user_input("--resume"):
+        cfg = read_yaml(path, "run configuration")
+    if not isinstance(cfg, dict):
+        raise UsageError(f"--resume: {path} is not a valid run configuration (not a mapping)")
+    for key, typ in _REQUIRED.items():
+        if not isinstance(cfg.get(key), typ) or isinstance(cfg.get(key), bool):
+            raise UsageError(f"--resume: {path} is not a valid run configuration ({key!r} missing or not a "
+                             f"{typ.__name__})")
+    if cfg["algo"] not in ALGOS:
+        raise UsageError(f"--resume: {path}: algo must be one of {ALGOS}, got {cfg['algo']!r}")
+    return cfg
+
+
+def dump_config(cfg: dict[str, Any]) -> str:
+    """``cfg`` as YAML (the text of ``config.yml``)."""
+    return yaml.safe_dump(to_jsonable(cfg), sort_keys=False)
