@@ -12,6 +12,7 @@ of d that the paper's Hamiltonian omits.
 
 from __future__ import annotations
 
+import functools
 import types
 
 import numpy as np
@@ -20,13 +21,11 @@ from controllers import exact_design, paper_design
 from controllers.exact import lq_design
 from controllers.problem import augmented_lq
 from ema_env.config import make_config
-from train.evaluation import _AnalyticRows, _simulate, episode_metrics, suite
+from train.evaluation import AnalyticRows, episode_metrics, simulate, suite
 
 
-class _Fixed:
-    """A design source for the batched rollout: ``design(reference)`` from a function."""
-
-    causal_gains = None
+class FixedDesign:
+    """A design source for :class:`train.evaluation.AnalyticRows`: ``design(reference)`` from a function."""
 
     def __init__(self, fn):
         self.fn = fn
@@ -43,12 +42,12 @@ def main() -> None:
         no_b2 = types.SimpleNamespace(A=m.A, B=np.vstack([m.B1, [[0.0]]]), C=m.C, E=m.E, B2=np.zeros((1, 1)))
         lq_no_b2 = augmented_lq(no_b2, w)
         designs = [
-            _Fixed(lambda r: exact_design(m, w, r)),
-            _Fixed(lambda r: paper_design(m, w, r)),
-            _Fixed(lambda r: lq_design(lq_no_b2, r)),
+            FixedDesign(functools.partial(exact_design, m, w)),
+            FixedDesign(functools.partial(paper_design, m, w)),
+            FixedDesign(functools.partial(lq_design, lq_no_b2)),
         ]
-        trajs = _simulate(cfg, sc.seed, [(_AnalyticRows(designs, cfg), "analytic")], [3])
-        J = [episode_metrics(t, cfg)["J"] for t in trajs]
+        episodes = simulate(cfg, sc.seed, [AnalyticRows(designs, cfg)])
+        J = [episode_metrics(ep, cfg)["J"] for ep in episodes]
         print(f"{sc.name:14s} {J[0]:12.6g} {J[1] / J[0]:12.6f} {J[2] / J[0]:18.6f}")
 
 
