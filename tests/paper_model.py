@@ -1,6 +1,6 @@
 """The paper's model and cost written out by the tests, independently of ``ema_env``.
 
-Everything here comes from the paper (eqs. (4), (25), (40)-(43), Table 1) and SPEC.md (row 1 of
+Everything here comes from the paper (eqs. (4), (25), (40)-(43), Table 1) and docs/model.md (row 1 of
 A1 uses the back-emf K_e where the paper prints K_c; A3c = [R0, 0, 0, 0, 0], A4c = T0; ZOH of the
 augmented system at Ts). Discretisation is delegated to ``scipy.signal.cont2discrete``, the
 continuous-time simulation to ``scipy.integrate.solve_ivp``; nothing is read from ``ema_env``.

@@ -1,4 +1,4 @@
-"""SPEC §5: every invalid argument raises the documented error, and the message names the argument."""
+"""docs/model.md §5: every invalid argument raises the documented error, and the message names the argument."""
 
 from __future__ import annotations
 
@@ -286,11 +286,11 @@ def test_vector_step_before_reset():
 @pytest.mark.parametrize(
     "seed,error,match",
     [
-        (-1, ValueError, r"seed must be a non-negative integer"),
+        (-1, ValueError, r"seed must be an integer >= 0"),
         ([1, 2], ValueError, r"seed must be None, an int or a list of 3"),
         ("0", ValueError, r"seed must be"),
         (1.5, ValueError, r"seed must be"),
-        ([1, -2, 3], gym.error.Error, r"(?i)seed must be"),
+        ([1, -2, 3], ValueError, r"seed\[1\] must be an integer >= 0"),
     ],
 )
 def test_bad_vector_seeds(seed, error, match):
@@ -340,3 +340,93 @@ def test_bad_sb3_construction():
         venv.get_attr("nonexistent")
     with pytest.raises(AttributeError, match="'model'"):
         venv.set_attr("model", None)
+
+
+# ------------------------------------------------------------------ sizes, overflow, small dt
+@pytest.mark.parametrize("kwargs, match", [
+    ({"preview_steps": 10**9}, r"preview_steps=1000000000 needs .*GiB"),
+    ({"episode_steps": 10**9}, r"episode_steps=1000000000 needs .*GiB"),
+    ({"dt": 1e6}, r"dt = 1000000.0 s: .*overflows.*smaller dt"),
+    ({"L_tt": 1e-300}, r"L_tt=1e-300"),
+    ({"K_cs": 1e300}, r"K_cs=1e\+300"),
+    ({"K_cs": 0.0, "K_l": 0.0}, r"not Schur stable.*K_cs=0.0, K_l=0.0"),
+])
+def test_sizes_and_overflowing_models_are_refused_naming_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match) as err:
+        gym.make(ENV_ID, **kwargs)
+    assert "state_bounds" not in str(err.value)
+
+
+def test_vector_env_size_limit_names_num_envs():
+    with pytest.raises(ValueError, match=r"num_envs=100000000 needs"):
+        gym.make_vec(ENV_ID, num_envs=10**8, vectorization_mode="vector_entry_point")
+
+
+@pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
+@pytest.mark.parametrize("dt", [1e-5, 1e-6])
+def test_small_dt_envelope_bounds_the_continuous_impulse_response(dt):
+    """For small dt, Σ_k |A1^k B1| tends to ∫_0^∞ |e^{A1c t} B1c| dt (a Riemann sum): the gains
+    must be at least that integral (scipy quadrature of the modal form of e^{A1c t} B1c) and close
+    to it, and at least the DC gain |A1c⁻¹ B1c| (a constant input's steady state)."""
+    import scipy.integrate
+
+    m = EMAModel(dt=dt)
+    gains = m.impulse_l1_gains()
+    A, b = m.A1c, m.B1c[:, 0]
+    lam, V = np.linalg.eig(A)
+    c = np.linalg.solve(V, b)
+    dc = np.abs(np.linalg.solve(A, b))
+    for i in (0, 3):
+        def g(t, i=i):
+            return abs(float(np.real(V[i] @ (np.exp(lam * t) * c))))
+
+        integral = sum(scipy.integrate.quad(g, a, b_, limit=4000)[0]
+                       for a, b_ in zip(np.r_[0, np.geomspace(1e-4, 60, 40)][:-1], np.geomspace(1e-4, 60, 40)))
+        assert gains[i] >= dc[i] * (1 - 1e-9)
+        assert gains[i] == pytest.approx(integral, rel=2e-2)
+
+
+def test_constant_full_action_at_small_dt_is_not_terminated():
+    env = gym.make(ENV_ID, dt=1e-6, episode_steps=20_000, reference="constant")
+    env.reset(seed=0)
+    for _ in range(20_000):
+        _, _, terminated, truncated, info = env.step(np.ones(1, dtype=np.float32))
+        assert not terminated, info
+    assert truncated
+
+
+@pytest.mark.parametrize("action", ["0.5", b"0.5", np.array([0.5 + 0.1j]), np.array([True]), 1j, np.array(["1"])])
+def test_non_numeric_actions_are_refused(action):
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be a real number"):
+        env.unwrapped.step(action)
+    vec = gym.make_vec(ENV_ID, num_envs=1, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match="actions must be a real array"):
+        vec.step(np.array([[action]]) if not isinstance(action, (str, bytes)) else action)
+
+
+def test_numpy_float32_parameters_are_accepted_as_numbers():
+    p = EMAParameters(R_tt=np.float32(0.2), K_t=np.float64(1.0), b_l=np.int64(0))
+    assert p.R_tt == pytest.approx(0.2) and type(p.R_tt) is float and p.b_l == 0.0
+    gym.make(ENV_ID, R_tt=np.float32(0.2), dt=np.float32(0.01))
+
+
+def test_bad_vector_seed_list_resets_no_sub_environment():
+    vec = _vec()
+    vec.reset(seed=[5, 6, 7])
+    before = vec.unwrapped.states.copy()
+    vec.step(np.full((3, 1), 0.3, dtype=np.float32))
+    mid = vec.unwrapped.states.copy()
+    with pytest.raises(ValueError, match=r"seed\[2\]"):
+        vec.reset(seed=[1, 2, -1])
+    np.testing.assert_array_equal(vec.unwrapped.states, mid)
+    assert not np.array_equal(mid, before)
+
+
+def test_solve_dare_refuses_complex_input():
+    from controllers import solve_dare
+
+    with pytest.raises(ValueError, match="A must be a real matrix"):
+        solve_dare(1j * np.eye(2), np.ones((2, 1)), np.eye(2), np.eye(1))

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 CLI = [sys.executable, "-m", "train"]
@@ -61,22 +62,53 @@ def test_compare_quick_without_agents(tmp_path):
     assert "no trained agents found" in p.stdout
     assert (tmp_path / "c" / "trajectories_fig2_q1=1e8.png").stat().st_size > 1000
     assert (tmp_path / "c" / "results.csv").exists()
-    assert "J_ratio" in p.stdout
+    assert "J / J_exact" in p.stdout
 
 
 def test_reproduce_short(tmp_path):
-    p = run("reproduce", "--figure", "2", "--horizon", "5000", "--out", str(tmp_path), "--no-progress")
+    """The claims file holds the peak temperatures of the three Q1 runs — recomputed here with a
+    single gym env and LQTPolicy — and ``holds`` says whether they decrease."""
+    import gymnasium as gym
+
+    import ema_env  # noqa: F401
+    from controllers import LQTPolicy
+
+    N = 2000
+    p = run("reproduce", "--figure", "2", "--horizon", str(N), "--out", str(tmp_path), "--no-progress")
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "fig2.png").stat().st_size > 1000
     claims = json.loads((tmp_path / "fig2_claims.json").read_text())["claims"]
     assert set(claims) == {"paper", "exact"}
+    for method in ("paper", "exact"):
+        peaks = []
+        for q1 in (1e2, 1e8, 1e9):
+            env = gym.make("EMADegradation-v0", reference="square", reference_kwargs={"amplitude": 1.0, "period": 100.0},
+                           episode_steps=N, Q1=q1, terminal_cost=True, observation_dtype=np.float64)
+            pol = LQTPolicy(env, method=method)
+            obs, info = env.reset(seed=0)
+            design = pol.design(env.unwrapped.reference_trajectory)
+            peak, done, k = info["state"][5], False, 0
+            while not done:  # u in float64 from the design, as the batched engine applies it
+                obs, _, term, trunc, info = env.step(np.clip(design.control(k, obs[:6]) / 50.0, -1, 1))
+                peak, k, done = max(peak, info["state"][5]), k + 1, term or trunc
+            peaks.append(peak)
+        c = claims[method]["peak_temperature"]
+        np.testing.assert_allclose(list(c["values"].values()), peaks, rtol=1e-9)
+        assert c["holds"] == (peaks[0] > peaks[1] > peaks[2])
     assert "peak_temperature decreases with Q1" in p.stdout
 
 
-def test_bench_lqt_quick():
-    p = run("bench", "lqt", "--quick")
+def test_bench_lqt_quick(tmp_path):
+    """The benchmark's gains agree with its numpy reference, and its storage is the hand count:
+    K_k (1×6), M_k⁻¹Bᵀ (1×6) and f_k (1) per stage, 13 float64 = 104 bytes."""
+    out = tmp_path / "bench.json"
+    p = run("bench", "lqt", "--quick", "--json", str(out))
     assert p.returncode == 0, p.stderr
-    assert "speedup_vs_numpy" in p.stdout and "gain_rel_diff" in p.stdout
+    rep = json.loads(out.read_text())["lqt"]
+    assert rep["N"] == 30_000
+    assert rep["gain_rel_diff"] <= 1e-9 and rep["feedforward_rel_diff"] <= 1e-9
+    assert rep["stored_bytes"] == 30_000 * (6 + 6 + 1) * 8 and rep["stored_bytes_per_stage"] == 104
+    assert rep["ratios"]["speedup_vs_numpy"] == pytest.approx(rep["numpy_per_stage_s"] / rep["exact_design_s"])
 
 
 @pytest.mark.parametrize(

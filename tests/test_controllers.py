@@ -25,6 +25,7 @@ from controllers import (
     paper_steady_state,
     riccati_gains,
     solve_dare,
+    steady_state_design,
 )
 from controllers.problem import augmented_lq, plant_lq
 from ema_env import EMAModel, EMAParameters, make_weights
@@ -93,7 +94,7 @@ def test_solve_dare_q1_1e2_equals_converged_value_iteration():
 
 
 def test_scipy_alone_is_not_trusted_on_ema_q1_1e2():
-    """SPEC §3: scipy's solver may return a non-stabilising answer here; solve_dare must not."""
+    """docs/model.md §3: scipy's solver may return a non-stabilising answer here; solve_dare must not."""
     import scipy.linalg
 
     m = EMAModel()
@@ -163,7 +164,7 @@ def test_finite_horizon_gains_converge_to_infinite_horizon(case, Ns, final_tol):
 
 # ------------------------------------------------------------ the paper's equations as printed
 def paper_lqt_transcription(A1, A2, A3, A4, B1, C1, Q, R, Q1, SNbar, PNbar, r):
-    """Eqs. (33)-(39) typed from the paper (SPEC §2 typos fixed), one numpy call per symbol."""
+    """Eqs. (33)-(39) typed from the paper (docs/model.md §2 typos fixed), one numpy call per symbol."""
     n = A1.shape[0]
     N = len(r) - 1
     I = np.eye(n)
@@ -281,55 +282,45 @@ def test_causal_gain_requires_discount_below_one():
         causal_gain(EMAModel(), make_weights("track"), gamma=1.5)
 
 
-# ------------------------------------------------------------------- the paper's claims (§4.3)
-def rollout(m, design, N):
-    z = np.zeros(6)
-    Z = np.empty((N + 1, 6))
-    Z[0] = z
-    A, B = m.A, m.B[:, 0]
-    for k in range(N):
-        u = design.f[k, 0] - design.K[k, 0] @ z
-        z = A @ z + B * u
-        Z[k + 1] = z
-    return Z
+# ------------------------------------------------------------------- steady-state design, solve_dare's info
+def test_steady_state_design_is_dlqr_with_the_backward_feedforward():
+    """On a stable thermal model (T0 < 0, well conditioned): the gain is python-control's dlqr of
+    the augmented cost written out here, and the feed-forward the backward recursion by hand."""
+    m = EMAModel(EMAParameters(T0=-0.5))
+    w = make_weights("track", Q1=1e8)
+    E = np.hstack([m.A3, m.A4 - np.eye(1)])
+    C = np.hstack([m.C1, np.zeros((1, 1))])
+    Qz = C.T @ (4000.0 * C) + E.T @ (1e8 * E)
+    Qz = 0.5 * (Qz + Qz.T)
+    Nzu = E.T * 1e8 @ m.B2
+    Ru = np.eye(1) + m.B2.T @ (1e8 * m.B2)
+    K_ref, P_ref, _ = control.dlqr(m.A, m.B, Qz, Ru, Nzu)
+    r = np.r_[np.zeros(20), np.ones(40), -0.5 * np.ones(41)]
+    design = steady_state_design(m, w, r)
+    np.testing.assert_allclose(design.K[0], K_ref, rtol=1e-8)
+    # v_N = Cᵀ S̄_N r_N, v_k = Cᵀ Q r_k + (A − B K)ᵀ v_{k+1}, f_k = (Ru + BᵀPB)⁻¹ Bᵀ v_{k+1}
+    Phi = m.A - m.B @ K_ref
+    Minv_Bt = np.linalg.solve(Ru + m.B.T @ P_ref @ m.B, m.B.T)
+    v = C[0] * 4000.0 * r[-1]
+    f = np.empty(len(r) - 1)
+    for k in range(len(r) - 2, -1, -1):
+        f[k] = (Minv_Bt @ v)[0]
+        v = C[0] * 4000.0 * r[k] + Phi.T @ v
+    np.testing.assert_allclose(design.f[:, 0], f, rtol=1e-8, atol=1e-10 * np.abs(f).max())
 
 
-@pytest.fixture(scope="module")
-def fig3_runs():
-    """The paper's Fig. 3 scenario: constant 1-rad reference, N = 300000, Q1 ∈ {1e2, 1e8, 1e9}."""
-    m = EMAModel()
-    N = 300_000
-    r = np.ones(N + 1)
-    out = {}
-    for method, design in (("exact", exact_design), ("paper", paper_design)):
-        for Q1 in (1e2, 1e8, 1e9):
-            out[method, Q1] = rollout(m, design(m, make_weights("track", Q1=Q1), r), N)
-    out["classical", 1e8] = rollout(m, classical_design(m, make_weights("track", Q1=1e8), r), N)
-    return out, r
-
-
-@pytest.mark.parametrize("method", ["exact", "paper"])
-def test_larger_q1_lowers_heating_and_raises_steady_state_error(fig3_runs, method):
-    runs, r = fig3_runs
-    N = len(r) - 1
-    peak, sum_dd2, ss_err = [], [], []
-    for Q1 in (1e2, 1e8, 1e9):
-        Z = runs[method, Q1]
-        peak.append(Z[:, 5].max())
-        sum_dd2.append(np.sum(np.diff(Z[:, 5]) ** 2))
-        # steady state: second half of the run, before the terminal phase (last 1 %)
-        ss_err.append(np.mean(np.abs(Z[N // 2 : int(0.99 * N), 3] - r[N // 2 : int(0.99 * N)])))
-    assert peak[0] > peak[1] > peak[2]
-    assert sum_dd2[0] > sum_dd2[1] > sum_dd2[2]
-    assert ss_err[0] < ss_err[1] < ss_err[2]
-
-
-def test_classical_lqt_heats_more_than_degradation_tolerant(fig3_runs):
-    runs, _ = fig3_runs
-    for method in ("exact", "paper"):
-        Zc, Zt = runs["classical", 1e8], runs[method, 1e8]
-        assert Zc[:, 5].max() > Zt[:, 5].max()
-        assert np.sum(np.diff(Zc[:, 5]) ** 2) > np.sum(np.diff(Zt[:, 5]) ** 2)
+@pytest.mark.parametrize("Q1", [1e2, 1e8])
+def test_solve_dare_info_reports_its_residual_and_spectral_radius(Q1):
+    lq = augmented_lq(EMAModel(), make_weights("track", Q1=Q1))
+    P, K, info = solve_dare(lq.A, lq.B, lq.Qz, lq.Ru, lq.Nzu, return_info=True)
+    G = lq.A.T @ P @ lq.B + lq.Nzu
+    res = lq.A.T @ P @ lq.A - G @ np.linalg.solve(lq.Ru + lq.B.T @ P @ lq.B, G.T) + lq.Qz - P
+    assert info.residual == pytest.approx(np.linalg.norm(res) / np.linalg.norm(P), rel=1e-6, abs=1e-15)
+    assert info.residual <= 1e-10
+    assert info.spectral_radius == pytest.approx(np.abs(np.linalg.eigvals(lq.A - lq.B @ K)).max(), rel=1e-12)
+    assert info.spectral_radius < 1.0
+    assert info.method in ("scipy", "scipy+newton", "sda+newton")
+    assert (info.iterations == 0) == (info.method == "scipy")
 
 
 # --------------------------------------------------------------------------------- LQTPolicy

@@ -1,6 +1,6 @@
 """The exact finite-horizon LQT/LQR against an independent solution of the whole quadratic program.
 
-The reference solution here never uses ``controllers``: it writes the cost (SPEC §2) as a sum of
+The reference solution here never uses ``controllers``: it writes the cost (docs/model.md §2) as a sum of
 squares of affine functions of the input sequence, with the states obtained by stacking the
 dynamics (condensing), and solves the least-squares problem with ``numpy.linalg.lstsq``. The rate
 of degradation is taken from the successive states, ``Δd_k = d_{k+1} − d_k``, as the environment
@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import ema_env  # noqa: F401
-from controllers import LQTPolicy, classical_design, exact_design, lq_design, paper_design
+from controllers import LQTPolicy, classical_design, exact_design, lq_design, optimal_cost, paper_design
 from controllers.problem import AugmentedLQ, augmented_lq
 from ema_env import EMAModel, make_weights
 
@@ -67,13 +67,13 @@ def qp_tracking_optimum(A, B, C, Q, R, Q1, S_N, P_N, r, z0, d_index, dN_row):
 
 
 def ema_qp(model, Q1, r, z0, Q=4000.0, R=1.0):
-    dN_row = np.concatenate([model.A3[0], [model.A4[0, 0] - 1.0]])  # SPEC §2: Δd_N
+    dN_row = np.concatenate([model.A3[0], [model.A4[0, 0] - 1.0]])  # docs/model.md §2: Δd_N
     C = model.C[0]
     return qp_tracking_optimum(model.A, model.B, C, Q, np.array([[R]]), Q1, Q, Q1, r, z0, 5, dN_row)
 
 
 def closed_loop_cost(model, Q1, r, z0, design, Q=4000.0, R=1.0):
-    """Roll the design out on z_{k+1} = A z + B u and add up the cost as in SPEC §2."""
+    """Roll the design out on z_{k+1} = A z + B u and add up the cost as in docs/model.md §2."""
     z = z0.copy()
     J = 0.0
     for k in range(len(r) - 1):
@@ -104,6 +104,16 @@ def test_exact_lqt_equals_qp_on_ema(Q1):
         u_cl.append(u[0])
         z = model.A @ z + model.B @ u
     np.testing.assert_allclose(u_cl, u_qp, rtol=1e-6, atol=1e-8 * np.abs(u_qp).max())
+
+
+@pytest.mark.parametrize("Q1", [1e2, 1e9])
+def test_optimal_cost_equals_qp_minimum(Q1):
+    """``optimal_cost`` (the value function of the exact design) is the QP's minimum."""
+    model = EMAModel()
+    r = np.concatenate([np.zeros(5), np.ones(30), -0.3 * np.ones(16)])
+    z0 = np.array([0.1, -0.2, 0.4, -0.2, 0.4, 0.02])
+    J_qp, _ = ema_qp(model, Q1, r, z0)
+    assert optimal_cost(model, make_weights("track", Q1=Q1), r, z0) == pytest.approx(J_qp, rel=1e-8)
 
 
 def test_exact_lqr_equals_qp_on_ema():

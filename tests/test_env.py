@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-# SPEC §2 / paper: Q = 4000, R = 1, Q1 = 1e8; action scale 50 rad (env docstring)
+# docs/model.md §2 / paper: Q = 4000, R = 1, Q1 = 1e8; action scale 50 rad (env docstring)
 PAPER_Q, PAPER_R, PAPER_Q1, ACTION_LIMIT = 4000.0, 1.0, 1e8, 50.0
 
 

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import ema_env  # noqa: F401
-from controllers import LQTPolicy
-from train.evaluation import Scenario, evaluate, make_policies, suite, summarise
-from train.reproduce import check_claims, claim_metrics, reproduce
+from controllers import LQTPolicy, exact_design
+from ema_env import EMAModel, make_weights
+from train.evaluation import Episode, Scenario, evaluate, make_policies, suite, summarise
+from train.reproduce import check_claims, claim_metrics, figure_scenarios, reproduce
 
 
 def test_suite_is_fixed_and_named():
@@ -136,6 +137,28 @@ def test_abs_override_changes_heating_not_plant():
 
 
 # --------------------------------------------------------------------- the paper's claims, reproduced
+def _synthetic_episode(y: np.ndarray, r: np.ndarray, d: np.ndarray) -> Episode:
+    Z = np.zeros((y.size, 6))
+    Z[:, 3], Z[:, 5] = y, d
+    T = y.size - 1
+    zero = np.zeros(T)
+    return Episode(Z=Z, U=zero, r=r, tracking=zero, input=zero, degradation=zero, delta_d=np.diff(d),
+                   terminal_tracking=0.0, terminal_degradation=0.0, terminated=False, reason="", seed=0)
+
+
+def test_claim_metrics_on_a_first_order_step_response_by_hand():
+    """y = 0.9·(1 − e^{−t/τ}) towards a 1-rad reference: the steady-state error is 0.1 and y first
+    enters the 2 % band around its final value at t = τ·ln(0.9/0.02)."""
+    dt, tau, N = 0.01, 2.0, 20_000
+    t = np.arange(N + 1) * dt
+    y = 0.9 * (1.0 - np.exp(-t / tau))
+    d = 3.0 * np.sin(np.pi * t / t[-1])  # peak 3 K in the middle
+    m = claim_metrics(_synthetic_episode(y, np.ones(N + 1), d), 3, dt)
+    assert m["steady_state_error"] == pytest.approx(0.1, rel=1e-6)
+    assert m["settling_time"] == pytest.approx(tau * np.log(0.9 / 0.02), abs=dt)
+    assert m["peak_temperature"] == pytest.approx(3.0, rel=1e-6)
+
+
 def test_fig2_claims_hold_on_reproduced_numbers():
     _, _, runs = reproduce(2, ["paper", "exact"])
     for method in ("paper", "exact"):
@@ -144,12 +167,28 @@ def test_fig2_claims_hold_on_reproduced_numbers():
         assert claims["steady_state_error"]["holds"], claims
 
 
-def test_fig3_claims_hold_on_reproduced_numbers():
-    _, _, runs = reproduce(3, ["paper", "exact"])
-    for method in ("paper", "exact"):
-        per = {q1: claim_metrics(t, 3, 0.01) for q1, t in runs[method].items()}
-        claims = check_claims(per)
+def test_fig3_claims_hold_and_the_classical_lqt_heats_more():
+    """The paper's Fig. 3 (N = 300000): with both the paper's recursion and the exact optimum,
+    larger Q1 → lower peak temperature and Σ Δd², larger steady-state error and settling time; the
+    degradation-blind tracker heats more than both at Q1 = 1e8. The engine's trajectory is
+    checked against a plain rollout z_{k+1} = A z_k + B u_k of the exact design."""
+    scen = figure_scenarios(3)
+    res = evaluate(scen, make_policies(["exact", "paper", "classical"]), keep_trajectories=[s.name for s in scen])
+    runs = {m: {s.env_kwargs["Q1"]: res["trajectories"][s.name][m] for s in scen} for m in ("exact", "paper")}
+    for method in ("exact", "paper"):
+        claims = check_claims({q1: claim_metrics(ep, 3, 0.01) for q1, ep in runs[method].items()})
         assert all(c["holds"] for c in claims.values()), claims
-        # the numbers behind the check, recomputed here: peak temperature straight from the states
-        for q1, t in runs[method].items():
-            assert per[q1]["peak_temperature"] == t.Z[:, 5].max()
+        dd2 = [np.sum(np.diff(runs[method][q1].Z[:, 5]) ** 2) for q1 in (1e2, 1e8, 1e9)]
+        assert dd2[0] > dd2[1] > dd2[2]
+    classical = res["trajectories"]["fig3_q1=1e8"]["classical"]
+    for method in ("exact", "paper"):
+        assert classical.Z[:, 5].max() > runs[method][1e8].Z[:, 5].max()
+    # the batched engine against a straightforward loop, on the first 3000 steps
+    m = EMAModel()
+    ep = runs["exact"][1e8]
+    design = exact_design(m, make_weights("track", Q1=1e8), ep.r)
+    z = np.zeros(6)
+    for k in range(3000):
+        u = float(np.clip(design.f[k, 0] - design.K[k, 0] @ z, -50.0, 50.0))
+        z = m.A @ z + m.B[:, 0] * u
+    np.testing.assert_allclose(ep.Z[3000], z, rtol=1e-9, atol=1e-12)

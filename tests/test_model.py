@@ -66,7 +66,7 @@ def test_continuous_blocks_match_eq40_43(make_env, ov):
 
 
 def test_back_emf_enters_row_1():
-    """Row 1 of A1 uses K_e (SPEC §1): changing K_e moves exactly A1c[0, 2] by -ΔK_e / L_tt."""
+    """Row 1 of A1 uses K_e (docs/model.md §1): changing K_e moves exactly A1c[0, 2] by -ΔK_e / L_tt."""
     a = EMAModel(EMAParameters()).A1c
     b = EMAModel(EMAParameters(K_e=0.61)).A1c
     diff = b - a
@@ -135,7 +135,7 @@ def test_block_structure_without_A2c():
     )
     _close(m.A1, A1)
     _close(m.B1, B1)
-    # SPEC §1: the input heats the winding within a sample, B2 != 0 (the paper's (3) drops it)
+    # docs/model.md §1: the input heats the winding within a sample, B2 != 0 (the paper's (3) drops it)
     assert abs(m.B2[0, 0]) > 1e-6
 
 
@@ -205,7 +205,7 @@ def test_linear_rollout_matches_solve_ivp(make_env, ov):
 
 
 def test_abs_rollout_matches_solve_ivp(make_env):
-    """thermal_model="abs": ḋ = R0 |i_m| + T0 d, SPEC §1: d to 1e-4 relative; plant part exact."""
+    """thermal_model="abs": ḋ = R0 |i_m| + T0 d, docs/model.md §1: d to 1e-4 relative; plant part exact."""
     rng = np.random.default_rng(5)
     actions = rng.uniform(-1.0, 1.0, size=(6, 1)).astype(np.float32)
     x0 = [-3.0, 0.0, 0.0, 0.0, 0.0]

@@ -29,8 +29,8 @@ ALGOS = ("ppo", "sac", "td3")
 
 
 def _shipped(thermal: str) -> list[Path]:
-    from train.agents import find_agents
     from train.compare import split_by_thermal_model
+    from train.rl.agents import find_agents
 
     return split_by_thermal_model(find_agents(PRETRAINED), thermal)[0]
 

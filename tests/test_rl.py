@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.metadata
 import inspect
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -95,7 +96,7 @@ def test_train_save_load_evaluate(algo, tmp_path):
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    from train.agents import find_agents, load_agent
+    from train.rl.agents import find_agents, load_agent
 
     out = tmp_path / f"{algo}_run"
     n = 320  # a multiple of the rollout (PPO: 32 steps × 2 envs; SAC/TD3: train_freq 8 × n_envs)
@@ -159,7 +160,7 @@ def test_train_save_load_evaluate(algo, tmp_path):
 
 def test_mismatched_env_is_refused_clearly(tmp_path):
     from ema_env.sb3 import make_sb3_vec_env
-    from train.agents import find_agents, load_agent
+    from train.rl.agents import AgentLoadError, find_agents, load_agent
 
     run = tmp_path / "sac_preview"  # observation (9,)
     _run(_train_cmd("sac", run, 128, "--test-episodes", "0", env=["preview_steps:2"], eval_freq=0,
@@ -190,9 +191,9 @@ def test_mismatched_env_is_refused_clearly(tmp_path):
     (tmp_path / "half").mkdir()
     (tmp_path / "half" / "model.zip").write_bytes(b"")
     assert find_agents(tmp_path) == [run]
-    with pytest.raises(FileNotFoundError, match="vecnormalize.pkl"):
+    with pytest.raises(AgentLoadError, match="vecnormalize.pkl"):
         load_agent(tmp_path / "half")
-    with pytest.raises(FileNotFoundError, match="does not exist"):
+    with pytest.raises(AgentLoadError, match="does not exist"):
         load_agent(tmp_path / "nowhere")
 
 
@@ -214,7 +215,7 @@ def test_resume_after_kill(algo, ckpt, tmp_path):
     """Kill -9 a run after its first checkpoint, resume it, extended to a total ``n`` with -n."""
     from stable_baselines3.common.save_util import load_from_pkl
 
-    from train.agents import load_agent
+    from train.rl.agents import load_agent
 
     out = tmp_path / f"{algo}_killed"
     proc = subprocess.Popen(_train_cmd(algo, out, 100 * ckpt, eval_freq=ckpt, ckpt_freq=ckpt),
@@ -287,10 +288,10 @@ def test_same_seed_same_run(tmp_path):
 def _cli_error(argv: list[str], capsys) -> str:
     from train.cli import main
 
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2, argv
-    return capsys.readouterr().err
+    assert main(argv) == 2, argv
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err  # one line, no traceback
+    return err
 
 
 BAD_FLAGS = [
@@ -310,6 +311,12 @@ BAD_FLAGS = [
     (["--algo", "sac", "--hyperparams", "policy_kwargs:dict(net_arch=[64,"], ["policy_kwargs"]),
     (["--algo", "sac", "--hyperparams", "normalize:dict(norm_obz=True)"], ["normalize", "norm_obz"]),
     (["--algo", "sac", "--hyperparams", "reward_scale:-1"], ["reward_scale"]),
+    (["--algo", "sac", "--hyperparams", "gamma:5"], ["gamma", "(0, 1]"]),
+    (["--algo", "ppo", "--hyperparams", "batch_size:-3"], ["batch_size"]),
+    (["--algo", "sac", "--hyperparams", "policy_kwargs:dict(net_arch=[-1])"], ["net_arch"]),
+    (["--algo", "sac", "--hyperparams", "env_kwargs:[1]"], ["env_kwargs", "mapping"]),
+    (["--algo", "sac", "--hyperparams", "tau:0"], ["tau"]),
+    (["--algo", "sac", "--env-kwargs", "Q1:"], ["--env-kwargs", "no value"]),
     ([], ["--algo"]),
     (["--resume"], ["--resume", "--output"]),
 ]
@@ -326,10 +333,15 @@ def test_bad_flags_exit_2(argv, words, capsys, tmp_path, monkeypatch):
 
 
 def test_resume_errors_exit_2(capsys, tmp_path):
+    from train.rl.run_config import dump_config, resolve_config
+
     run = tmp_path / "sac_run"  # a run folder as far as the checks before training go
     run.mkdir()
-    (run / "config.yml").write_text(yaml.safe_dump({"algo": "sac", "n_timesteps": 100}))
+    (run / "config.yml").write_text(dump_config(resolve_config("sac", timesteps=100)))
     err = _cli_error(["train", "--resume", "-o", str(tmp_path / "nope")], capsys)
+    assert "--resume" in err and "not a run folder" in err
+    (tmp_path / "empty").mkdir()
+    err = _cli_error(["train", "--resume", "-o", str(tmp_path / "empty")], capsys)
     assert "--resume" in err and "config.yml" in err
     err = _cli_error(["train", "--resume", "-o", str(run), "--seed", "3"], capsys)
     assert "--seed" in err and "cannot be changed" in err
@@ -358,8 +370,8 @@ def test_console_script_exit_code(tmp_path):
 
 # ---------------------------------------------------------------------- config parsing
 def test_key_value_parsing():
-    from train.cli import CLIError
-    from train.rl import parse_key_values
+    from train.cli.options import parse_key_values
+    from train.errors import UsageError as CLIError
 
     got = parse_key_values(["a:1", "b=2.5", "c:[1, 2]", "d:{'x': 1}", "e:random_steps", "f:1e8",
                             "g=dict(x=1)", "h:'quoted'", "i:True"], "--x")
@@ -387,3 +399,75 @@ def test_hyperparams_files(algo):
     assert set(hp) <= ctor | zoo, set(hp) - ctor - zoo
     assert float(hp["n_timesteps"]) >= 1 and int(hp.get("n_envs", 1)) >= 1
     gym.make(ENV_ID, **(hp.get("env_kwargs") or {}))  # valid env kwargs
+
+
+# ---------------------------------------------------------------------- one run folder, one training
+def test_second_training_of_a_folder_is_refused_and_the_lock_dies_with_its_holder(tmp_path):
+    run = tmp_path / "shared"
+    first = subprocess.Popen(_train_cmd("sac", run, 100_000, "--seed", "1", eval_freq=0, ckpt_freq=256),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(run / "checkpoints" / "manifest.json", first)
+    t0 = time.monotonic()
+    second = subprocess.run(_train_cmd("sac", run, 600, "--seed", "2"), capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2, second.stderr
+    assert str(run) in second.stderr and "in use by another training" in second.stderr
+    assert len(second.stderr.strip().splitlines()) == 1
+    assert time.monotonic() - t0 < 60  # refused at once, not after training
+    assert yaml.safe_load((run / "config.yml").read_text())["seed"] == 1
+    # a resume while the first one runs is refused too
+    third = subprocess.run([sys.executable, "-m", "train", "train", "--resume", "-o", str(run)], capture_output=True,
+                           text=True, timeout=120)
+    assert third.returncode == 2 and "in use" in third.stderr
+    first.kill()
+    first.communicate()
+    # kill -9 released the lock with the process: the run resumes
+    t_kill = json.loads((run / "checkpoints" / "manifest.json").read_text())["timesteps"]
+    proc = _run([sys.executable, "-m", "train", "train", "--resume", "-o", str(run), "-n", str(t_kill + 256),
+                 "--verbose", "0"])
+    assert f"resumed {run} from checkpoint at {t_kill} timesteps" in proc.stdout
+
+
+def test_resume_bookkeeping_and_damaged_run_files(tmp_path, capsys):
+    run = tmp_path / "done"
+    _run(_train_cmd("sac", run, 128, "--test-episodes", "0", eval_freq=0, ckpt_freq=64))
+    config = (run / "config.yml").read_bytes()
+    # a finished run: --resume without -n, or with what it has done, changes nothing
+    for extra in ([], ["-n", "128"]):
+        proc = _run([sys.executable, "-m", "train", "train", "--resume", "-o", str(run), *extra])
+        assert "already complete" in proc.stdout
+        assert (run / "config.yml").read_bytes() == config
+    # fewer timesteps than done: refused, nothing rewritten
+    err = _cli_error(["train", "--resume", "-o", str(run), "-n", "100"], capsys)
+    assert "--timesteps 100" in err and "128" in err
+    assert (run / "config.yml").read_bytes() == config
+    # damaged files: one line naming the file
+    backup = tmp_path / "backup"
+    shutil.copytree(run, backup)
+    for name, data in (("metrics.json", b"{not json"), ("checkpoints/manifest.json", b"\x00\x01garbage"),
+                       ("config.yml", b"algo: [sac\n"), ("checkpoints/model_128_steps.zip", b"PK\x03\x04 truncated")):
+        shutil.rmtree(run)
+        shutil.copytree(backup, run)
+        if name == "checkpoints/model_128_steps.zip":
+            (run / "metrics.json").unlink()  # unfinished, so that it resumes from the checkpoint
+        (run / name).write_bytes(data)
+        err = _cli_error(["train", "--resume", "-o", str(run), "-n", "256"], capsys)
+        assert Path(name).name.split("_")[0] in err or "checkpoint" in err, (name, err)
+
+
+@pytest.mark.parametrize("content, words", [
+    (b"\x89PNG\r\n\x1a\n\x00\x00binary", ["not a text"]),
+    (b"EMADegradation-v0:\n  env_kwargs: [1, 2]\n", ["env_kwargs must be a mapping"]),
+    (b"EMADegradation-v0:\n  env_kwargs: preview_steps\n", ["env_kwargs must be a mapping"]),
+    (b"EMADegradation-v0:\n  n_timesteps: 1000\n  policy_kwargs: 'dict(net_arch=[-1])'\n",
+     ["net_arch", "positive layer widths"]),
+    (b"EMADegradation-v0:\n  gamma: 5\n", ["gamma", "(0, 1]"]),
+    (b"EMADegradation-v0:\n  batch_size: -3\n", ["batch_size", "[1, "]),
+    (b"EMADegradation-v0: [1, 2]\n", ["must be a mapping"]),
+])
+def test_bad_hyperparameter_files(content, words, tmp_path, capsys):
+    path = tmp_path / "hp.yml"
+    path.write_bytes(content)
+    err = _cli_error(["train", "--algo", "sac", "--hyperparams-file", str(path), "-o", str(tmp_path / "run")], capsys)
+    for w in words:
+        assert w in err, (w, err)
+    assert not (tmp_path / "run").exists()
