@@ -18,7 +18,7 @@ from .config import EnvConfig, episode_bytes
 from .cost import stage_utility, terminal_cost
 from .validate import integer, memory
 
-__all__ = ["BatchedEMA", "parse_batch_actions"]
+__all__ = ["BatchedEMA", "check_num_envs", "parse_batch_actions"]
 
 REASONS = np.array(["", "envelope", "winding_failure", "non_finite_state"], dtype=object)
 
@@ -40,6 +40,14 @@ def parse_batch_actions(actions: Any, n: int) -> np.ndarray:
     return a
 
 
+def check_num_envs(config: EnvConfig, num_envs: Any, name: str = "num_envs") -> int:
+    """``num_envs`` as an int ≥ 1 whose episodes fit in memory (``ValueError`` naming ``name``)."""
+    num_envs = integer(name, num_envs, minimum=1)
+    memory(name, num_envs, num_envs * episode_bytes(config.episode_steps, config.preview_steps),
+           f"{num_envs} episodes' references and observations")
+    return num_envs
+
+
 class BatchedEMA:
     """State, references and generators of ``num_envs`` episodes, stepped together.
 
@@ -51,9 +59,7 @@ class BatchedEMA:
     """
 
     def __init__(self, config: EnvConfig, num_envs: int) -> None:
-        num_envs = integer("num_envs", num_envs, minimum=1)
-        memory("num_envs", num_envs, num_envs * episode_bytes(config.episode_steps, config.preview_steps),
-               f"{num_envs} episodes' references and observations")
+        num_envs = check_num_envs(config, num_envs)
         self.config = config
         self.model = config.model
         self.weights = config.weights

@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from ema_env import ENV_ID
+from ema_env.batched import check_num_envs
 from ema_env.config import make_config
 
 from ..errors import UsageError, user_input
@@ -99,8 +100,9 @@ def resolve_config(
         raise UsageError(f"--algo must be one of {ALGOS}, got {algo!r}")
     yml = Path(hyperparams_file) if hyperparams_file else HYPERPARAMS_DIR / f"{algo}.yml"
     hp = load_hyperparams(algo, yml)
+    yml_name = portable_path(yml)  # in messages and the record
     cli_hp = dict(hyperparams or {})
-    check_hyperparams(algo, hp, str(yml))
+    check_hyperparams(algo, hp, yml_name)
     check_hyperparams(algo, cli_hp, "--hyperparams")
     env_kw = dict(hp.pop("env_kwargs", None) or {})
     env_kw.update(cli_hp.pop("env_kwargs", None) or {})
@@ -110,8 +112,8 @@ def resolve_config(
     eval_over.update(eval_env_kwargs or {})
     hp.update(cli_hp)
     env_kw, eval_over = to_jsonable(env_kw), to_jsonable(eval_over)
-    with user_input("--env-kwargs" if env_kwargs else f"env_kwargs ({yml})"):
-        make_config(**env_kw)
+    with user_input("--env-kwargs" if env_kwargs else f"env_kwargs ({yml_name})"):
+        train_config = make_config(**env_kw)
     eval_kw = {**env_kw, **eval_over}
     with user_input("--eval-env-kwargs"):
         make_config(**eval_kw)
@@ -120,9 +122,11 @@ def resolve_config(
     hp.pop("n_timesteps", None)
     envs = n_envs if n_envs is not None else hp.get("n_envs", 1)
     hp.pop("n_envs", None)
-    steps = _positive_integer("n_timesteps", steps, f"--timesteps or {yml}")
-    envs = _positive_integer("n_envs", envs, f"--n-envs or {yml}")
-    check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml} / --hyperparams")
+    steps = _positive_integer("n_timesteps", steps, f"--timesteps or {yml_name}")
+    envs = _positive_integer("n_envs", envs, f"--n-envs or {yml_name}")
+    with user_input(f"--n-envs or {yml_name}"):
+        check_num_envs(train_config, envs, "n_envs")
+    check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml_name} / --hyperparams")
     hp.setdefault("policy", "MlpPolicy")
     hp = to_jsonable(hp)
     norm = normalize_kwargs(algo, hp)
@@ -145,7 +149,7 @@ def resolve_config(
                                                               else int(test_episodes))))},
         "checkpoint_freq": DEFAULT_CHECKPOINT_FREQ if checkpoint_freq is None else int(checkpoint_freq),
         "keep_checkpoints": int(keep_checkpoints or 0),
-        "hyperparams_file": portable_path(yml),
+        "hyperparams_file": yml_name,
     }
 
 
