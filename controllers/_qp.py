@@ -1,0 +1,510 @@
+"""Private helpers of :mod:`controllers.optimal`: sparse assembly of the finite-horizon QP, the
+dual certificate (weak duality from a reconstructed dual-feasible point), node groupings of the
+``"abs"`` thermal quadrature and their refinement.
+
+Nothing here is public API; the equations are documented in :mod:`controllers.optimal`.
+
+Variables of the QP (in this order), with the temperature in millikelvin (``d̃ = s·d``,
+``s = D_SCALE = 1e3``; the increments ``Δd`` are ~1e-4 K, so in kelvin the heat rows are
+six orders of magnitude below the plant rows):
+
+    w = [x_0 … x_N (5 each), d̃_0 … d̃_N, u_0 … u_{N−1}, δ̃_0 … δ̃_{N−1}, t̃_g (one per group)]
+
+``δ̃_k = Δd̃_k = d̃_{k+1} − d̃_k`` is a variable of its own, so that the degradation cost
+``(Q1/s²) δ̃_k²`` is diagonal: written on ``d̃`` it is a path Laplacian whose conditioning grows
+like ``N²`` (Clarabel stalls on it at ``N = 30000``). Constraints in Clarabel's form
+``A w + σ = b``, ``σ ∈ {0}^{n_eq} × R_+^{n_in}``:
+
+    x_0 = x0, d̃_0 = s d0                                         (6 rows)
+    x_{k+1} − A1 x_k − (A2/s) d̃_k − B1 u_k = 0                   (5 rows per k)
+    d̃_{k+1} − d̃_k − δ̃_k = 0                                      (1 row per k)
+    "linear": δ̃_k − (A4 − 1) d̃_k − s A3 x_k − s B2 u_k = 0        (1 row per k)
+    "abs":    δ̃_k − (A4 − 1) d̃_k − Σ_{g ∈ k} t̃_g = 0             (1 row per k)
+    "abs":    ± s (G_g x_k + h_g u_k) − t̃_g ≤ 0                   (2 rows per group)
+    ± u_k ≤ ū                                                     (2 rows per k)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "D_SCALE",
+    "Grouping",
+    "QPData",
+    "build_qp",
+    "certify",
+    "group_coefficients",
+    "node_currents",
+    "refine_grouping",
+    "uniform_grouping",
+]
+
+#: Temperature unit of the QP: millikelvin (d̃ = D_SCALE · d).
+D_SCALE = 1e3
+
+
+# ----------------------------------------------------------------------------- node groupings
+@dataclass(frozen=True, eq=False)
+class Grouping:
+    """A partition, per sample ``k``, of the quadrature nodes ``0 … n_nodes−1`` into consecutive
+    groups. Group ``g`` covers nodes ``start[g] ≤ j < stop[g]`` of sample ``k[g]``; groups are
+    sorted by ``(k, start)``. Stored as boundary codes ``k·(n_nodes+1) + b`` (sorted, unique;
+    every sample has the boundaries ``0`` and ``n_nodes``)."""
+
+    codes: np.ndarray
+    n_nodes: int
+    N: int
+
+    @property
+    def _kb(self) -> tuple[np.ndarray, np.ndarray]:
+        m = self.n_nodes + 1
+        return self.codes // m, self.codes % m
+
+    def groups(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(k, start, stop)`` of every group, int64 arrays of length ``n_groups``."""
+        k, b = self._kb
+        same = k[1:] == k[:-1]
+        return k[:-1][same], b[:-1][same], b[1:][same]
+
+    @property
+    def n_groups(self) -> int:
+        return int(self.codes.size - self.N)
+
+    def per_sample(self) -> np.ndarray:
+        """Number of groups in each sample, shape (N,)."""
+        k, _ = self._kb
+        return np.bincount(k, minlength=self.N) - 1
+
+
+def uniform_grouping(N: int, n_nodes: int, panels: int) -> Grouping:
+    """``panels`` groups of (nearly) equal size in every sample (nested when ``panels`` divides
+    ``n_nodes`` and the coarser count divides the finer one)."""
+    b = (np.arange(panels + 1) * n_nodes) // panels
+    b = np.unique(b)
+    codes = (np.arange(N, dtype=np.int64)[:, None] * (n_nodes + 1) + b[None, :]).ravel()
+    return Grouping(codes, int(n_nodes), int(N))
+
+
+def group_coefficients(grouping: Grouping, ix: np.ndarray, iu: np.ndarray, iw: np.ndarray):
+    """Signed heat of each group, ``g_g = G_g·x_k + h_g·u_k`` with ``G_g = Σ_{j∈g} iw_j ix_j``
+    (n_groups, 5) and ``h_g = Σ_{j∈g} iw_j iu_j`` (n_groups,), by differences of cumulative sums
+    over the nodes (see :func:`ema_env.model.abs_quadrature` for ``ix, iu, iw``)."""
+    cx = np.zeros((ix.shape[1] + 1, 5))
+    np.cumsum((ix * iw[None, :]).T, axis=0, out=cx[1:])
+    cu = np.zeros(ix.shape[1] + 1)
+    np.cumsum(iu * iw, out=cu[1:])
+    k, start, stop = grouping.groups()
+    return k, cx[stop] - cx[start], cu[stop] - cu[start]
+
+
+def node_currents(X: np.ndarray, U: np.ndarray, ix: np.ndarray, iu: np.ndarray) -> np.ndarray:
+    """``i_m`` at the quadrature nodes of samples with states ``X`` (n, 5) and inputs ``U`` (n,)."""
+    return X @ ix + U[:, None] * iu[None, :]
+
+
+def refine_grouping(
+    grouping: Grouping,
+    X: np.ndarray,
+    U: np.ndarray,
+    ix: np.ndarray,
+    iu: np.ndarray,
+    iw: np.ndarray,
+    weight: np.ndarray,
+    budget: float,
+    pad: int = 2,
+    chunk: int = 8192,
+) -> tuple[Grouping, float, int]:
+    """Split the groups whose relaxation slack matters at the plan ``(X, U)`` (N, 5), (N,).
+
+    The slack of group ``g`` (sample ``k``) is ``Σ_{j∈g} iw_j |i_j| − |Σ_{j∈g} iw_j i_j| ≥ 0``:
+    the heat the relaxation does not see. Its estimated cost is ``weight[k] · slack_g`` (the
+    caller passes ``weight ≈ Q1 (2|Δd_k| + slack_k)``, the first-order change of ``Q1 Δd_k²``).
+    Groups are split, largest estimated cost first, until the estimate of the groups left is
+    below ``budget``: a split group gets boundaries at every sign change of the plan's current
+    inside it and ``pad`` nodes either side of each (so that a crossing that moves by a few
+    nodes at the next solve still costs little).
+
+    Returns ``(new grouping, estimated cost of all slack, number of groups split)``.
+    """
+    k_g, start, stop = grouping.groups()
+    n = ix.shape[1]
+    N = grouping.N
+    slack = np.empty(k_g.size)
+    # per-sample cumulative |i| and i weighted by iw, in chunks of samples (N × n can be large)
+    first = np.searchsorted(k_g, np.arange(0, N + chunk, chunk))
+    for c0 in range(0, N, chunk):
+        c1 = min(N, c0 + chunk)
+        I = node_currents(X[c0:c1], U[c0:c1], ix, iu)
+        ca = np.zeros((c1 - c0, n + 1))
+        cs = np.zeros((c1 - c0, n + 1))
+        np.cumsum(np.abs(I) * iw, axis=1, out=ca[:, 1:])
+        np.cumsum(I * iw, axis=1, out=cs[:, 1:])
+        g0, g1 = first[c0 // chunk], first[c0 // chunk + 1]
+        kk = k_g[g0:g1] - c0
+        slack[g0:g1] = (ca[kk, stop[g0:g1]] - ca[kk, start[g0:g1]]) - np.abs(
+            cs[kk, stop[g0:g1]] - cs[kk, start[g0:g1]]
+        )
+    slack = np.maximum(slack, 0.0)
+    est = weight[k_g] * slack
+    total = float(est.sum())
+    order = np.argsort(est)[::-1]
+    tail = total - np.cumsum(est[order])
+    n_split = int(np.searchsorted(-tail, -budget)) + 1 if total > budget else 0
+    n_split = min(n_split, order.size)
+    chosen = order[:n_split]
+    chosen = chosen[est[chosen] > 0.0]
+    if chosen.size == 0:
+        return grouping, total, 0
+    new_codes = [grouping.codes]
+    m = n + 1
+    ks = k_g[chosen]
+    # sign changes of the plan's current between nodes j and j+1 inside each chosen group
+    uk, inv = np.unique(ks, return_inverse=True)
+    I = node_currents(X[uk], U[uk], ix, iu)
+    sgn = np.signbit(I)
+    change = sgn[:, 1:] != sgn[:, :-1]  # (n_samples, n − 1): boundary at j + 1
+    rows, cols = np.nonzero(change)
+    bnd = cols + 1
+    # map each crossing to the chosen group of its sample that contains it (start < b < stop)
+    gs = start[chosen]
+    ge = stop[chosen]
+    # sort chosen groups by (row, start) and look each crossing up
+    key_g = inv.astype(np.int64) * m + gs
+    og = np.argsort(key_g)
+    key_c = rows.astype(np.int64) * m + bnd
+    pos = np.searchsorted(key_g[og], key_c, side="right") - 1
+    ok = pos >= 0
+    gidx = og[np.clip(pos, 0, og.size - 1)]
+    ok &= inv[gidx] == rows
+    ok &= (gs[gidx] < bnd) & (bnd < ge[gidx])
+    rows, bnd, gidx = rows[ok], bnd[ok], gidx[ok]
+    kk = uk[rows].astype(np.int64)
+    for off in range(-pad, pad + 1):
+        b = np.clip(bnd + off, gs[gidx], ge[gidx])
+        new_codes.append(kk * m + b)
+    codes = np.unique(np.concatenate(new_codes))
+    return Grouping(codes, n, N), total, int(chosen.size)
+
+
+# ----------------------------------------------------------------------------- assembly
+@dataclass(eq=False)
+class QPData:
+    """The assembled QP (Clarabel form ``min ½wᵀPw + qᵀw + const``) and its layout."""
+
+    P: sp.csc_matrix  # full symmetric (the solver gets its upper triangle)
+    q: np.ndarray
+    const: float
+    A: sp.csc_matrix
+    b: np.ndarray
+    n_eq: int
+    n_in: int
+    N: int
+    abs_model: bool
+    # layout: offsets of x, d̃, u, δ̃, t̃ in w
+    ox: int
+    od: int
+    ou: int
+    oe: int
+    ot: int
+    # pieces the certificate needs
+    A1: np.ndarray
+    A2: np.ndarray
+    A3: np.ndarray
+    A4: float
+    B1: np.ndarray
+    B2: float
+    z0: np.ndarray
+    u_max: float
+    scale: float  # objective divided by this
+    group_k: np.ndarray | None = None
+    G: np.ndarray | None = None
+    h: np.ndarray | None = None
+
+    @property
+    def n_var(self) -> int:
+        return int(self.q.size)
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(X (N+1, 5), d (N+1,) in K, U (N,), t (n_groups,) in K)`` from a solution vector."""
+        N = self.N
+        X = w[self.ox : self.od].reshape(N + 1, 5)
+        d = w[self.od : self.ou] / D_SCALE
+        U = w[self.ou : self.oe]
+        t = w[self.ot :] / D_SCALE
+        return X, d, U, t
+
+
+def build_qp(
+    model,
+    weights,
+    reference: np.ndarray,
+    z0: np.ndarray,
+    terminal: bool,
+    u_max: float,
+    scale: float,
+    grouping: Grouping | None,
+    quad: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+) -> QPData:
+    """Assemble the QP of the module docstring (``grouping``/``quad`` for ``"abs"``, else None).
+
+    ``reference``: (N + 1,) (zeros for ``task="regulate"``); ``scale``: the objective is divided
+    by it (a rough size of the optimal cost, so the solver sees an O(1) objective).
+    """
+    s = D_SCALE
+    N = reference.size - 1
+    abs_model = grouping is not None
+    A1 = np.array(model.A1)
+    A2 = np.array(model.A2)[:, 0]
+    A3 = np.array(model.A3)[0]
+    A4 = float(model.A4[0, 0])
+    B1 = np.array(model.B1)[:, 0]
+    B2 = float(model.B2[0, 0])
+    if abs_model:
+        A2 = np.zeros(5)
+    ox, od = 0, 5 * (N + 1)
+    ou = od + N + 1
+    oe = ou + N
+    ot = oe + N
+    if abs_model:
+        gk, G, h = group_coefficients(grouping, *quad)
+        nG = gk.size
+    else:
+        gk = G = h = None
+        nG = 0
+    nvar = ot + nG
+    ks = np.arange(N)
+
+    # ---- objective: Σ_k U_k (+ Φ_N), divided by `scale`
+    Qw, Rw, Q1w = weights.Q, float(weights.R[0, 0]), float(weights.Q1[0, 0])
+    Sw, PNw = weights.S_N, float(weights.P_N[0, 0])
+    rows, cols, vals = [], [], []
+    q = np.zeros(nvar)
+    const = 0.0
+    if weights.task == "track":
+        qv, sv = float(Qw[0, 0]), float(Sw[0, 0])
+        th = ox + 5 * ks + 3
+        rows.append(th); cols.append(th); vals.append(np.full(N, 2.0 * qv))
+        q[th] = -2.0 * qv * reference[:N]
+        const += qv * float(reference[:N] @ reference[:N])
+        if terminal:
+            thN = ox + 5 * N + 3
+            rows.append(np.array([thN])); cols.append(np.array([thN])); vals.append(np.array([2.0 * sv]))
+            q[thN] += -2.0 * sv * reference[N]
+            const += sv * float(reference[N]) ** 2
+    else:
+        ii, jj = np.meshgrid(np.arange(5), np.arange(5), indexing="ij")
+        base = ox + 5 * ks[:, None, None]
+        rows.append((base + ii).ravel()); cols.append((base + jj).ravel())
+        vals.append(np.tile(2.0 * Qw.ravel(), N))
+        if terminal:
+            rows.append((ox + 5 * N + ii).ravel()); cols.append((ox + 5 * N + jj).ravel())
+            vals.append(2.0 * Sw.ravel())
+    rows.append(ou + ks); cols.append(ou + ks); vals.append(np.full(N, 2.0 * Rw))
+    if Q1w != 0.0:
+        rows.append(oe + ks); cols.append(oe + ks); vals.append(np.full(N, 2.0 * Q1w / s**2))
+    if terminal and PNw != 0.0:
+        e_idx = np.concatenate([ox + 5 * N + np.arange(5), [od + N]])
+        e_val = np.concatenate([A3, [(A4 - 1.0) / s]])
+        rows.append(np.repeat(e_idx, 6)); cols.append(np.tile(e_idx, 6))
+        vals.append(2.0 * PNw * np.outer(e_val, e_val).ravel())
+    P = sp.csc_matrix(
+        (np.concatenate(vals) / scale, (np.concatenate(rows), np.concatenate(cols))), shape=(nvar, nvar)
+    )
+    P.sum_duplicates()
+    P.eliminate_zeros()
+    q /= scale
+    const /= scale
+
+    # ---- constraints: rows 0-5 initial state, then 7 rows per k (5 plant, integrator, heat)
+    rows, cols, vals = [], [], []
+    rows.append(np.arange(6)); cols.append(np.concatenate([ox + np.arange(5), [od]])); vals.append(np.ones(6))
+    n_eq = 6 + 7 * N
+    b_eq = np.zeros(n_eq)
+    b_eq[:5] = z0[:5]
+    b_eq[5] = s * z0[5]
+    r_x = 6 + 7 * ks[:, None] + np.arange(5)[None, :]  # (N, 5)
+    rows.append(r_x.ravel()); cols.append((ox + 5 * (ks[:, None] + 1) + np.arange(5)).ravel())
+    vals.append(np.ones(5 * N))
+    ri = np.repeat(r_x[:, :, None], 5, axis=2)  # (N, 5, 5)
+    ci = np.broadcast_to(ox + 5 * ks[:, None, None] + np.arange(5)[None, None, :], ri.shape)
+    nz = A1 != 0.0
+    rows.append(ri[:, nz].ravel()); cols.append(ci[:, nz].ravel()); vals.append(np.tile(-A1[nz], N))
+    for i in np.flatnonzero(A2):
+        rows.append(r_x[:, i]); cols.append(od + ks); vals.append(np.full(N, -A2[i] / s))
+    for i in np.flatnonzero(B1):
+        rows.append(r_x[:, i]); cols.append(ou + ks); vals.append(np.full(N, -B1[i]))
+    r_i = 6 + 7 * ks + 5  # d̃_{k+1} − d̃_k − δ̃_k = 0
+    rows += [r_i, r_i, r_i]; cols += [od + ks + 1, od + ks, oe + ks]
+    vals += [np.ones(N), -np.ones(N), -np.ones(N)]
+    r_h = r_i + 1  # δ̃_k − (A4 − 1) d̃_k − heat_k = 0
+    rows += [r_h]; cols += [oe + ks]; vals += [np.ones(N)]
+    if A4 != 1.0:
+        rows.append(r_h); cols.append(od + ks); vals.append(np.full(N, -(A4 - 1.0)))
+    if not abs_model:
+        for j in np.flatnonzero(A3):
+            rows.append(r_h); cols.append(ox + 5 * ks + j); vals.append(np.full(N, -s * A3[j]))
+        if B2 != 0.0:
+            rows.append(r_h); cols.append(ou + ks); vals.append(np.full(N, -s * B2))
+        b_in = np.full(2 * N, u_max)
+        n_in = 2 * N
+        r_u = n_eq + 2 * ks
+    else:
+        gidx = np.arange(nG)
+        rows.append(r_h[gk]); cols.append(ot + gidx); vals.append(-np.ones(nG))
+        rp = n_eq + 2 * gidx
+        rm = rp + 1
+        for sign, rr in ((1.0, rp), (-1.0, rm)):
+            for j in range(5):
+                nzj = G[:, j] != 0.0
+                rows.append(rr[nzj]); cols.append(ox + 5 * gk[nzj] + j); vals.append(sign * s * G[nzj, j])
+            nzu = h != 0.0
+            rows.append(rr[nzu]); cols.append(ou + gk[nzu]); vals.append(sign * s * h[nzu])
+            rows.append(rr); cols.append(ot + gidx); vals.append(-np.ones(nG))
+        r_u = n_eq + 2 * nG + 2 * ks
+        n_in = 2 * nG + 2 * N
+        b_in = np.concatenate([np.zeros(2 * nG), np.full(2 * N, u_max)])
+    rows += [r_u, r_u + 1]; cols += [ou + ks, ou + ks]; vals += [np.ones(N), -np.ones(N)]
+    A = sp.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_eq + n_in, nvar)
+    )
+    A.sum_duplicates()
+    b = np.concatenate([b_eq, b_in])
+    return QPData(
+        P=P, q=q, const=const, A=A, b=b, n_eq=n_eq, n_in=n_in, N=N, abs_model=abs_model,
+        ox=ox, od=od, ou=ou, oe=oe, ot=ot, A1=A1, A2=A2, A3=A3, A4=A4, B1=B1, B2=B2,
+        z0=np.array(z0, dtype=np.float64), u_max=float(u_max), scale=float(scale),
+        group_k=gk, G=G, h=h,
+    )
+
+
+# ----------------------------------------------------------------------------- certificate
+@nb.njit(cache=True)
+def _backward(M, W, Z):  # pragma: no cover - compiled
+    """``Z[N−1] = W[N−1]``, ``Z[j] = Mᵀ Z[j+1] + W[j]`` for ``j = N−2 … 0`` (Z, W: (N, n))."""
+    N, n = W.shape
+    for i in range(n):
+        Z[N - 1, i] = W[N - 1, i]
+    for j in range(N - 2, -1, -1):
+        for i in range(n):
+            acc = W[j, i]
+            for l in range(n):
+                acc += M[l, i] * Z[j + 1, l]
+            Z[j, i] = acc
+
+
+def backward(M: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """The backward recursion of :func:`_backward` (compiled)."""
+    Z = np.empty_like(W)
+    _backward(np.ascontiguousarray(M, dtype=np.float64), np.ascontiguousarray(W, dtype=np.float64), Z)
+    return Z
+
+
+def objective(qp: QPData, w: np.ndarray) -> float:
+    """``½wᵀPw + qᵀw + const`` of the scaled QP, evaluated here (not by the solver)."""
+    return float(0.5 * w @ (qp.P @ w) + qp.q @ w + qp.const)
+
+
+def _input_part(qp: QPData, w: np.ndarray, rho: np.ndarray) -> float:
+    """Dual contribution of the input columns, chosen optimally: ``P`` is diagonal on ``u``
+    (``p_k = 2R/scale``, no cross terms), so with the costate part ``ρ_k`` of the ``u`` column
+    the best ``ŵ_{u,k}`` and bound multipliers give ``min_{|u| ≤ ū} ½ p_k u² − ρ_k u`` exactly:
+    ``ŵ_{u,k} = clip(ρ_k/p_k, ±ū)``, ``β_k = |ρ_k − p_k ŵ_{u,k}|`` (the box pays ``ū β_k``)."""
+    p = qp.P.diagonal()[qp.ou : qp.oe]
+    wu = np.clip(rho / p, -qp.u_max, qp.u_max)
+    beta = np.abs(rho - p * wu)
+    return float(-0.5 * (p * wu) @ wu - qp.u_max * beta.sum())
+
+
+def certify(qp: QPData, w: np.ndarray, z: np.ndarray | None, ub_scaled: float, q1: float) -> dict:
+    """A dual-feasible point of the scaled QP rebuilt from the primal ``w`` (and, for ``"abs"``,
+    the sign multipliers in the solver's dual ``z``), and its dual objective: by weak duality a
+    lower bound of the QP minimum whatever the accuracy of ``w`` and ``z``.
+
+    Clarabel's dual of ``min ½wᵀPw + qᵀw s.t. Aw + σ = b, σ ∈ K`` is
+    ``max −½ŵᵀPŵ − bᵀy s.t. Pŵ + q + Aᵀy = 0, y ∈ K*``; any ``(ŵ, y)`` satisfying it gives a
+    bound. With ``ŵ = w`` and ``v = Pw + q``, ``Aᵀy = −v`` is solved here for ``y`` column by
+    column, exactly up to round-off, by backward recursions: the costates ``λ_k`` (plant rows),
+    ``κ_k`` (integrator rows) and ``η_k = κ_k − v_{δ,k}`` (heat rows)
+
+        λ_{k−1} = A1ᵀλ_k + s A3ᵀη_k − s G_kᵀν_k − v_{x,k},   λ_{N−1} = −v_{x,N}
+        κ_{k−1} = A4 κ_k + A2ᵀλ_k/s − (A4 − 1) v_{δ,k} − v_{d,k},   κ_{N−1} = −v_{d,N}
+
+    (``"linear"``: ``G = 0``; ``"abs"``: ``A3 = A2 = 0`` there), the group multipliers
+    ``μ±_g = (c_k ± ν_g)/2 ≥ 0`` with ``c_k = −η_k`` and ``ν_g`` the solver's ``μ+ − μ−`` clipped
+    to ``[−c_k, c_k]``, the initial-state multipliers from the columns of ``x_0, d̃_0``, and the
+    input part from the ``u`` columns by :func:`_input_part` (always feasible). Where
+    ``c_k < 0`` (heat would lower the cost: possible only through the sign of a terminal term)
+    ``μ± = 0`` and the bound pays ``η_k · T̄_k``, ``T̄_k`` an a-priori bound on the heat
+    ``Σ_g t̃_g`` of sample ``k`` at every point of cost ``≤ ub_scaled`` (from ``Q1 Δd² ≤ UB``).
+
+    Returns a dict with ``lower`` (scaled), ``deficit`` (the ``η_k > 0`` penalty, scaled) and
+    ``n_deficit``.
+    """
+    N, s = qp.N, D_SCALE
+    a4m1 = qp.A4 - 1.0
+    v = qp.P @ w + qp.q
+    vx = v[qp.ox : qp.od].reshape(N + 1, 5)
+    vd = v[qp.od : qp.ou]
+    ve = v[qp.oe : qp.ot]
+    x0, sd0 = qp.z0[:5], s * qp.z0[5]
+    wx = w.copy()
+    wx[qp.ou : qp.oe] = 0.0  # the input part of ŵ is chosen below (_input_part)
+    quad_term = -0.5 * float(wx @ (qp.P @ wx)) + qp.const
+    if not qp.abs_model:
+        M = np.zeros((6, 6))
+        M[:5, :5] = qp.A1
+        M[:5, 5] = qp.A2 / s
+        M[5, :5] = s * qp.A3
+        M[5, 5] = qp.A4
+        W = np.empty((N, 6))
+        W[:, :5] = -vx[1:]
+        W[:, 5] = -vd[1:]
+        W[:-1, :5] -= s * ve[1:, None] * qp.A3[None, :]
+        W[:-1, 5] -= a4m1 * ve[1:]
+        Z = backward(M, W)  # (λ_k, κ_k), k = 0 … N−1
+        lam, kap = Z[:, :5], Z[:, 5]
+        eta = kap - ve
+        alpha_x = qp.A1.T @ lam[0] + s * qp.A3 * eta[0] - vx[0]
+        alpha_d = kap[0] + a4m1 * eta[0] + qp.A2 @ lam[0] / s - vd[0]
+        rho = lam @ qp.B1 + s * qp.B2 * eta
+        lower = quad_term - float(x0 @ alpha_x + sd0 * alpha_d) + _input_part(qp, w, rho)
+        return {"lower": lower, "deficit": 0.0, "n_deficit": 0}
+    # "abs": the heat costates first (A2 = 0: they do not see λ)
+    Wk = -vd[1:].copy()
+    Wk[:-1] -= a4m1 * ve[1:]
+    kap = backward(np.array([[qp.A4]]), Wk[:, None])[:, 0]
+    eta = kap - ve
+    c = -eta
+    cp = np.maximum(c, 0.0)
+    gk = qp.group_k
+    nG = gk.size
+    zp = z[qp.n_eq : qp.n_eq + 2 * nG : 2]
+    zm = z[qp.n_eq + 1 : qp.n_eq + 2 * nG : 2]
+    nu = np.clip(zp - zm, -cp[gk], cp[gk])
+    ex = np.zeros((N, 5))
+    np.add.at(ex, gk, s * qp.G * nu[:, None])
+    eu = np.bincount(gk, weights=s * qp.h * nu, minlength=N)
+    W = -vx[1:].copy()
+    W[:-1] -= ex[1:]
+    lam = backward(qp.A1, W)
+    alpha_x = qp.A1.T @ lam[0] - ex[0] - vx[0]
+    alpha_d = kap[0] + a4m1 * eta[0] - vd[0]
+    rho = lam @ qp.B1 - eu
+    lower = quad_term - float(x0 @ alpha_x + sd0 * alpha_d) + _input_part(qp, w, rho)
+    bad = eta > 0.0
+    deficit = 0.0
+    if np.any(bad):
+        if q1 <= 0.0:
+            return {"lower": -np.inf, "deficit": np.inf, "n_deficit": int(bad.sum())}
+        # a-priori bound on Σ_g t̃_g = δ̃_k − (A4 − 1) d̃_k at any point of cost ≤ ub
+        step = s * np.sqrt(max(ub_scaled, 0.0) * qp.scale / q1)
+        kk = np.arange(N)
+        T_bar = step + abs(a4m1) * (abs(sd0) + kk * step)
+        deficit = float(eta[bad] @ T_bar[bad])
+        lower -= deficit
+    return {"lower": lower, "deficit": deficit, "n_deficit": int(bad.sum())}

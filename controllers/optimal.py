@@ -1,0 +1,485 @@
+"""The finite-horizon optimum of either thermal model, with a certified lower bound.
+
+Problem. For a reference ``r_0 … r_N`` and an initial state ``z_0 = [x_0; d_0]``, minimise the
+cost the environment accounts (SPEC §2, eq. (25) without ``½``)
+
+    J(u) = Σ_{k<N} (C1 x_k − r_k)ᵀQ(C1 x_k − r_k) + u_kᵀR u_k + Q1 Δd_k²   [+ Φ_N]
+    Φ_N  = (C1 x_N − r_N)ᵀS̄_N(C1 x_N − r_N) + P̄_N (A3 x_N + (A4 − 1) d_N)²
+
+(``task="regulate"``: ``x_kᵀQx_k`` and ``x_NᵀS̄_N x_N``; ``Φ_N`` iff ``config.terminal_cost``)
+over ``|u_k| ≤ ū = config.action_limit`` subject to the simulated model of
+:class:`ema_env.EMAModel`:
+
+    x_{k+1} = A1 x_k + A2 d_k + B1 u_k                                   (plant, exact ZOH)
+    "linear": d_{k+1} = A3 x_k + A4 d_k + B2 u_k                         (eq. (3) + B2, exact)
+    "abs":    d_{k+1} = A4 d_k + Σ_{j<n} iw_j |ix_jᵀ x_k + iu_j u_k|     (eq. (43), A2 = 0)
+
+The ``"abs"`` heat is the environment's own composite Gauss-Legendre quadrature of
+``R0 ∫ e^{T0(dt−s)} |i_m(s)| ds`` (:func:`ema_env.model.abs_quadrature`, ``n = 800`` nodes
+``j`` per sample). It is not linear; the problem is solved through a convex relaxation.
+
+Relaxation ("abs"). Partition the nodes of each sample ``k`` into consecutive groups ``g``
+("panels"). The signed group sum ``g_{k,g} = Σ_{j∈g} iw_j (ix_jᵀx_k + iu_j u_k)`` is linear in
+``(x_k, u_k)``. With new variables ``t_{k,g}``
+
+    t_{k,g} ≥ g_{k,g},  t_{k,g} ≥ −g_{k,g},   d_{k+1} = A4 d_k + Σ_g t_{k,g}
+
+every true trajectory is feasible (take ``t_{k,g} = Σ_{j∈g} iw_j |…| ≥ |g_{k,g}|``: the
+triangle inequality, ``iw_j > 0``) and has the same cost, so the QP minimum is a **lower bound
+of the true optimum of the environment's model** (not of an idealised integral). With one node
+per group the relaxation is exact where heat is costly. The plan's inputs, simulated with the
+env's own ``config.model.step`` and costed with :func:`ema_env.cost.stage_utility` /
+:func:`ema_env.cost.terminal_cost` exactly as the environment does, give an **upper bound**;
+``gap = (UB − LB) / |LB|``. The bound is tight when heat costs (``Δd_k ≥ 0``, e.g. ``d_0 ≥ 0``
+and ``T0 ≥ 0``); a terminal ``Δd_N`` of the wrong sign can make heat attractive at the end,
+which the relaxation exploits (a gap that refinement cannot close: it is reported).
+
+Refinement. ``panels=None`` (default): adaptive. Start with one group per sample and, after
+each solve, split the groups whose slack ``Σ_{j∈g} iw_j|i_j| − |Σ_{j∈g} iw_j i_j|`` at the
+plan costs most, at the sign changes of the plan's current (plus a few nodes either side),
+until the gap is below ``gap_tol``. The current of the EMA changes sign within few samples, so
+this keeps ~1.1 groups per sample where a uniform grouping needs 16-200. ``panels=P`` (an int):
+``P`` equal groups per sample, doubled until the gap is met (at ``P = n`` the relaxation is the
+model itself). ``"linear"``: no relaxation (the heat row is the exact ``A3, B2`` one); one solve,
+and ``LB = UB`` to solver accuracy: the result is the exact LQT's cost (:mod:`controllers.exact`)
+when the input bound is inactive, and the bounded optimum when it is not.
+
+Solver. The QP is sparse (states are variables: a banded chain of ~``N·(7 + groups)``
+variables) and is solved by Clarabel, an interior-point method for convex conic programs: it
+solves convex QPs to high relative accuracy in a few tens of iterations whatever the
+conditioning of the long horizon (first-order methods such as OSQP/ADMM stall at 1e-3-1e-4
+on this chain, and a general NLP solver would neither exploit convexity nor return a
+certificate), its sparse LDLᵀ factorisation handles the banded KKT system in ``O(N)`` time and
+memory, and it returns primal and dual iterates. One thread; temperatures in millikelvin and
+the objective divided by a rough size of the optimum (the linear model's exact LQT cost), so
+that the solver sees a well-scaled problem.
+
+Verification (as :func:`controllers.solve_dare` verifies its solutions): the solver status; the
+objective re-evaluated here at the returned point; the primal residuals; and the lower bound is
+not the solver's dual objective but the dual value of a **dual-feasible point rebuilt here**
+from the returned primal (and the solver's group multipliers) by an exact backward costate
+recursion (:func:`controllers._qp.certify`): by weak duality it bounds the QP minimum from
+below whatever the solver's accuracy. ``LB ≤ UB`` is checked.
+
+    from controllers.optimal import solve_optimal
+    env = gym.make("EMADegradation-v0", thermal_model="abs", terminal_cost=True)
+    env.reset(seed=0)
+    res = solve_optimal(env)            # reference and z_0 of the env's current episode
+    res.lower_bound, res.upper_bound, res.gap, res.u
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ema_env.config import EnvConfig
+from ema_env.cost import stage_utility, terminal_cost
+from ema_env.model import abs_quadrature
+
+from . import _qp
+from .exact import exact_design
+
+__all__ = ["OptimalControlError", "OptimalResult", "SolverStats", "solve_optimal", "simulate_inputs",
+           "resolve_source"]
+
+
+class OptimalControlError(RuntimeError):
+    """The optimum could not be computed or certified (the message names what failed: the
+    solver's status, the verification that did not pass, or the gap reached)."""
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    """Statistics of the last QP solved (Clarabel)."""
+
+    status: str
+    iterations: int
+    solve_time: float  # s, Clarabel's own
+    setup_time: float  # s, assembly + Clarabel set-up (equilibration, ordering, symbolic LDL)
+    n_variables: int
+    n_constraints: int
+    n_equalities: int
+    nnz_kkt_factor: int  # nonzeros of the LDLᵀ factor (0 if not reported)
+    primal_residual: float  # solver's (scaled-problem) residuals
+    dual_residual: float
+    duality_gap_rel: float
+    max_constraint_violation: float  # recomputed here: max |A_eq w − b_eq|, max (A_in w − b_in)_+
+    objective_check: float  # |solver objective − objective recomputed here| / max(1, |objective|)
+    solver_dual_objective: float  # natural units
+    certificate_deficit: float  # natural units paid by the bound for heat of negative price (0 normally)
+
+
+@dataclass(frozen=True, eq=False)
+class OptimalResult:
+    """The certified finite-horizon optimum (module docstring).
+
+    Attributes:
+        lower_bound: certified lower bound of the optimal ``J`` (natural units).
+        upper_bound: ``J`` of the plan's inputs simulated with the env's model and cost.
+        gap: ``(upper_bound − lower_bound) / |lower_bound|`` (absolute if ``|lower_bound| < 1e-12``).
+        u: (N,) the plan's inputs in rad (clipped to ``±action_limit``).
+        z: (N + 1, 6) the plan's states simulated by ``config.model.step``.
+        z_qp: (N + 1, 6) the QP's states (``d`` of the relaxation: ``≤`` the simulated one).
+        qp_value: the QP's objective at the returned point (≥ lower_bound).
+        thermal_model: ``"linear"`` or ``"abs"``.
+        panels: groups per sample: the uniform count, or the maximum over samples (adaptive).
+        n_groups: total number of groups (``"abs"``; 0 for ``"linear"``).
+        stats: :class:`SolverStats` of the last solve.
+        history: one dict per solve (groups, LB, UB, gap, times).
+        total_time: wall time of :func:`solve_optimal`, s.
+    """
+
+    lower_bound: float
+    upper_bound: float
+    gap: float
+    u: np.ndarray
+    z: np.ndarray
+    z_qp: np.ndarray
+    qp_value: float
+    thermal_model: str
+    panels: int
+    n_groups: int
+    stats: SolverStats
+    history: list = field(default_factory=list)
+    total_time: float = 0.0
+    reference: np.ndarray | None = None
+    z0: np.ndarray | None = None
+
+
+# ----------------------------------------------------------------------------- inputs
+def resolve_source(source: Any) -> tuple[EnvConfig, Any]:
+    """``(config, unwrapped env or None)`` from an :class:`EnvConfig` or an ``EMADegradation-v0``.
+
+    Raises:
+        ValueError: if ``source`` is neither.
+    """
+    if isinstance(source, EnvConfig):
+        return source, None
+    unwrapped = getattr(source, "unwrapped", None)
+    cfg = getattr(unwrapped, "config", None)
+    if isinstance(cfg, EnvConfig):
+        return cfg, unwrapped
+    raise ValueError(
+        "config_or_env must be an ema_env.config.EnvConfig or an EMADegradation-v0 gymnasium env "
+        f"(whose .unwrapped.config is one), got {type(source).__name__}"
+    )
+
+
+def _episode(config: EnvConfig, env: Any, reference: Any, z0: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The reference ``r_0 … r_N`` and ``z_0`` (module docstring of :func:`solve_optimal`)."""
+    N = config.episode_steps
+    if reference is None and env is not None and config.task == "track":
+        traj = getattr(env, "reference_trajectory", None)
+        if traj is None:
+            raise ValueError("reference: the env has not been reset; reset it or pass reference")
+        reference = np.asarray(traj, dtype=np.float64).reshape(-1)
+    if z0 is None and env is not None:
+        if getattr(env, "state", None) is None:
+            raise ValueError("z0: the env has not been reset; reset it or pass z0")
+        if getattr(env, "elapsed_steps", 0) != 0:
+            raise ValueError(
+                f"z0: the env has taken {env.elapsed_steps} steps of its episode; pass z0 (and "
+                "reference) explicitly, or solve right after reset"
+            )
+        z0 = env.state
+    if config.task == "regulate":
+        if reference is not None and env is None:
+            raise ValueError("reference must be None for task='regulate' (the reference is zero)")
+        r = np.zeros(N + 1)
+    else:
+        if reference is None:
+            raise ValueError(
+                f"reference is required with an EnvConfig and task='track': r_0 … r_N, "
+                f"N + 1 = {N + 1} samples"
+            )
+        try:
+            r = np.array(reference, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"reference must be an array of numbers, got {type(reference).__name__}") from None
+        if r.ndim == 2 and r.shape[1] == 1:
+            r = r[:, 0]
+        if r.ndim != 1:
+            raise ValueError(f"reference must have shape (N + 1,) or (N + 1, 1), got {np.shape(reference)}")
+        if r.size < N + 1:
+            raise ValueError(
+                f"reference is too short: {r.size} samples, episode_steps + 1 = {N + 1} needed"
+            )
+        r = r[: N + 1]
+        if not np.all(np.isfinite(r)):
+            raise ValueError("reference must be finite (no NaN or inf)")
+    if z0 is None:
+        raise ValueError("z0 is required with an EnvConfig: the initial state [i_m, θ_m, ω_m, θ_l, ω_l, d] (6,)")
+    try:
+        z = np.array(z0, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"z0 must be 6 finite numbers, got {z0!r}") from None
+    if z.shape != (6,) or not np.all(np.isfinite(z)):
+        raise ValueError(f"z0 must be 6 finite numbers [i_m, θ_m, ω_m, θ_l, ω_l, d], got {z0!r}")
+    return r, z
+
+
+def simulate_inputs(config: EnvConfig, u: np.ndarray, reference: np.ndarray, z0: np.ndarray):
+    """Apply the inputs ``u`` (N,) in rad from ``z0`` with the env's model, step by step
+    (``config.model.step``), and cost them as the env does: ``stage_utility`` per step and,
+    iff ``config.terminal_cost``, ``terminal_cost`` at ``N``.
+
+    Returns ``(J, Z (N + 1, 6), stage utilities (N,))``.
+    """
+    model = config.model
+    N = u.size
+    Z = np.empty((N + 1, 6))
+    Z[0] = z0
+    z = Z[0]
+    step = model.step
+    for k in range(N):
+        z = step(z, float(u[k]))
+        Z[k + 1] = z
+    U = stage_utility(config.weights, model, Z[:-1], u, reference[:N], Z[1:])[0]
+    J = float(np.sum(U))
+    if config.terminal_cost:
+        J += float(terminal_cost(config.weights, model, Z[-1], reference[N]))
+    return J, Z, U
+
+
+def _gap(lb: float, ub: float) -> float:
+    if abs(lb) < 1e-12:
+        return ub - lb
+    return (ub - lb) / abs(lb)
+
+
+# ----------------------------------------------------------------------------- solver
+def _clarabel(qp: _qp.QPData, settings: dict[str, Any]):
+    import clarabel
+
+    t0 = time.perf_counter()
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.max_threads = 1
+    st.presolve_enable = False  # keep the rows as assembled (the certificate maps them)
+    for key, val in settings.items():
+        if not hasattr(st, key):
+            raise ValueError(f"solver_settings: Clarabel has no setting {key!r}")
+        setattr(st, key, val)
+    cones = [clarabel.ZeroConeT(qp.n_eq), clarabel.NonnegativeConeT(qp.n_in)]
+    solver = clarabel.DefaultSolver(sp.triu(qp.P, format="csc"), qp.q, qp.A, qp.b, cones, st)
+    setup = time.perf_counter() - t0
+    sol = solver.solve()
+    info = solver.get_info()
+    try:
+        nnzL = int(info.linsolver.nnzL)
+    except AttributeError:  # pragma: no cover
+        nnzL = 0
+    return sol, info, setup, nnzL
+
+
+_OK = ("Solved", "AlmostSolved")
+
+
+def _status_name(status: Any) -> str:
+    s = str(status)
+    return s.split(".")[-1]
+
+
+def solve_optimal(
+    config_or_env: Any,
+    reference: Any = None,
+    z0: Any = None,
+    *,
+    panels: int | None = None,
+    gap_tol: float = 1e-3,
+    max_solves: int = 8,
+    solver_settings: dict[str, Any] | None = None,
+) -> OptimalResult:
+    """Certified finite-horizon optimum of the environment's cost on its own model.
+
+    Args:
+        config_or_env: an :class:`ema_env.config.EnvConfig` or an ``EMADegradation-v0`` env
+            (its ``.unwrapped.config``). Model, thermal model, weights, ``terminal_cost``,
+            ``action_limit`` and ``N = episode_steps`` come from it.
+        reference: ``r_0 … r_N`` (≥ N + 1 samples; the first N + 1 are used), for
+            ``task="track"``. Default: from an env, its current episode's
+            ``reference_trajectory``; with a config it is required. Must be None for
+            ``task="regulate"`` with a config.
+        z0: initial state (6,). Default: from an env, its state right after ``reset`` (an env
+            that has stepped is refused); with a config it is required.
+        panels: ``None`` (adaptive grouping, default) or the initial number of equal node groups
+            per sample, ``1 ≤ panels ≤`` the quadrature's node count (800), doubled while the
+            gap exceeds ``gap_tol``. Ignored by ``thermal_model="linear"``.
+        gap_tol: required relative gap ``(UB − LB)/|LB|``, > 0.
+        max_solves: at most this many QP solves (refinements + 1), ≥ 1.
+        solver_settings: extra Clarabel settings (e.g. ``{"tol_gap_rel": 1e-10}``).
+
+    Returns:
+        :class:`OptimalResult`.
+
+    Raises:
+        ValueError: an invalid argument (named).
+        OptimalControlError: the solver failed (status named), a verification failed, or the gap
+            is above ``gap_tol`` after ``max_solves`` solves or with nothing left to refine.
+    """
+    t_start = time.perf_counter()
+    config, env = resolve_source(config_or_env)
+    if panels is not None:
+        if isinstance(panels, bool) or not isinstance(panels, (int, np.integer)) or panels < 1:
+            raise ValueError(f"panels must be None (adaptive) or an integer >= 1, got {panels!r}")
+    if isinstance(gap_tol, bool) or not isinstance(gap_tol, (int, float, np.floating)) or not (
+        math.isfinite(gap_tol) and gap_tol > 0
+    ):
+        raise ValueError(f"gap_tol must be a positive finite number, got {gap_tol!r}")
+    if isinstance(max_solves, bool) or not isinstance(max_solves, (int, np.integer)) or max_solves < 1:
+        raise ValueError(f"max_solves must be an integer >= 1, got {max_solves!r}")
+    if solver_settings is not None and not isinstance(solver_settings, dict):
+        raise ValueError(f"solver_settings must be a dict or None, got {type(solver_settings).__name__}")
+    r, z0v = _episode(config, env, reference, z0)
+    model, weights = config.model, config.weights
+    N = config.episode_steps
+    u_max = float(config.action_limit)
+    abs_model = model.thermal_model == "abs"
+    q1 = float(weights.Q1[0, 0])
+
+    # Objective scale: the linear model's exact LQT cost (cheap, same order as the optimum).
+    try:
+        scale = float(exact_design(model, weights, r).cost_to_go(z0v))
+    except Exception:  # pragma: no cover - the scale is only a conditioning aid
+        scale = 1.0
+    if not math.isfinite(scale) or scale <= 1e-12:
+        scale = 1.0
+
+    quad = None
+    grouping = None
+    n_nodes = 0
+    if abs_model:
+        _, ix, iu, iw = abs_quadrature(model.params, model.dt, model.abs_panels, model.abs_nodes)
+        quad = (np.asarray(ix), np.asarray(iu), np.asarray(iw))
+        n_nodes = iw.size
+        if panels is not None and panels > n_nodes:
+            raise ValueError(f"panels must be <= {n_nodes} (the quadrature's node count), got {panels}")
+        grouping = _qp.uniform_grouping(N, n_nodes, 1 if panels is None else int(panels))
+    # Iterative refinement of the KKT solves off: 2-3x faster here, and the certificate does not
+    # depend on the solver's accuracy (a less accurate point only loosens the bound slightly).
+    settings = {"iterative_refinement_enable": False, **(solver_settings or {})}
+
+    history: list[dict[str, Any]] = []
+    P_uniform = None if panels is None else int(panels)
+    result = None
+    for it in range(int(max_solves)):
+        t0 = time.perf_counter()
+        qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
+        t_build = time.perf_counter() - t0
+        sol, info, t_setup, nnzL = _clarabel(qp, settings)
+        status = _status_name(sol.status)
+        if status not in _OK:
+            raise OptimalControlError(
+                f"Clarabel failed on the {model.thermal_model!r} QP (N = {N}, "
+                f"{qp.n_var} variables, {qp.n_eq + qp.n_in} constraints): status {status} after "
+                f"{info.iterations} iterations (primal residual {info.res_primal:.3g}, dual "
+                f"residual {info.res_dual:.3g})"
+            )
+        w = np.asarray(sol.x, dtype=np.float64)
+        zd = np.asarray(sol.z, dtype=np.float64)
+        f_here = _qp.objective(qp, w)
+        f_solver = float(sol.obj_val) + qp.const
+        obj_check = abs(f_here - f_solver) / max(1.0, abs(f_here))
+        if not (np.all(np.isfinite(w)) and obj_check < 1e-6):
+            raise OptimalControlError(
+                f"the solver's objective {f_solver!r} does not match the objective recomputed at its "
+                f"point {f_here!r} (relative difference {obj_check:.3g})"
+            )
+        Aw = qp.A @ w
+        viol = max(
+            float(np.max(np.abs(Aw[: qp.n_eq] - qp.b[: qp.n_eq]))),
+            float(np.max(Aw[qp.n_eq :] - qp.b[qp.n_eq :], initial=0.0)),
+        )
+        X, d_qp, U, _ = qp.unpack(w)
+        u_plan = np.clip(U, -u_max, u_max)
+        t0 = time.perf_counter()
+        J_ub, Z, _ = simulate_inputs(config, u_plan, r, z0v)
+        t_sim = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cert = _qp.certify(qp, w, zd, J_ub / scale, q1)
+        t_cert = time.perf_counter() - t0
+        lb = cert["lower"] * scale
+        if not math.isfinite(lb):
+            raise OptimalControlError(
+                "the lower bound could not be certified: the relaxation prices heat negatively at "
+                f"{cert['n_deficit']} samples and Q1 = 0 gives no bound on the heat there"
+            )
+        gap = _gap(lb, J_ub)
+        if lb > J_ub + 1e-9 * max(1.0, abs(J_ub)):
+            raise OptimalControlError(
+                f"verification failed: the certified lower bound {lb!r} exceeds the simulated cost "
+                f"{J_ub!r} of a feasible input sequence (a model mismatch between QP and env)"
+            )
+        stats = SolverStats(
+            status=status, iterations=int(info.iterations), solve_time=float(info.solve_time),
+            setup_time=t_build + t_setup, n_variables=qp.n_var, n_constraints=qp.n_eq + qp.n_in,
+            n_equalities=qp.n_eq, nnz_kkt_factor=nnzL, primal_residual=float(info.res_primal),
+            dual_residual=float(info.res_dual), duality_gap_rel=float(info.gap_rel),
+            max_constraint_violation=viol, objective_check=obj_check,
+            solver_dual_objective=(float(sol.obj_val_dual) + qp.const) * scale,
+            certificate_deficit=cert["deficit"] * scale,
+        )
+        n_groups = grouping.n_groups if grouping is not None else 0
+        per = int(grouping.per_sample().max()) if grouping is not None else 1
+        rec = {
+            "solve": it, "n_groups": n_groups, "max_groups_per_sample": per, "lower_bound": lb,
+            "upper_bound": J_ub, "gap": gap, "qp_value": f_here * scale, "status": status,
+            "iterations": int(info.iterations), "solve_time": float(info.solve_time),
+            "setup_time": t_build + t_setup, "build_time": t_build, "simulate_time": t_sim,
+            "certify_time": t_cert, "n_variables": qp.n_var, "n_constraints": qp.n_eq + qp.n_in,
+            "nnz_kkt_factor": nnzL,
+        }
+        history.append(rec)
+        Zqp = np.hstack([X, d_qp[:, None]])
+        result = OptimalResult(
+            lower_bound=lb, upper_bound=J_ub, gap=gap, u=u_plan, z=Z, z_qp=Zqp, qp_value=f_here * scale,
+            thermal_model=model.thermal_model, panels=per if P_uniform is None else P_uniform,
+            n_groups=n_groups, stats=stats, history=history, reference=r, z0=z0v,
+        )
+        if gap <= gap_tol:
+            break
+        if not abs_model:
+            raise OptimalControlError(
+                f"linear thermal model: the gap {gap:.3g} exceeds gap_tol={gap_tol:g} although the "
+                f"QP is the model itself (solver status {status}, duality gap {info.gap_rel:.3g}); "
+                "tighten solver_settings"
+            )
+        # ---- refine the grouping
+        if P_uniform is not None:
+            if P_uniform >= n_nodes:
+                break
+            P_uniform = min(n_nodes, 2 * P_uniform)
+            grouping = _qp.uniform_grouping(N, n_nodes, P_uniform)
+        else:
+            dd_sim = np.diff(Z[:, 5])
+            dd_qp = np.diff(d_qp)
+            weight = q1 * np.abs(dd_sim + dd_qp) + 1e-300
+            budget = 0.1 * gap_tol * max(abs(lb), 1e-12)
+            t0 = time.perf_counter()
+            new, est, n_split = _qp.refine_grouping(grouping, X[:N], U, *quad, weight, budget)
+            history[-1]["refine_time"] = time.perf_counter() - t0
+            history[-1]["slack_estimate"] = est
+            history[-1]["groups_split"] = n_split
+            if n_split == 0:
+                break
+            grouping = new
+    assert result is not None
+    total = time.perf_counter() - t_start
+    result = OptimalResult(**{**result.__dict__, "total_time": total})
+    if result.gap > gap_tol:
+        last = history[-1]
+        raise OptimalControlError(
+            f"gap {result.gap:.3g} above gap_tol={gap_tol:g} after {len(history)} solve(s) "
+            f"({last['n_groups']} node groups, up to {last['max_groups_per_sample']} per sample; "
+            f"LB {result.lower_bound:.10g}, UB {result.upper_bound:.10g}). The remaining gap is "
+            + ("not from the grouping (nothing left to refine): heat lowers the cost somewhere, "
+               "e.g. through the terminal term's sign" if len(history) < max_solves else
+               "still closing: raise max_solves")
+        )
+    return result
