@@ -134,20 +134,28 @@ def refine_grouping(
     k_g, start, stop = grouping.groups()
     n = ix.shape[1]
     N = grouping.N
-    slack = np.empty(k_g.size)
-    # per-sample cumulative |i| and i weighted by iw, in chunks of samples (N × n can be large)
-    first = np.searchsorted(k_g, np.arange(0, N + chunk, chunk))
+    slack = np.zeros(k_g.size)
+    # Per-sample cumulative |i| and i weighted by iw, in chunks of samples (N × n can be large),
+    # only for the samples whose current changes sign (elsewhere every group's slack is zero).
+    first = np.searchsorted(k_g, np.arange(N + 1))
     for c0 in range(0, N, chunk):
         c1 = min(N, c0 + chunk)
         I = node_currents(X[c0:c1], U[c0:c1], ix, iu)
-        ca = np.zeros((c1 - c0, n + 1))
-        cs = np.zeros((c1 - c0, n + 1))
-        np.cumsum(np.abs(I) * iw, axis=1, out=ca[:, 1:])
-        np.cumsum(I * iw, axis=1, out=cs[:, 1:])
-        g0, g1 = first[c0 // chunk], first[c0 // chunk + 1]
-        kk = k_g[g0:g1] - c0
-        slack[g0:g1] = (ca[kk, stop[g0:g1]] - ca[kk, start[g0:g1]]) - np.abs(
-            cs[kk, stop[g0:g1]] - cs[kk, start[g0:g1]]
+        neg = np.signbit(I)
+        mixed = np.flatnonzero(neg.any(axis=1) & ~neg.all(axis=1))
+        if mixed.size == 0:
+            continue
+        Im = I[mixed]
+        ca = np.zeros((mixed.size, n + 1))
+        cs = np.zeros((mixed.size, n + 1))
+        np.cumsum(np.abs(Im) * iw, axis=1, out=ca[:, 1:])
+        np.cumsum(Im * iw, axis=1, out=cs[:, 1:])
+        ks_m = mixed + c0
+        counts = first[ks_m + 1] - first[ks_m]
+        gidx = np.repeat(first[ks_m], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+        row = np.repeat(np.arange(mixed.size), counts)
+        slack[gidx] = (ca[row, stop[gidx]] - ca[row, start[gidx]]) - np.abs(
+            cs[row, stop[gidx]] - cs[row, start[gidx]]
         )
     slack = np.maximum(slack, 0.0)
     est = weight[k_g] * slack
@@ -189,6 +197,89 @@ def refine_grouping(
         new_codes.append(kk * m + b)
     codes = np.unique(np.concatenate(new_codes))
     return Grouping(codes, n, N), total, int(chosen.size)
+
+
+@nb.njit(cache=True)
+def _plant_rollout(A1, B1, x0, U, X):  # pragma: no cover - compiled
+    """``X[0] = x0``, ``X[k+1] = A1 X[k] + B1 U[k]``."""
+    n = x0.size
+    for i in range(n):
+        X[0, i] = x0[i]
+    for k in range(U.size):
+        for i in range(n):
+            acc = B1[i] * U[k]
+            for j in range(n):
+                acc += A1[i, j] * X[k, j]
+            X[k + 1, i] = acc
+
+
+@nb.njit(cache=True)
+def _lq_rollout(A, B, K, f, z0, u_max, Z, U):  # pragma: no cover - compiled
+    """Closed loop ``u_k = clip(−K_k z_k + f_k, ±u_max)``, ``z_{k+1} = A z_k + B u_k``."""
+    n = z0.size
+    for i in range(n):
+        Z[0, i] = z0[i]
+    for k in range(U.size):
+        u = f[k]
+        for j in range(n):
+            u -= K[k, j] * Z[k, j]
+        if u > u_max:
+            u = u_max
+        elif u < -u_max:
+            u = -u_max
+        U[k] = u
+        for i in range(n):
+            acc = B[i] * u
+            for j in range(n):
+                acc += A[i, j] * Z[k, j]
+            Z[k + 1, i] = acc
+
+
+@nb.njit(cache=True)
+def _heat_rollout(a4, d0, heat, d):  # pragma: no cover - compiled
+    """``d[0] = d0``, ``d[k+1] = a4·d[k] + heat[k]`` (the env's order of operations)."""
+    d[0] = d0
+    for k in range(heat.size):
+        d[k + 1] = a4 * d[k] + heat[k]
+
+
+def lq_rollout(model, design, z0: np.ndarray, u_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The clipped closed loop of an :class:`controllers.exact.LQDesign` on the linear model."""
+    N = design.N
+    Z = np.empty((N + 1, 6))
+    U = np.empty(N)
+    K = np.ascontiguousarray(design.K[:, 0, :]) if design.K.shape[0] == N else np.repeat(design.K[:, 0, :], N, 0)
+    _lq_rollout(np.ascontiguousarray(model.A), np.ascontiguousarray(model.B[:, 0]), K,
+                np.ascontiguousarray(design.f[:, 0]), np.asarray(z0, dtype=np.float64), float(u_max), Z, U)
+    return Z, U
+
+
+def fast_states(model, U: np.ndarray, z0: np.ndarray, chunk: int = 8192) -> np.ndarray:
+    """States of the inputs ``U`` on the env's model without a per-step Python loop: the plant
+    part by a compiled recursion, the ``"abs"`` heat of all samples by batched calls of
+    ``model.step`` (in chunks), then ``d`` by a compiled recursion. Equal to the step-by-step
+    simulation up to round-off (the order of the BLAS sums differs)."""
+    N = U.size
+    Z = np.empty((N + 1, 6))
+    if model.thermal_model == "linear" or np.any(model.A2 != 0.0):
+        for k in range(N):  # general (A2 ≠ 0 couples d into x): plain loop
+            Z[k + 1] = model.step(Z[k] if k else np.asarray(z0, dtype=np.float64), float(U[k]))
+        Z[0] = z0
+        return Z
+    X = np.empty((N + 1, 5))
+    _plant_rollout(np.ascontiguousarray(model.A1), np.ascontiguousarray(model.B1[:, 0]),
+                   np.asarray(z0[:5], dtype=np.float64), np.ascontiguousarray(U, dtype=np.float64), X)
+    heat = np.empty(N)
+    W = np.zeros((min(chunk, N), 6))
+    for c0 in range(0, N, chunk):
+        c1 = min(N, c0 + chunk)
+        W[: c1 - c0, :5] = X[c0:c1]
+        heat[c0:c1] = model.step(W[: c1 - c0], U[c0:c1])[:, 5]  # d = 0 in W: the heat alone
+    d = np.empty(N + 1)
+    _heat_rollout(float(model.A4[0, 0]), float(z0[5]), heat, d)
+    Z[:, :5] = X
+    Z[:, 5] = d
+    return Z
 
 
 # ----------------------------------------------------------------------------- assembly

@@ -241,10 +241,17 @@ def simulate_inputs(config: EnvConfig, u: np.ndarray, reference: np.ndarray, z0:
         z = step(z, float(u[k]))
         Z[k + 1] = z
     U = stage_utility(config.weights, model, Z[:-1], u, reference[:N], Z[1:])[0]
+    return _cost(config, Z, u, reference), Z, U
+
+
+def _cost(config: EnvConfig, Z: np.ndarray, u: np.ndarray, reference: np.ndarray) -> float:
+    """``J`` of a simulated trajectory, with the env's cost functions."""
+    N = u.size
+    U = stage_utility(config.weights, config.model, Z[:-1], u, reference[:N], Z[1:])[0]
     J = float(np.sum(U))
     if config.terminal_cost:
-        J += float(terminal_cost(config.weights, model, Z[-1], reference[N]))
-    return J, Z, U
+        J += float(terminal_cost(config.weights, config.model, Z[-1], reference[N]))
+    return J
 
 
 def _gap(lb: float, ub: float) -> float:
@@ -344,10 +351,8 @@ def solve_optimal(
     q1 = float(weights.Q1[0, 0])
 
     # Objective scale: the linear model's exact LQT cost (cheap, same order as the optimum).
-    try:
-        scale = float(exact_design(model, weights, r).cost_to_go(z0v))
-    except Exception:  # pragma: no cover - the scale is only a conditioning aid
-        scale = 1.0
+    lqt = exact_design(model, weights, r)
+    scale = float(lqt.cost_to_go(z0v))
     if not math.isfinite(scale) or scale <= 1e-12:
         scale = 1.0
 
@@ -361,11 +366,24 @@ def solve_optimal(
         if panels is not None and panels > n_nodes:
             raise ValueError(f"panels must be <= {n_nodes} (the quadrature's node count), got {panels}")
         grouping = _qp.uniform_grouping(N, n_nodes, 1 if panels is None else int(panels))
+        if panels is None:
+            # Pre-split where the exact LQT's plan (linear model, clipped) has costly slack: its
+            # current rings where the optimum's does, which often saves a solve.
+            t0 = time.perf_counter()
+            Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
+            Za = _qp.fast_states(model, Ul, z0v)
+            weight = 2.0 * q1 * np.abs(np.diff(Za[:, 5])) + 1e-300
+            grouping, est, n_split = _qp.refine_grouping(
+                grouping, Zl[:N, :5], Ul, *quad, weight, 0.1 * gap_tol * scale
+            )
+            presplit = {"presplit_time": time.perf_counter() - t0, "presplit_groups": n_split,
+                        "presplit_slack_estimate": est}
     # Iterative refinement of the KKT solves off: 2-3x faster here, and the certificate does not
     # depend on the solver's accuracy (a less accurate point only loosens the bound slightly).
     settings = {"iterative_refinement_enable": False, **(solver_settings or {})}
 
     history: list[dict[str, Any]] = []
+    presplit: dict[str, Any] = {}
     P_uniform = None if panels is None else int(panels)
     result = None
     for it in range(int(max_solves)):
@@ -399,7 +417,11 @@ def solve_optimal(
         X, d_qp, U, _ = qp.unpack(w)
         u_plan = np.clip(U, -u_max, u_max)
         t0 = time.perf_counter()
-        J_ub, Z, _ = simulate_inputs(config, u_plan, r, z0v)
+        if abs_model:  # the final plan is re-simulated step by step below
+            Z = _qp.fast_states(model, u_plan, z0v)
+            J_ub = _cost(config, Z, u_plan, r)
+        else:
+            J_ub, Z, _ = simulate_inputs(config, u_plan, r, z0v)
         t_sim = time.perf_counter() - t0
         t0 = time.perf_counter()
         cert = _qp.certify(qp, w, zd, J_ub / scale, q1)
@@ -435,6 +457,8 @@ def solve_optimal(
             "certify_time": t_cert, "n_variables": qp.n_var, "n_constraints": qp.n_eq + qp.n_in,
             "nnz_kkt_factor": nnzL,
         }
+        if it == 0:
+            rec.update(presplit)
         history.append(rec)
         Zqp = np.hstack([X, d_qp[:, None]])
         result = OptimalResult(
@@ -470,6 +494,18 @@ def solve_optimal(
                 break
             grouping = new
     assert result is not None
+    if abs_model:
+        # The upper bound exactly as the env accounts it: config.model.step, one step at a time.
+        t0 = time.perf_counter()
+        J_env, Z_env, _ = simulate_inputs(config, result.u, r, z0v)
+        history[-1]["simulate_env_time"] = time.perf_counter() - t0
+        if abs(J_env - result.upper_bound) > 1e-9 * max(1.0, abs(J_env)):
+            raise OptimalControlError(
+                f"verification failed: the step-by-step simulation costs {J_env!r}, the batched one "
+                f"{result.upper_bound!r}"
+            )
+        result = OptimalResult(**{**result.__dict__, "upper_bound": J_env, "z": Z_env,
+                                  "gap": _gap(result.lower_bound, J_env)})
     total = time.perf_counter() - t_start
     result = OptimalResult(**{**result.__dict__, "total_time": total})
     if result.gap > gap_tol:
