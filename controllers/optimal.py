@@ -91,7 +91,14 @@ __all__ = ["OptimalControlError", "OptimalResult", "SolverStats", "solve_optimal
 
 class OptimalControlError(RuntimeError):
     """The optimum could not be computed or certified (the message names what failed: the
-    solver's status, the verification that did not pass, or the gap reached)."""
+    solver's status, the verification that did not pass, or the gap reached).
+
+    ``result`` holds the last :class:`OptimalResult` when there is one (a gap above the
+    tolerance: its bounds are still valid), else ``None``."""
+
+    def __init__(self, message: str, result: "OptimalResult | None" = None) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 @dataclass(frozen=True)
@@ -516,6 +523,7 @@ def solve_optimal(
             f"LB {result.lower_bound:.10g}, UB {result.upper_bound:.10g}). The remaining gap is "
             + ("not from the grouping (nothing left to refine): heat lowers the cost somewhere, "
                "e.g. through the terminal term's sign" if len(history) < max_solves else
-               "still closing: raise max_solves")
+               "still closing: raise max_solves"),
+            result=result,
         )
     return result
