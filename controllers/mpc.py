@@ -1,0 +1,674 @@
+"""Degradation-aware receding-horizon control (MPC) of ``EMADegradation-v0``.
+
+At each step ``k`` the controller measures ``z_k = [x_k; d_k]``, solves the finite-horizon QP
+over the next ``h = min(H, N − k)`` samples (``H`` = ``horizon``; the horizon shrinks at the end
+of the episode, where the env's own terminal term is used) and applies the first input:
+
+    min  Σ_{j<h} (C1 x_j − r_{k+j})ᵀQ(C1 x_j − r_{k+j}) + u_jᵀR u_j + Q1 Δd_j²  +  V_f(x_h, d_h)
+    s.t. x_0 = x_k, d_0 = d_k,  x_{j+1} = A1 x_j + A2 d_j + B1 u_j,  |u_j| ≤ ū = action_limit,
+         "abs":    d_{j+1} = A4 d_j + Σ_p t_{j,p},  t_{j,p} ≥ ±(G_p x_j + h_p u_j)
+         "linear": d_{j+1} = A3 x_j + A4 d_j + B2 u_j
+
+(the cost (25) and the models (3)/(43) of :mod:`controllers.optimal`; ``"abs"`` plans with the
+relaxation of the env's quadrature by ``panels`` equal node groups per sample, which is exact
+where the current keeps its sign within a group). The preview is ``r_k … r_{k+h}``: the
+controller reads the episode's reference (as :class:`controllers.LQTPolicy` does) but uses only
+these ``h + 1`` samples at step ``k``.
+
+Terminal cost ``V_f`` (``terminal=``):
+
+- ``"dare"`` (default): ``(x_h − x̄)ᵀ P∞_xx (x_h − x̄)`` with ``P∞`` the stabilising solution of
+  the linear model's DARE on the augmented LQ of :mod:`controllers.problem` (verified by
+  :func:`controllers.solve_dare`) and ``x̄`` the plant's steady state at ``C1 x̄ = r_{k+h}``
+  (zero for ``task="regulate"``); the ``d`` block is not used (the level of ``d`` has no
+  steady state, and the linear model's "cooling" price ``P∞_dd`` means nothing for ``|i|``);
+- ``"dare_plant"``: the same around ``x̄`` with ``P∞`` of the plant-only LQ that prices the
+  heating rate ``Δd ≈ A3 x + B2 u`` (``Qx = C1ᵀQC1 + A3ᵀQ1A3``, cross term ``A3ᵀQ1B2``,
+  ``R + B2ᵀQ1B2`` on ``A1, B1``; no ``d`` state, so no price for "cooling back" the heat that
+  the linear model's unstable ``d`` mode would charge);
+- ``"env"``: the env's terminal term ``Φ`` (S̄_N, P̄_N, eq. (25)) at the horizon's end;
+- ``"none"``;
+- ``"auto"`` (default): ``"dare"`` for ``task="track"``, ``"dare_plant"`` for ``"regulate"``.
+  Measured (H = 50, abs model, Q1 = 1e8): on tracking both give the same cost, ``"dare"`` with
+  fewer OSQP iterations (``"dare_plant"`` stalls OSQP for hundreds of steps on some sine
+  episodes); on the regulator ``"dare"`` costs 1.5-2x the optimum at H = 30 and ``"dare_plant"``
+  1.002x. ``"env"`` and ``"none"`` cost about the same as ``"dare"`` on tracking but make
+  OSQP hit its iteration cap at most steps (7-8 ms per step).
+
+At the episode's end (``k + h = N``) ``V_f`` is the env's ``Φ_N`` iff ``config.terminal_cost``,
+so that with ``H ≥ N`` the controller solves the whole remaining problem at every step.
+
+Solver: OSQP (ADMM with a cached sparse LDLᵀ factorisation of the KKT matrix): the QPs are
+small (~600 variables for ``H = 50, P = 4``), have the same matrices at every step (only the
+linear cost term and the initial-state bounds change, updated in place with ``update``), and a
+solution shifted by one stage is an excellent warm start, so a step costs a few tens of cheap
+iterations; an interior-point method would refactorise at every iteration and cannot be warm
+started. ``max_iter`` caps the work per step (the last iterate is applied if the cap is hit;
+``stats()`` counts it). Temperatures in millikelvin: in kelvin the heat rows are 1e6 below
+the plant rows and OSQP hits its iteration limit.
+
+    from controllers.mpc import MPCPolicy
+    pol = MPCPolicy(env, horizon=50)
+    action, _ = pol.predict(obs, episode_start=np.array([True]))
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ema_env.config import EnvConfig
+from ema_env.model import abs_quadrature
+
+from . import _qp
+from .dare import solve_dare
+from .policy import _EnvAccess
+from .problem import augmented_lq
+
+__all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAULT_PANELS"]
+
+TERMINALS = ("auto", "dare", "dare_plant", "env", "none")
+#: Default horizon (samples): see NOTES / ``controllers.bench.bench_mpc`` (cost vs H vs time).
+DEFAULT_HORIZON = 50
+DEFAULT_PANELS = 4
+_S = _qp.D_SCALE
+_MAX_ITER = 7  # OSQP_MAX_ITER_REACHED
+_INF = 1e30  # OSQP_INFTY
+_TWIST_SCALE = 1e4  # ξ_1 = 1e4 (θ_m − n θ_l): the twist is ~1e-5 rad per ampere of load torque
+_TWIST_RATE_SCALE = 10.0  # ξ_2 = 10 (ω_m − n ω_l)
+
+#: OSQP settings (``MPCController(osqp_settings=...)`` overrides them). The horizon QP is always
+#: feasible (any |u| ≤ ū gives a trajectory) and bounded below (a sum of squares), so OSQP's
+#: infeasibility detection, which fires falsely on this badly scaled chain (A1 has entries
+#: ~3e3 from the stiff coupling), is switched off with tiny ``eps_prim_inf``/``eps_dual_inf``.
+_DEFAULT_OSQP = dict(
+    eps_abs=1e-5, eps_rel=1e-5, eps_prim_inf=1e-15, eps_dual_inf=1e-15, polishing=False,
+    check_termination=5, adaptive_rho=True, adaptive_rho_interval=25, verbose=False,
+    warm_starting=True, scaling=10,
+)
+
+
+def _config_of(source: Any) -> EnvConfig:
+    if isinstance(source, EnvConfig):
+        return source
+    cfg = getattr(getattr(source, "unwrapped", None), "config", None)
+    if isinstance(cfg, EnvConfig):
+        return cfg
+    raise ValueError(
+        "config must be an ema_env.config.EnvConfig or an EMADegradation-v0 env, got "
+        f"{type(source).__name__}"
+    )
+
+
+class _Structure:
+    """Matrices of the horizon-``h`` QP (stage-major layout) for one terminal kind.
+
+    Variables per stage ``j < h``: ``[x_j (5), d̃_j, u_j, δ̃_j, t̃_{j,1..P}]`` (``nv = 8 + P``),
+    then ``[x_h (5), d̃_h]``. Rows: 6 initial-state rows, then per stage ``[plant (5),
+    integrator d̃_{j+1} − d̃_j − δ̃_j, heat δ̃_j − (A4 − 1)d̃_j − …, 2P group rows, input bound]``.
+    """
+
+    def __init__(self, ctl: "MPCController", h: int, terminal: str) -> None:
+        P = ctl.panels if ctl.plan_abs else 0
+        nv = 8 + P
+        nr = 8 + 2 * P
+        self.h, self.nv, self.nr, self.P = h, nv, nr, P
+        n = h * nv + 6
+        m = 6 + h * nr
+        self.n, self.m = n, m
+        s = _S
+        A1, A2, A3, A4, B1, B2 = ctl.A1, ctl.A2, ctl.A3, ctl.A4, ctl.B1, ctl.B2
+        w = ctl.weights
+        c = ctl.cost_scale
+        js = np.arange(h)
+        X = lambda j, i: j * nv + i  # noqa: E731
+        # ---- objective
+        rows, cols, vals = [], [], []
+        if w.task == "track":
+            qv = float(w.Q[0, 0])
+            rows.append(X(js, 3)); cols.append(X(js, 3)); vals.append(np.full(h, 2 * qv))
+        else:
+            Qx = ctl.Qx
+            for a in range(5):
+                for b in range(5):
+                    if Qx[a, b] != 0:
+                        rows.append(X(js, a)); cols.append(X(js, b)); vals.append(np.full(h, 2 * Qx[a, b]))
+        rows.append(js * nv + 6); cols.append(js * nv + 6); vals.append(np.full(h, 2 * float(w.R[0, 0])))
+        q1 = float(w.Q1[0, 0])
+        if q1:
+            rows.append(js * nv + 7); cols.append(js * nv + 7); vals.append(np.full(h, 2 * q1 / s**2))
+        xi = h * nv + np.arange(5)
+        di = h * nv + 5
+        self.term_lin = np.zeros((0, n))  # q = term_lin.T @ target (rows: target components)
+        if terminal in ("dare", "dare_plant"):
+            Pxx = ctl.P_terminal[terminal]
+            rows.append(np.repeat(xi, 5)); cols.append(np.tile(xi, 5)); vals.append(2 * Pxx.ravel())
+        elif terminal == "env":
+            if w.task == "track":
+                sv = float(w.S_N[0, 0])
+                rows.append(np.array([xi[3]])); cols.append(np.array([xi[3]])); vals.append(np.array([2 * sv]))
+            else:
+                rows.append(np.repeat(xi, 5)); cols.append(np.tile(xi, 5)); vals.append(2 * ctl.Sx.ravel())
+            pn = float(w.P_N[0, 0])
+            if pn:
+                e_idx = np.concatenate([xi, [di]])
+                e_val = np.concatenate([A3, [(A4 - 1.0) / s]])
+                rows.append(np.repeat(e_idx, 6)); cols.append(np.tile(e_idx, 6))
+                vals.append(2 * pn * np.outer(e_val, e_val).ravel())
+        Pm = sp.csc_matrix((np.concatenate(vals) / c, (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        Pm.sum_duplicates()
+        self.P = sp.triu(Pm, format="csc")
+        # linear term: q = q_theta ⊙ r (stage θ targets) + terminal target term
+        self.theta_idx = X(js, 3)
+        self.theta_coef = -2.0 * float(w.Q[0, 0]) / c if w.task == "track" else 0.0
+        self.xi = xi
+        if terminal in ("dare", "dare_plant"):
+            self.term_kind = "dare"
+            self.term_coef = -2.0 * Pxx / c  # q[xi] = term_coef @ x̄
+        elif terminal == "env" and w.task == "track":
+            self.term_kind = "theta"
+            self.term_coef = -2.0 * float(w.S_N[0, 0]) / c
+        else:
+            self.term_kind = "none"
+        # ---- constraints
+        rows, cols, vals = [], [], []
+        rows.append(np.arange(6)); cols.append(np.concatenate([X(0, np.arange(5)), [5]])); vals.append(np.ones(6))
+        r0 = 6 + js * nr
+        for i in range(5):
+            rows.append(r0 + i); cols.append(X(js + 1, i)); vals.append(np.ones(h))
+            for jj in range(5):
+                if A1[i, jj] != 0:
+                    rows.append(r0 + i); cols.append(X(js, jj)); vals.append(np.full(h, -A1[i, jj]))
+            if A2[i] != 0:
+                rows.append(r0 + i); cols.append(js * nv + 5); vals.append(np.full(h, -A2[i] / s))
+            if B1[i] != 0:
+                rows.append(r0 + i); cols.append(js * nv + 6); vals.append(np.full(h, -B1[i]))
+        ri = r0 + 5
+        rows += [ri, ri, ri]; cols += [(js + 1) * nv + 5, js * nv + 5, js * nv + 7]
+        vals += [np.ones(h), -np.ones(h), -np.ones(h)]
+        rh = r0 + 6
+        rows.append(rh); cols.append(js * nv + 7); vals.append(np.ones(h))
+        if A4 != 1.0:
+            rows.append(rh); cols.append(js * nv + 5); vals.append(np.full(h, -(A4 - 1.0)))
+        if P:
+            G, hg = ctl.G, ctl.hg
+            for p in range(P):
+                rows.append(rh); cols.append(js * nv + 8 + p); vals.append(-np.ones(h))
+                for sign, off in ((-1.0, 7 + 2 * p), (1.0, 8 + 2 * p)):
+                    rr = r0 + off
+                    rows.append(rr); cols.append(js * nv + 8 + p); vals.append(np.ones(h))
+                    for jj in range(5):
+                        if G[p, jj] != 0:
+                            rows.append(rr); cols.append(X(js, jj)); vals.append(np.full(h, sign * s * G[p, jj]))
+                    if hg[p] != 0:
+                        rows.append(rr); cols.append(js * nv + 6); vals.append(np.full(h, sign * s * hg[p]))
+        else:
+            for jj in range(5):
+                if A3[jj] != 0:
+                    rows.append(rh); cols.append(X(js, jj)); vals.append(np.full(h, -s * A3[jj]))
+            if B2 != 0:
+                rows.append(rh); cols.append(js * nv + 6); vals.append(np.full(h, -s * B2))
+        rb = r0 + nr - 1
+        rows.append(rb); cols.append(js * nv + 6); vals.append(np.ones(h))
+        self.A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n))
+        self.A.sum_duplicates()
+        l = np.zeros(m)
+        u = np.zeros(m)
+        grp = (r0[:, None] + 7 + np.arange(2 * P)[None, :]).ravel()
+        u[grp] = np.inf
+        l[rb] = -ctl.u_max
+        u[rb] = ctl.u_max
+        self.l, self.u = l, u
+        self.u_idx = js * nv + 6
+
+    def linear_term(self, r: np.ndarray, target: np.ndarray | None) -> np.ndarray:
+        """``q`` for stage references ``r`` (h,) and the terminal target (x̄ (5,) or r_h)."""
+        q = np.zeros(self.n)
+        if self.theta_coef:
+            q[self.theta_idx] = self.theta_coef * r
+        if self.term_kind == "dare" and target is not None:
+            q[self.xi] = self.term_coef @ target
+        elif self.term_kind == "theta":
+            q[self.xi[3]] = self.term_coef * float(target)
+        return q
+
+
+class _Row:
+    """One sub-environment's solvers (cached per horizon length and terminal) and warm start."""
+
+    def __init__(self) -> None:
+        self.solvers: dict[tuple[int, str], Any] = {}
+        self.reference: np.ndarray | None = None
+        self.last: tuple[int, np.ndarray, np.ndarray] | None = None  # (h, x, y)
+
+
+class MPCController:
+    """Receding-horizon controller on the env's model and cost (module docstring), without an env.
+
+    Args:
+        config: an :class:`ema_env.config.EnvConfig` (or an env whose ``.unwrapped.config`` is
+            one): model, weights, ``action_limit``, ``terminal_cost``, ``N = episode_steps``.
+        horizon: ``H`` ≥ 1 samples (default :data:`DEFAULT_HORIZON`).
+        thermal_model: the model the controller plans with: ``"abs"`` (default) or ``"linear"``.
+        panels: node groups per sample of the ``"abs"`` plan (1 ≤ panels ≤ 800; default 4).
+        terminal: ``"auto"`` | ``"dare"`` | ``"dare_plant"`` | ``"env"`` | ``"none"`` (module
+            docstring).
+        shrink: plan to the episode's end (``h = min(H, N − k)``, default) or always ``H`` steps
+            (references beyond ``r_N`` held at ``r_N``).
+        warm_start: start each solve from the previous solution shifted by one stage.
+        max_iter: OSQP iteration cap per step.
+        osqp_settings: further OSQP settings (override the defaults, e.g. ``eps_abs``).
+
+    Use: ``reset(reference)`` at each episode start, then ``control(k, z)`` at step ``k``.
+
+    Raises:
+        ValueError: an invalid argument (named).
+    """
+
+    def __init__(
+        self,
+        config: Any,
+        horizon: int = DEFAULT_HORIZON,
+        thermal_model: str = "abs",
+        panels: int = DEFAULT_PANELS,
+        terminal: str = "auto",
+        shrink: bool = True,
+        warm_start: bool = True,
+        max_iter: int = 200,
+        osqp_settings: dict[str, Any] | None = None,
+    ) -> None:
+        cfg = _config_of(config)
+        for name, val, lo in (("horizon", horizon, 1), ("panels", panels, 1), ("max_iter", max_iter, 1)):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {val!r}")
+        if thermal_model not in ("abs", "linear"):
+            raise ValueError(f"thermal_model must be 'abs' or 'linear', got {thermal_model!r}")
+        if terminal not in TERMINALS:
+            raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
+        for name, val in (("shrink", shrink), ("warm_start", warm_start)):
+            if not isinstance(val, (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {val!r}")
+        if osqp_settings is not None and not isinstance(osqp_settings, dict):
+            raise ValueError(f"osqp_settings must be a dict or None, got {type(osqp_settings).__name__}")
+        model = cfg.model
+        if thermal_model == "abs" and np.any(model.A2 != 0):
+            raise ValueError("thermal_model='abs' needs A2 = 0 (the plant must not see the temperature)")
+        self.config = cfg
+        self.model = model
+        self.weights = cfg.weights
+        self.N = cfg.episode_steps
+        self.horizon = int(horizon)
+        self.thermal_model = thermal_model
+        self.plan_abs = thermal_model == "abs"
+        if terminal == "auto":  # measured: see the module docstring
+            terminal = "dare" if cfg.task == "track" else "dare_plant"
+        self.terminal = terminal
+        self.shrink = bool(shrink)
+        self.warm = bool(warm_start)
+        self.u_max = float(cfg.action_limit)
+        # QP coordinates ξ = T x: the spring twist θ_m − n θ_l and its rate (n = N_cl N_cm, the
+        # unloaded ratio) replace θ_m and ω_m, scaled to the size of the other states. In x the
+        # stiff coupling puts entries ~3e3 that nearly cancel into A1; in ξ OSQP needs ~25 % fewer
+        # iterations and hits its cap far less often (measured).
+        n_ratio = model.params.N_cl * model.params.N_cm
+        T = np.eye(5)
+        T[1] = [0.0, _TWIST_SCALE, 0.0, -_TWIST_SCALE * n_ratio, 0.0]
+        T[2] = [0.0, 0.0, _TWIST_RATE_SCALE, 0.0, -_TWIST_RATE_SCALE * n_ratio]
+        Ti = np.linalg.inv(T)
+        self.T, self.Ti = T, Ti
+        self.A1 = T @ np.array(model.A1) @ Ti
+        self.A2 = np.zeros(5) if self.plan_abs else T @ np.array(model.A2[:, 0])
+        self.A3 = np.array(model.A3[0]) @ Ti
+        self.A4 = float(model.A4[0, 0])
+        self.B1 = T @ np.array(model.B1[:, 0])
+        self.B2 = float(model.B2[0, 0])
+        self.Qx = Ti.T @ cfg.weights.Q @ Ti if cfg.task == "regulate" else None
+        self.Sx = Ti.T @ cfg.weights.S_N @ Ti if cfg.task == "regulate" else None
+        if self.plan_abs:
+            _, ix, iu, iw = abs_quadrature(model.params, model.dt, model.abs_panels, model.abs_nodes)
+            if panels > iw.size:
+                raise ValueError(f"panels must be <= {iw.size} (the quadrature's node count), got {panels}")
+            g = _qp.uniform_grouping(1, iw.size, int(panels))
+            _, G, self.hg = _qp.group_coefficients(g, np.asarray(ix), np.asarray(iu), np.asarray(iw))
+            self.G = G @ Ti
+            self.panels = int(self.G.shape[0])
+        else:
+            self.panels = 0
+        # Terminal ingredients: DARE of the linear model's augmented LQ; plant steady state per unit r.
+        lq = augmented_lq(model, cfg.weights)
+        P_inf, _ = solve_dare(lq.A, lq.B, lq.Qz, lq.Ru, lq.Nzu)
+        self.P_inf = P_inf
+        self.P_xx = 0.5 * (P_inf[:5, :5] + P_inf[:5, :5].T)
+        # the plant-only LQ with the heating rate Δd ≈ A3 x + B2 u priced (no d state)
+        Cy = model.C1 if cfg.task == "track" else np.eye(5)
+        A3m, B2m, Q1m = model.A3, model.B2, cfg.weights.Q1
+        Pp, _ = solve_dare(model.A1, model.B1, Cy.T @ cfg.weights.Q @ Cy + A3m.T @ Q1m @ A3m,
+                           cfg.weights.R + B2m.T @ Q1m @ B2m, A3m.T @ Q1m @ B2m)
+        self.P_terminal = {key: Ti.T @ (0.5 * (M + M.T)) @ Ti for key, M in (("dare", self.P_xx), ("dare_plant", Pp))}
+        M = np.zeros((6, 6))
+        M[:5, :5] = model.A1 - np.eye(5)
+        M[:5, 5] = model.B1[:, 0]
+        M[5, model.output_index] = 1.0
+        rhs = np.zeros(6)
+        rhs[5] = 1.0
+        self.x_ss_unit = T @ np.linalg.solve(M, rhs)[:5] if cfg.task == "track" else np.zeros(5)
+        # objective scale: a per-stage tracking cost of a 0.1-rad error, times H (conditioning only)
+        self.cost_scale = max(1.0, float(np.max(np.abs(cfg.weights.Q))) * 0.01 * self.horizon)
+        self.settings = {**_DEFAULT_OSQP, "max_iter": int(max_iter), **(osqp_settings or {})}
+        self._structures: dict[tuple[int, str], _Structure] = {}
+        self._rows: list[_Row] = []
+        self._times: list[float] = []
+        self._iters: list[int] = []
+        self._capped = 0
+        self._failed = 0
+
+    # ------------------------------------------------------------------ set-up
+    def _structure(self, h: int, kind: str) -> _Structure:
+        key = (h, kind)
+        if key not in self._structures:
+            self._structures[key] = _Structure(self, h, kind)
+        return self._structures[key]
+
+    def _solver(self, row: _Row, h: int, kind: str):
+        key = (h, kind)
+        if key not in row.solvers:
+            import osqp
+
+            st = self._structure(h, kind)
+            solver = osqp.OSQP()
+            solver.setup(st.P, np.zeros(st.n), st.A, st.l.copy(), st.u.copy(), **self.settings)
+            row.solvers[key] = solver
+        return row.solvers[key]
+
+    def reset(self, reference: Any = None, z0: Any = None) -> None:
+        """Start episode(s): ``reference`` ``r_0 … r_N`` (≥ N + 1 samples, shape (L,) for one
+        row or (n_rows, L)). ``task="regulate"``: the reference is zero; pass None (one row) or
+        any array with one row per sub-environment. ``z0`` (6,) or (n_rows, 6), optional: solves
+        step 0 once to prime the warm start.
+
+        Raises:
+            ValueError: a reference of the wrong shape, too short or not finite.
+        """
+        if self.config.task == "regulate":
+            n = 1 if reference is None else np.atleast_2d(np.asarray(reference, dtype=np.float64)).shape[0]
+            refs = np.zeros((n, self.N + 1))
+        else:
+            if reference is None:
+                raise ValueError(f"reference is required for task='track': r_0 … r_N, N + 1 = {self.N + 1} samples")
+            refs = np.asarray(reference, dtype=np.float64)
+            if refs.ndim == 1:
+                refs = refs[None, :]
+            elif refs.ndim == 3 and refs.shape[2] == 1:
+                refs = refs[:, :, 0]
+            if refs.ndim != 2:
+                raise ValueError(f"reference must have shape (L,) or (n_rows, L), got {np.shape(reference)}")
+            if refs.shape[1] < self.N + 1:
+                raise ValueError(
+                    f"reference is too short: {refs.shape[1]} samples, episode_steps + 1 = {self.N + 1} needed"
+                )
+            if not np.all(np.isfinite(refs[:, : self.N + 1])):
+                raise ValueError("reference must be finite (no NaN or inf)")
+        if len(self._rows) != refs.shape[0]:
+            self._rows = [_Row() for _ in range(refs.shape[0])]
+        for i in range(refs.shape[0]):
+            self.reset_row(i, refs[i])
+            self.prepare(i)
+        if z0 is not None:
+            Z0 = np.atleast_2d(np.asarray(z0, dtype=np.float64))
+            if Z0.shape != (refs.shape[0], 6):
+                raise ValueError(f"z0 must have shape (6,) or ({refs.shape[0]}, 6), got {np.shape(z0)}")
+            for i in range(refs.shape[0]):
+                self._control_row(i, 0, Z0[i], record=False)
+
+    def prepare(self, i: int = 0) -> None:
+        """Set up (once; they are cached) every QP row ``i`` will meet in an episode: horizon
+        ``H`` with the chosen terminal and, with ``shrink``, the ``H − 1`` shorter ones of the
+        episode's end, so that no step pays for a set-up."""
+        while len(self._rows) <= i:
+            self._rows.append(_Row())
+        row = self._rows[i]
+        h_max = min(self.horizon, self.N)
+        if self.horizon < self.N or not self.shrink:
+            self._solver(row, self.horizon, self.terminal)
+        if self.shrink:
+            end = "env" if self.config.terminal_cost else "none"
+            for h in range(1, h_max + 1):
+                self._solver(row, h, end)
+
+    def reset_row(self, i: int, reference: np.ndarray) -> None:
+        """Start a new episode on row ``i`` only (``reference`` as in :meth:`reset`, one row)."""
+        while len(self._rows) <= i:
+            self._rows.append(_Row())
+        r = np.asarray(reference, dtype=np.float64).reshape(-1)
+        if r.size < self.N + 1:
+            raise ValueError(f"reference is too short: {r.size} samples, episode_steps + 1 = {self.N + 1} needed")
+        row = self._rows[i]
+        row.reference = np.zeros(self.N + 1) if self.config.task == "regulate" else r[: self.N + 1].copy()
+        row.last = None
+
+    # ------------------------------------------------------------------ control
+    def control(self, k: int, z: np.ndarray) -> np.ndarray | float:
+        """Input ``u_k`` (rad, ``|u| ≤ action_limit``) for state(s) ``z`` (6,) → float, or
+        (n_rows, 6) → (n_rows,), at step ``k`` of the episode(s) started by :meth:`reset`.
+
+        Raises:
+            RuntimeError: before :meth:`reset`, or ``k`` outside ``0 … N − 1``.
+            ValueError: ``z`` of the wrong shape or not finite.
+        """
+        if not self._rows or self._rows[0].reference is None:
+            raise RuntimeError("MPCController: call reset(reference) before control()")
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < self.N:
+            raise RuntimeError(f"k must be a step 0 … {self.N - 1} of the episode, got {k!r}")
+        Z = np.asarray(z, dtype=np.float64)
+        single = Z.ndim == 1
+        Z2 = Z.reshape(-1, 6) if Z.size % 6 == 0 and Z.ndim in (1, 2) else None
+        if Z2 is None or (single and Z.shape != (6,)) or Z2.shape[0] != len(self._rows):
+            raise ValueError(f"z must have shape (6,) or ({len(self._rows)}, 6) (one row per reset reference), got {Z.shape}")
+        if not np.all(np.isfinite(Z2)):
+            raise ValueError("z must be finite")
+        out = np.array([self._control_row(i, int(k), Z2[i]) for i in range(Z2.shape[0])])
+        return float(out[0]) if single else out
+
+    def _control_row(self, i: int, k: int, z: np.ndarray, record: bool = True) -> float:
+        t0 = time.perf_counter()
+        row = self._rows[i]
+        r = row.reference
+        N = self.N
+        if self.shrink:
+            h = min(self.horizon, N - k)
+            kind = ("env" if self.config.terminal_cost else "none") if k + h == N else self.terminal
+        else:
+            h = self.horizon
+            kind = self.terminal
+        st = self._structure(h, kind)
+        solver = self._solver(row, h, kind)
+        idx = np.minimum(np.arange(k, k + h + 1), N)
+        rr = r[idx]
+        if kind in ("dare", "dare_plant"):
+            target = self.x_ss_unit * rr[h]
+        elif kind == "env":
+            target = rr[h]
+        else:
+            target = None
+        q = st.linear_term(rr[:h], target)
+        l = st.l
+        u = st.u
+        xi = self.T @ z[:5]
+        l[:5] = xi
+        u[:5] = xi
+        l[5] = u[5] = _S * z[5]
+        core = getattr(solver, "_solver", None)
+        if core is not None:  # osqp's compiled object: skips the wrapper's per-call overhead
+            core.update_data_vec(q=q, l=np.maximum(l, -_INF), u=np.minimum(u, _INF))
+        else:  # pragma: no cover
+            solver.update(q=q, l=l, u=u)
+        if self.warm and row.last is not None:
+            x_ws, y_ws = self._shift(row.last, st)
+            solver.warm_start(x=x_ws, y=y_ws)
+        elif not self.warm:
+            solver.warm_start(x=np.zeros(st.n), y=np.zeros(st.m))
+        if core is not None:
+            core.solve()
+            info, x, y = core.info, core.solution.x, core.solution.y
+        else:  # pragma: no cover
+            res = solver.solve(raise_error=False)
+            info, x, y = res.info, res.x, res.y
+        status = info.status_val
+        ok = x is not None and np.all(np.isfinite(x))
+        if ok:
+            uk = float(np.clip(x[st.u_idx[0]], -self.u_max, self.u_max))
+            row.last = (h, np.array(x), np.array(y))
+        else:  # fall back to the previous plan's next input (or zero)
+            uk = 0.0
+            if row.last is not None and row.last[0] > 1:
+                uk = float(np.clip(row.last[1][st.nv + 6], -self.u_max, self.u_max))
+            row.last = None
+        if record:
+            self._times.append(time.perf_counter() - t0)
+            self._iters.append(int(info.iter))
+            if status == _MAX_ITER or info.iter >= self.settings["max_iter"]:
+                self._capped += 1
+            if not ok:
+                self._failed += 1
+        return uk
+
+    def _shift(self, last: tuple[int, np.ndarray, np.ndarray], st: _Structure) -> tuple[np.ndarray, np.ndarray]:
+        """The previous solution advanced by one stage (last stage repeated if the horizon did
+        not shrink)."""
+        hp, xp, yp = last
+        nv, nr, h = st.nv, st.nr, st.h
+        xs = np.empty(st.n)
+        ys = np.empty(st.m)
+        # primal: stages 1 … hp−1 of the previous plan, then its final state
+        stages = xp[: hp * nv].reshape(hp, nv)
+        fin = xp[hp * nv :]
+        if h <= hp - 1:
+            xs[: h * nv] = stages[1 : h + 1].ravel()
+            nxt = stages[h + 1, :6] if h + 1 < hp else fin
+            xs[h * nv :] = nxt
+        else:  # h == hp: repeat the last stage
+            xs[: (hp - 1) * nv] = stages[1:].ravel()
+            xs[(hp - 1) * nv : hp * nv] = stages[-1]
+            xs[(hp - 1) * nv : (hp - 1) * nv + 6] = fin
+            xs[hp * nv :] = fin
+        ycon = yp[6:].reshape(hp, nr)
+        ys[:6] = yp[:6]
+        if h <= hp - 1:
+            ys[6:] = ycon[1 : h + 1].ravel()
+        else:
+            ys[6 : 6 + (hp - 1) * nr] = ycon[1:].ravel()
+            ys[6 + (hp - 1) * nr :] = ycon[-1]
+        return xs, ys
+
+    # ------------------------------------------------------------------ statistics
+    def stats(self) -> dict[str, float]:
+        """Per-step wall times of :meth:`control` (s: median, p99, max), OSQP iterations
+        (median, max), steps that hit ``max_iter`` and steps whose solve failed."""
+        t = np.array(self._times)
+        it = np.array(self._iters)
+        if t.size == 0:
+            return {"steps": 0}
+        return {
+            "steps": int(t.size),
+            "median_s": float(np.median(t)),
+            "p99_s": float(np.percentile(t, 99)),
+            "max_s": float(t.max()),
+            "mean_s": float(t.mean()),
+            "iterations_median": float(np.median(it)),
+            "iterations_max": int(it.max()),
+            "capped_steps": int(self._capped),
+            "failed_steps": int(self._failed),
+        }
+
+    def reset_stats(self) -> None:
+        self._times, self._iters, self._capped, self._failed = [], [], 0, 0
+
+    def __repr__(self) -> str:
+        return (f"MPCController(horizon={self.horizon}, thermal_model={self.thermal_model!r}, "
+                f"panels={self.panels}, terminal={self.terminal!r})")
+
+
+class MPCPolicy:
+    """:class:`MPCController` as a Stable-Baselines3-style policy on ``EMADegradation-v0``.
+
+    ``predict(observation, state=None, episode_start=None, deterministic=True) -> (action,
+    state)`` like :class:`controllers.LQTPolicy`: at an episode start (and at the first call) the
+    sub-environment's reference is read from the env; each call then acts on ``z_k = obs[:6]``
+    with one QP per row and returns the normalised action ``u / action_limit`` clipped to
+    ``[-1, 1]`` (float32). Keyword arguments go to :class:`MPCController`.
+
+    Raises:
+        ValueError: an ``env`` that is not ``EMADegradation-v0``, or a bad controller argument.
+    """
+
+    def __init__(self, env: Any, **kwargs: Any) -> None:
+        self._access = _EnvAccess(env)
+        cfg = self._access.config
+        self.config = cfg
+        self.controller = MPCController(cfg, **kwargs)
+        self.action_limit = cfg.action_limit
+        self.observation_space = cfg.observation_space()
+        self.action_space = cfg.action_space()
+        self._obs_dim = cfg.obs_dim
+        self._k = np.zeros(0, dtype=np.int64)
+        self.n_predictions = 0
+        self.n_clipped = 0
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Normalised action(s) for observation(s) (obs_dim,) or (n_envs, obs_dim)."""
+        obs = np.asarray(observation)
+        batched = obs.ndim == 2
+        if obs.shape[-1] != self._obs_dim or obs.ndim not in (1, 2):
+            raise ValueError(
+                f"observation must have shape ({self._obs_dim},) or (n_envs, {self._obs_dim}), got {obs.shape}"
+            )
+        obs2 = self._access.raw_obs(obs.reshape(-1, self._obs_dim)).astype(np.float64)
+        n = obs2.shape[0]
+        ctl = self.controller
+        if self._k.size != n:
+            self._k = np.zeros(n, dtype=np.int64)
+            starts = np.ones(n, dtype=bool)
+            ctl._rows = []
+        elif episode_start is None:
+            starts = np.zeros(n, dtype=bool)
+        else:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if starts.shape != (n,):
+                raise ValueError(f"episode_start must have shape ({n},), got {np.shape(episode_start)}")
+        for i in np.flatnonzero(starts):
+            self._k[i] = 0
+            ref = np.zeros(ctl.N + 1) if ctl.config.task == "regulate" else self._access.reference(int(i))
+            ctl.reset_row(int(i), ref)
+            ctl.prepare(int(i))
+        u = np.empty(n)
+        for i in range(n):
+            k = int(self._k[i])
+            if k >= ctl.N:
+                raise RuntimeError(
+                    f"sub-environment {i} is at step {k} but episodes have N = {ctl.N} steps; "
+                    "pass episode_start at resets"
+                )
+            u[i] = ctl._control_row(i, k, obs2[i, :6])
+        self._k += 1
+        a = u / self.action_limit
+        clipped = np.abs(a) > 1.0
+        self.n_predictions += n
+        self.n_clipped += int(clipped.sum())
+        a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
+        return (a if batched else a[0]), None
+
+    @property
+    def clip_fraction(self) -> float:
+        return self.n_clipped / self.n_predictions if self.n_predictions else 0.0
+
+    def __repr__(self) -> str:
+        return f"MPCPolicy({self.controller!r})"
