@@ -73,7 +73,7 @@ __all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAUL
 TERMINALS = ("auto", "dare", "dare_plant", "env", "none")
 #: Default horizon (samples): see NOTES / ``controllers.bench.bench_mpc`` (cost vs H vs time).
 DEFAULT_HORIZON = 50
-DEFAULT_PANELS = 4
+DEFAULT_PANELS = 6
 _S = _qp.D_SCALE
 _MAX_ITER = 7  # OSQP_MAX_ITER_REACHED
 _INF = 1e30  # OSQP_INFTY
@@ -361,6 +361,7 @@ class MPCController:
         self._structures: dict[tuple[int, str], _Structure] = {}
         self._rows: list[_Row] = []
         self._times: list[float] = []
+        self._cpu: list[float] = []
         self._iters: list[int] = []
         self._capped = 0
         self._failed = 0
@@ -474,6 +475,7 @@ class MPCController:
 
     def _control_row(self, i: int, k: int, z: np.ndarray, record: bool = True) -> float:
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         row = self._rows[i]
         r = row.reference
         N = self.N
@@ -528,6 +530,7 @@ class MPCController:
             row.last = None
         if record:
             self._times.append(time.perf_counter() - t0)
+            self._cpu.append(time.thread_time() - c0)
             self._iters.append(int(info.iter))
             if status == _MAX_ITER or info.iter >= self.settings["max_iter"]:
                 self._capped += 1
@@ -565,9 +568,11 @@ class MPCController:
 
     # ------------------------------------------------------------------ statistics
     def stats(self) -> dict[str, float]:
-        """Per-step wall times of :meth:`control` (s: median, p99, max), OSQP iterations
-        (median, max), steps that hit ``max_iter`` and steps whose solve failed."""
+        """Per-step wall times of :meth:`control` (s: median, p99, max), the same in CPU time of
+        the calling thread (``cpu_*``: what the step costs when the machine is not shared), OSQP
+        iterations (median, max), steps that hit ``max_iter`` and steps whose solve failed."""
         t = np.array(self._times)
+        c = np.array(self._cpu)
         it = np.array(self._iters)
         if t.size == 0:
             return {"steps": 0}
@@ -577,6 +582,9 @@ class MPCController:
             "p99_s": float(np.percentile(t, 99)),
             "max_s": float(t.max()),
             "mean_s": float(t.mean()),
+            "cpu_median_s": float(np.median(c)),
+            "cpu_p99_s": float(np.percentile(c, 99)),
+            "cpu_max_s": float(c.max()),
             "iterations_median": float(np.median(it)),
             "iterations_max": int(it.max()),
             "capped_steps": int(self._capped),
@@ -584,7 +592,7 @@ class MPCController:
         }
 
     def reset_stats(self) -> None:
-        self._times, self._iters, self._capped, self._failed = [], [], 0, 0
+        self._times, self._cpu, self._iters, self._capped, self._failed = [], [], [], 0, 0
 
     def __repr__(self) -> str:
         return (f"MPCController(horizon={self.horizon}, thermal_model={self.thermal_model!r}, "
