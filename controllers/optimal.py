@@ -196,7 +196,7 @@ def _episode(config: EnvConfig, env: Any, reference: Any, z0: Any) -> tuple[np.n
             )
         z0 = env.state
     if config.task == "regulate":
-        if reference is not None and env is None:
+        if reference is not None:
             raise ValueError("reference must be None for task='regulate' (the reference is zero)")
         r = np.zeros(N + 1)
     else:

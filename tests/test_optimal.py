@@ -158,6 +158,20 @@ def test_abs_lower_bound_nondecreasing_with_nested_groupings_and_exact_at_800():
     assert (ubs[-1] - lbs[-1]) / lbs[-1] < 1e-8
 
 
+def test_uniform_panels_are_doubled_until_the_gap_is_met():
+    N = 40
+    r = _reference(N, 3)
+    cfg = make_config(thermal_model="abs", episode_steps=N, reference=r, Q1=1e8)
+    z0 = np.array([0.0, 0.4, 0.5, 0.4, 0.5, 0.1])
+    first = solve_optimal(cfg, r, z0, panels=1, gap_tol=1e9)
+    tol = 0.3 * first.gap  # not met by one group per sample
+    res = solve_optimal(cfg, r, z0, panels=1, gap_tol=tol)
+    groups = [h["n_groups"] for h in res.history]
+    assert len(groups) >= 2 and groups == [N * 2**i for i in range(len(groups))]
+    assert res.gap <= tol and res.panels == 2 ** (len(groups) - 1)
+    assert res.lower_bound >= first.lower_bound * (1 - 1e-10)
+
+
 def test_abs_no_sign_change_within_samples_gives_lb_equal_ub():
     """A stiff load (K_l = 10) held at a 1-rad steady state needs ~10 A of one sign: the optimum
     never reverses the current, so one group per sample is exact (LB = UB)."""
