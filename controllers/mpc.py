@@ -80,12 +80,14 @@ _INF = 1e30  # OSQP_INFTY
 _TWIST_SCALE = 1e4  # ξ_1 = 1e4 (θ_m − n θ_l): the twist is ~1e-5 rad per ampere of load torque
 _TWIST_RATE_SCALE = 10.0  # ξ_2 = 10 (ω_m − n ω_l)
 
-#: OSQP settings (``MPCController(osqp_settings=...)`` overrides them). The horizon QP is always
+#: OSQP settings (``MPCController(osqp_settings=...)`` overrides them). ``eps = 1e-4``: on the
+#: held-out episodes 1e-5 gives the same closed-loop cost (to 1e-5 relative) with 50 % more
+#: iterations; the cost is set by the planning model (node groups), not the solver. The QP is always
 #: feasible (any |u| ≤ ū gives a trajectory) and bounded below (a sum of squares), so OSQP's
 #: infeasibility detection, which fires falsely on this badly scaled chain (A1 has entries
 #: ~3e3 from the stiff coupling), is switched off with tiny ``eps_prim_inf``/``eps_dual_inf``.
 _DEFAULT_OSQP = dict(
-    eps_abs=1e-5, eps_rel=1e-5, eps_prim_inf=1e-15, eps_dual_inf=1e-15, polishing=False,
+    eps_abs=1e-4, eps_rel=1e-4, eps_prim_inf=1e-15, eps_dual_inf=1e-15, polishing=False,
     check_termination=5, adaptive_rho=True, adaptive_rho_interval=25, verbose=False,
     warm_starting=True, scaling=10,
 )
