@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 __all__ = [
+    "COO",
     "D_SCALE",
     "Grouping",
     "QPData",
@@ -46,6 +47,34 @@ __all__ = [
 
 #: Temperature unit of the QP: millikelvin (d̃ = D_SCALE · d).
 D_SCALE = 1e3
+
+
+class COO:
+    """Triplets ``(row, col, value)`` collected block by block, then one CSC matrix."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+
+    def add(self, r, c, v) -> None:
+        r = np.asarray(r).ravel()
+        self.rows.append(r)
+        self.cols.append(np.broadcast_to(np.asarray(c).ravel(), r.shape))
+        self.vals.append(np.broadcast_to(np.asarray(v, dtype=np.float64).ravel(), r.shape))
+
+    def extend(self, rs, cs, vs) -> None:
+        for r, c, v in zip(rs, cs, vs):
+            self.add(r, c, v)
+
+    def matrix(self, shape: tuple[int, int], factor: float = 1.0) -> sp.csc_matrix:
+        """The CSC matrix (duplicates summed) of ``factor`` × the collected values."""
+        M = sp.csc_matrix(
+            (np.concatenate(self.vals) * factor, (np.concatenate(self.rows), np.concatenate(self.cols))),
+            shape=shape,
+        )
+        M.sum_duplicates()
+        return M
 
 
 # ----------------------------------------------------------------------------- node groupings
@@ -373,97 +402,86 @@ def build_qp(
     # ---- objective: Σ_k U_k (+ Φ_N), divided by `scale`
     Qw, Rw, Q1w = weights.Q, float(weights.R[0, 0]), float(weights.Q1[0, 0])
     Sw, PNw = weights.S_N, float(weights.P_N[0, 0])
-    rows, cols, vals = [], [], []
+    coo = COO()
     q = np.zeros(nvar)
     const = 0.0
     if weights.task == "track":
         qv, sv = float(Qw[0, 0]), float(Sw[0, 0])
         th = ox + 5 * ks + 3
-        rows.append(th); cols.append(th); vals.append(np.full(N, 2.0 * qv))
+        coo.add(th, th, np.full(N, 2.0 * qv))
         q[th] = -2.0 * qv * reference[:N]
         const += qv * float(reference[:N] @ reference[:N])
         if terminal:
             thN = ox + 5 * N + 3
-            rows.append(np.array([thN])); cols.append(np.array([thN])); vals.append(np.array([2.0 * sv]))
+            coo.add(np.array([thN]), np.array([thN]), np.array([2.0 * sv]))
             q[thN] += -2.0 * sv * reference[N]
             const += sv * float(reference[N]) ** 2
     else:
         ii, jj = np.meshgrid(np.arange(5), np.arange(5), indexing="ij")
         base = ox + 5 * ks[:, None, None]
-        rows.append((base + ii).ravel()); cols.append((base + jj).ravel())
-        vals.append(np.tile(2.0 * Qw.ravel(), N))
+        coo.add((base + ii).ravel(), (base + jj).ravel(), np.tile(2.0 * Qw.ravel(), N))
         if terminal:
-            rows.append((ox + 5 * N + ii).ravel()); cols.append((ox + 5 * N + jj).ravel())
-            vals.append(2.0 * Sw.ravel())
-    rows.append(ou + ks); cols.append(ou + ks); vals.append(np.full(N, 2.0 * Rw))
+            coo.add((ox + 5 * N + ii).ravel(), (ox + 5 * N + jj).ravel(), 2.0 * Sw.ravel())
+    coo.add(ou + ks, ou + ks, np.full(N, 2.0 * Rw))
     if Q1w != 0.0:
-        rows.append(oe + ks); cols.append(oe + ks); vals.append(np.full(N, 2.0 * Q1w / s**2))
+        coo.add(oe + ks, oe + ks, np.full(N, 2.0 * Q1w / s**2))
     if terminal and PNw != 0.0:
         e_idx = np.concatenate([ox + 5 * N + np.arange(5), [od + N]])
         e_val = np.concatenate([A3, [(A4 - 1.0) / s]])
-        rows.append(np.repeat(e_idx, 6)); cols.append(np.tile(e_idx, 6))
-        vals.append(2.0 * PNw * np.outer(e_val, e_val).ravel())
-    P = sp.csc_matrix(
-        (np.concatenate(vals) / scale, (np.concatenate(rows), np.concatenate(cols))), shape=(nvar, nvar)
-    )
-    P.sum_duplicates()
+        coo.add(np.repeat(e_idx, 6), np.tile(e_idx, 6), 2.0 * PNw * np.outer(e_val, e_val).ravel())
+    P = coo.matrix((nvar, nvar), 1.0 / scale)
     P.eliminate_zeros()
     q /= scale
     const /= scale
 
     # ---- constraints: rows 0-5 initial state, then 7 rows per k (5 plant, integrator, heat)
-    rows, cols, vals = [], [], []
-    rows.append(np.arange(6)); cols.append(np.concatenate([ox + np.arange(5), [od]])); vals.append(np.ones(6))
+    coo = COO()
+    coo.add(np.arange(6), np.concatenate([ox + np.arange(5), [od]]), np.ones(6))
     n_eq = 6 + 7 * N
     b_eq = np.zeros(n_eq)
     b_eq[:5] = z0[:5]
     b_eq[5] = s * z0[5]
     r_x = 6 + 7 * ks[:, None] + np.arange(5)[None, :]  # (N, 5)
-    rows.append(r_x.ravel()); cols.append((ox + 5 * (ks[:, None] + 1) + np.arange(5)).ravel())
-    vals.append(np.ones(5 * N))
+    coo.add(r_x.ravel(), (ox + 5 * (ks[:, None] + 1) + np.arange(5)).ravel(), np.ones(5 * N))
     ri = np.repeat(r_x[:, :, None], 5, axis=2)  # (N, 5, 5)
     ci = np.broadcast_to(ox + 5 * ks[:, None, None] + np.arange(5)[None, None, :], ri.shape)
     nz = A1 != 0.0
-    rows.append(ri[:, nz].ravel()); cols.append(ci[:, nz].ravel()); vals.append(np.tile(-A1[nz], N))
+    coo.add(ri[:, nz].ravel(), ci[:, nz].ravel(), np.tile(-A1[nz], N))
     for i in np.flatnonzero(A2):
-        rows.append(r_x[:, i]); cols.append(od + ks); vals.append(np.full(N, -A2[i] / s))
+        coo.add(r_x[:, i], od + ks, np.full(N, -A2[i] / s))
     for i in np.flatnonzero(B1):
-        rows.append(r_x[:, i]); cols.append(ou + ks); vals.append(np.full(N, -B1[i]))
+        coo.add(r_x[:, i], ou + ks, np.full(N, -B1[i]))
     r_i = 6 + 7 * ks + 5  # d̃_{k+1} − d̃_k − δ̃_k = 0
-    rows += [r_i, r_i, r_i]; cols += [od + ks + 1, od + ks, oe + ks]
-    vals += [np.ones(N), -np.ones(N), -np.ones(N)]
+    coo.extend([r_i, r_i, r_i], [od + ks + 1, od + ks, oe + ks], [np.ones(N), -np.ones(N), -np.ones(N)])
     r_h = r_i + 1  # δ̃_k − (A4 − 1) d̃_k − heat_k = 0
-    rows += [r_h]; cols += [oe + ks]; vals += [np.ones(N)]
+    coo.extend([r_h], [oe + ks], [np.ones(N)])
     if A4 != 1.0:
-        rows.append(r_h); cols.append(od + ks); vals.append(np.full(N, -(A4 - 1.0)))
+        coo.add(r_h, od + ks, np.full(N, -(A4 - 1.0)))
     if not abs_model:
         for j in np.flatnonzero(A3):
-            rows.append(r_h); cols.append(ox + 5 * ks + j); vals.append(np.full(N, -s * A3[j]))
+            coo.add(r_h, ox + 5 * ks + j, np.full(N, -s * A3[j]))
         if B2 != 0.0:
-            rows.append(r_h); cols.append(ou + ks); vals.append(np.full(N, -s * B2))
+            coo.add(r_h, ou + ks, np.full(N, -s * B2))
         b_in = np.full(2 * N, u_max)
         n_in = 2 * N
         r_u = n_eq + 2 * ks
     else:
         gidx = np.arange(nG)
-        rows.append(r_h[gk]); cols.append(ot + gidx); vals.append(-np.ones(nG))
+        coo.add(r_h[gk], ot + gidx, -np.ones(nG))
         rp = n_eq + 2 * gidx
         rm = rp + 1
         for sign, rr in ((1.0, rp), (-1.0, rm)):
             for j in range(5):
                 nzj = G[:, j] != 0.0
-                rows.append(rr[nzj]); cols.append(ox + 5 * gk[nzj] + j); vals.append(sign * s * G[nzj, j])
+                coo.add(rr[nzj], ox + 5 * gk[nzj] + j, sign * s * G[nzj, j])
             nzu = h != 0.0
-            rows.append(rr[nzu]); cols.append(ou + gk[nzu]); vals.append(sign * s * h[nzu])
-            rows.append(rr); cols.append(ot + gidx); vals.append(-np.ones(nG))
+            coo.add(rr[nzu], ou + gk[nzu], sign * s * h[nzu])
+            coo.add(rr, ot + gidx, -np.ones(nG))
         r_u = n_eq + 2 * nG + 2 * ks
         n_in = 2 * nG + 2 * N
         b_in = np.concatenate([np.zeros(2 * nG), np.full(2 * N, u_max)])
-    rows += [r_u, r_u + 1]; cols += [ou + ks, ou + ks]; vals += [np.ones(N), -np.ones(N)]
-    A = sp.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_eq + n_in, nvar)
-    )
-    A.sum_duplicates()
+    coo.extend([r_u, r_u + 1], [ou + ks, ou + ks], [np.ones(N), -np.ones(N)])
+    A = coo.matrix((n_eq + n_in, nvar))
     b = np.concatenate([b_eq, b_in])
     return QPData(
         P=P, q=q, const=const, A=A, b=b, n_eq=n_eq, n_in=n_in, N=N, abs_model=abs_model,

@@ -64,6 +64,7 @@ from ema_env.config import EnvConfig
 from ema_env.model import abs_quadrature
 
 from . import _qp
+from ._qp import COO
 from .dare import solve_dare
 from .policy import _EnvAccess
 from .problem import augmented_lq
@@ -113,7 +114,7 @@ class _Structure:
     integrator d̃_{j+1} − d̃_j − δ̃_j, heat δ̃_j − (A4 − 1)d̃_j − …, 2P group rows, input bound]``.
     """
 
-    def __init__(self, ctl: "MPCController", h: int, terminal: str) -> None:
+    def __init__(self, ctl: MPCController, h: int, terminal: str) -> None:
         P = ctl.panels if ctl.plan_abs else 0
         nv = 8 + P
         nr = 8 + 2 * P
@@ -128,40 +129,38 @@ class _Structure:
         js = np.arange(h)
         X = lambda j, i: j * nv + i  # noqa: E731
         # ---- objective
-        rows, cols, vals = [], [], []
+        coo = COO()
         if w.task == "track":
             qv = float(w.Q[0, 0])
-            rows.append(X(js, 3)); cols.append(X(js, 3)); vals.append(np.full(h, 2 * qv))
+            coo.add(X(js, 3), X(js, 3), np.full(h, 2 * qv))
         else:
             Qx = ctl.Qx
             for a in range(5):
                 for b in range(5):
                     if Qx[a, b] != 0:
-                        rows.append(X(js, a)); cols.append(X(js, b)); vals.append(np.full(h, 2 * Qx[a, b]))
-        rows.append(js * nv + 6); cols.append(js * nv + 6); vals.append(np.full(h, 2 * float(w.R[0, 0])))
+                        coo.add(X(js, a), X(js, b), np.full(h, 2 * Qx[a, b]))
+        coo.add(js * nv + 6, js * nv + 6, np.full(h, 2 * float(w.R[0, 0])))
         q1 = float(w.Q1[0, 0])
         if q1:
-            rows.append(js * nv + 7); cols.append(js * nv + 7); vals.append(np.full(h, 2 * q1 / s**2))
+            coo.add(js * nv + 7, js * nv + 7, np.full(h, 2 * q1 / s**2))
         xi = h * nv + np.arange(5)
         di = h * nv + 5
         self.term_lin = np.zeros((0, n))  # q = term_lin.T @ target (rows: target components)
         if terminal in ("dare", "dare_plant"):
             Pxx = ctl.P_terminal[terminal]
-            rows.append(np.repeat(xi, 5)); cols.append(np.tile(xi, 5)); vals.append(2 * Pxx.ravel())
+            coo.add(np.repeat(xi, 5), np.tile(xi, 5), 2 * Pxx.ravel())
         elif terminal == "env":
             if w.task == "track":
                 sv = float(w.S_N[0, 0])
-                rows.append(np.array([xi[3]])); cols.append(np.array([xi[3]])); vals.append(np.array([2 * sv]))
+                coo.add(np.array([xi[3]]), np.array([xi[3]]), np.array([2 * sv]))
             else:
-                rows.append(np.repeat(xi, 5)); cols.append(np.tile(xi, 5)); vals.append(2 * ctl.Sx.ravel())
+                coo.add(np.repeat(xi, 5), np.tile(xi, 5), 2 * ctl.Sx.ravel())
             pn = float(w.P_N[0, 0])
             if pn:
                 e_idx = np.concatenate([xi, [di]])
                 e_val = np.concatenate([A3, [(A4 - 1.0) / s]])
-                rows.append(np.repeat(e_idx, 6)); cols.append(np.tile(e_idx, 6))
-                vals.append(2 * pn * np.outer(e_val, e_val).ravel())
-        Pm = sp.csc_matrix((np.concatenate(vals) / c, (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-        Pm.sum_duplicates()
+                coo.add(np.repeat(e_idx, 6), np.tile(e_idx, 6), 2 * pn * np.outer(e_val, e_val).ravel())
+        Pm = coo.matrix((n, n), 1.0 / c)
         self.P = sp.triu(Pm, format="csc")
         # linear term: q = q_theta ⊙ r (stage θ targets) + terminal target term
         self.theta_idx = X(js, 3)
@@ -176,47 +175,45 @@ class _Structure:
         else:
             self.term_kind = "none"
         # ---- constraints
-        rows, cols, vals = [], [], []
-        rows.append(np.arange(6)); cols.append(np.concatenate([X(0, np.arange(5)), [5]])); vals.append(np.ones(6))
+        coo = COO()
+        coo.add(np.arange(6), np.concatenate([X(0, np.arange(5)), [5]]), np.ones(6))
         r0 = 6 + js * nr
         for i in range(5):
-            rows.append(r0 + i); cols.append(X(js + 1, i)); vals.append(np.ones(h))
+            coo.add(r0 + i, X(js + 1, i), np.ones(h))
             for jj in range(5):
                 if A1[i, jj] != 0:
-                    rows.append(r0 + i); cols.append(X(js, jj)); vals.append(np.full(h, -A1[i, jj]))
+                    coo.add(r0 + i, X(js, jj), np.full(h, -A1[i, jj]))
             if A2[i] != 0:
-                rows.append(r0 + i); cols.append(js * nv + 5); vals.append(np.full(h, -A2[i] / s))
+                coo.add(r0 + i, js * nv + 5, np.full(h, -A2[i] / s))
             if B1[i] != 0:
-                rows.append(r0 + i); cols.append(js * nv + 6); vals.append(np.full(h, -B1[i]))
+                coo.add(r0 + i, js * nv + 6, np.full(h, -B1[i]))
         ri = r0 + 5
-        rows += [ri, ri, ri]; cols += [(js + 1) * nv + 5, js * nv + 5, js * nv + 7]
-        vals += [np.ones(h), -np.ones(h), -np.ones(h)]
+        coo.extend([ri, ri, ri], [(js + 1) * nv + 5, js * nv + 5, js * nv + 7], [np.ones(h), -np.ones(h), -np.ones(h)])
         rh = r0 + 6
-        rows.append(rh); cols.append(js * nv + 7); vals.append(np.ones(h))
+        coo.add(rh, js * nv + 7, np.ones(h))
         if A4 != 1.0:
-            rows.append(rh); cols.append(js * nv + 5); vals.append(np.full(h, -(A4 - 1.0)))
+            coo.add(rh, js * nv + 5, np.full(h, -(A4 - 1.0)))
         if P:
             G, hg = ctl.G, ctl.hg
             for p in range(P):
-                rows.append(rh); cols.append(js * nv + 8 + p); vals.append(-np.ones(h))
+                coo.add(rh, js * nv + 8 + p, -np.ones(h))
                 for sign, off in ((-1.0, 7 + 2 * p), (1.0, 8 + 2 * p)):
                     rr = r0 + off
-                    rows.append(rr); cols.append(js * nv + 8 + p); vals.append(np.ones(h))
+                    coo.add(rr, js * nv + 8 + p, np.ones(h))
                     for jj in range(5):
                         if G[p, jj] != 0:
-                            rows.append(rr); cols.append(X(js, jj)); vals.append(np.full(h, sign * s * G[p, jj]))
+                            coo.add(rr, X(js, jj), np.full(h, sign * s * G[p, jj]))
                     if hg[p] != 0:
-                        rows.append(rr); cols.append(js * nv + 6); vals.append(np.full(h, sign * s * hg[p]))
+                        coo.add(rr, js * nv + 6, np.full(h, sign * s * hg[p]))
         else:
             for jj in range(5):
                 if A3[jj] != 0:
-                    rows.append(rh); cols.append(X(js, jj)); vals.append(np.full(h, -s * A3[jj]))
+                    coo.add(rh, X(js, jj), np.full(h, -s * A3[jj]))
             if B2 != 0:
-                rows.append(rh); cols.append(js * nv + 6); vals.append(np.full(h, -s * B2))
+                coo.add(rh, js * nv + 6, np.full(h, -s * B2))
         rb = r0 + nr - 1
-        rows.append(rb); cols.append(js * nv + 6); vals.append(np.ones(h))
-        self.A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n))
-        self.A.sum_duplicates()
+        coo.add(rb, js * nv + 6, np.ones(h))
+        self.A = coo.matrix((m, n))
         l = np.zeros(m)
         u = np.zeros(m)
         grp = (r0[:, None] + 7 + np.arange(2 * P)[None, :]).ravel()

@@ -96,7 +96,7 @@ class OptimalControlError(RuntimeError):
     ``result`` holds the last :class:`OptimalResult` when there is one (a gap above the
     tolerance: its bounds are still valid), else ``None``."""
 
-    def __init__(self, message: str, result: "OptimalResult | None" = None) -> None:
+    def __init__(self, message: str, result: OptimalResult | None = None) -> None:
         super().__init__(message)
         self.result = result
 

@@ -43,16 +43,22 @@ def condensed_lsq(model, Q, R, Q1, r, z0, terminal, S_N=None, P_N=None):
         G = A @ Gam[-1]
         G[:, k] += B
         Gam.append(G)
-    rows, rhs = [], []
+    terms = []  # (row of M, entry of c): one squared residual each
     for k in range(N):
-        rows.append(np.sqrt(Q) * Gam[k][3]); rhs.append(np.sqrt(Q) * (r[k] - free[k][3]))
-        e = np.zeros(N); e[k] = np.sqrt(R); rows.append(e); rhs.append(0.0)
-        rows.append(np.sqrt(Q1) * (Gam[k + 1][5] - Gam[k][5])); rhs.append(-np.sqrt(Q1) * (free[k + 1][5] - free[k][5]))
+        e = np.zeros(N)
+        e[k] = np.sqrt(R)
+        terms += [
+            (np.sqrt(Q) * Gam[k][3], np.sqrt(Q) * (r[k] - free[k][3])),
+            (e, 0.0),
+            (np.sqrt(Q1) * (Gam[k + 1][5] - Gam[k][5]), -np.sqrt(Q1) * (free[k + 1][5] - free[k][5])),
+        ]
     if terminal:
         E = np.concatenate([model.A3[0], [model.A4[0, 0] - 1.0]])
-        rows.append(np.sqrt(S_N) * Gam[N][3]); rhs.append(np.sqrt(S_N) * (r[N] - free[N][3]))
-        rows.append(np.sqrt(P_N) * (E @ Gam[N])); rhs.append(-np.sqrt(P_N) * (E @ free[N]))
-    return np.array(rows), np.array(rhs)
+        terms += [
+            (np.sqrt(S_N) * Gam[N][3], np.sqrt(S_N) * (r[N] - free[N][3])),
+            (np.sqrt(P_N) * (E @ Gam[N]), -np.sqrt(P_N) * (E @ free[N])),
+        ]
+    return np.array([t[0] for t in terms]), np.array([t[1] for t in terms])
 
 
 # ----------------------------------------------------------------------------- linear model
