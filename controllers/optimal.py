@@ -37,8 +37,10 @@ which the relaxation exploits (a gap that refinement cannot close: it is reporte
 Refinement. ``panels=None`` (default): adaptive. Start with one group per sample and, after
 each solve, split the groups whose slack ``Σ_{j∈g} iw_j|i_j| − |Σ_{j∈g} iw_j i_j|`` at the
 plan costs most, at the sign changes of the plan's current (plus a few nodes either side),
-until the gap is below ``gap_tol``. The current of the EMA changes sign within few samples, so
-this keeps ~1.1 groups per sample where a uniform grouping needs 16-200. ``panels=P`` (an int):
+until the gap is below ``gap_tol`` (the first grouping is pre-split the same way from the exact
+LQT's plan). The current of the EMA changes sign within few samples, so this keeps 1.00-1.2
+groups per sample on the held-out episodes (one or two solves) where a uniform grouping needs
+16-200. ``panels=P`` (an int):
 ``P`` equal groups per sample, doubled until the gap is met (at ``P = n`` the relaxation is the
 model itself). ``"linear"``: no relaxation (the heat row is the exact ``A3, B2`` one); one solve,
 and ``LB = UB`` to solver accuracy: the result is the exact LQT's cost (:mod:`controllers.exact`)
