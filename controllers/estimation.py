@@ -34,9 +34,10 @@ Steady-state filter. ``P = P_∞`` (a-priori) solves the DARE of the dual proble
     P = A P Aᵀ − A P Cᵀ (C P Cᵀ + V)⁻¹ C P Aᵀ + W,
 
 obtained with the project's verified :func:`controllers.dare.solve_dare` on
-``(Aᵀ, Cᵀ, W, V)``: its gain is ``K_dual = (V + C P Cᵀ)⁻¹ C P Aᵀ = Lᵀ`` with the *predictor*
-gain ``L = A M_∞`` (what ``control.dlqe`` returns), ``M_∞ = P Cᵀ (C P Cᵀ + V)⁻¹`` the *filter*
-gain, and ``ρ(A − L C) < 1`` checked.
+``(Aᵀ, Cᵀ, W, V)`` (outputs whitened first, ``C → Lv⁻¹C``, ``V → I``; the same ``P``). The dual
+gain ``K_dual = (V + C P Cᵀ)⁻¹ C P Aᵀ = Lᵀ`` is the *predictor* gain ``L = A M_∞`` (what
+``control.dlqe`` returns); ``M_∞ = P Cᵀ (C P Cᵀ + V)⁻¹`` is the *filter* gain;
+``ρ(A − L C) < 1`` is checked.
 
 Convention. The paper's control ``u_k`` depends on ``z_k``; the certainty-equivalent controller
 uses the *filtered* estimate ``ẑ_{k|k} = E[z_k | y_0 … y_k]`` (:meth:`KalmanFilter.update`
@@ -88,6 +89,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+import scipy.linalg
 
 from ema_env.model import EMAModel
 
@@ -406,7 +408,8 @@ def steady_state_kalman(A: Any, C: Any, W: Any, V: Any, sensors: Sequence[str] |
     """Steady-state Kalman filter from the verified DARE of the dual problem.
 
     Solves ``P = A P Aᵀ − A P Cᵀ (C P Cᵀ + V)⁻¹ C P Aᵀ + W`` with
-    ``solve_dare(Aᵀ, Cᵀ, W, V)`` (residual and ``ρ(A − L C) < 1`` checked), then
+    ``solve_dare(Aᵀ, C̃ᵀ, W, I)`` on the whitened outputs ``C̃ = Lv⁻¹ C``, ``V = Lv Lvᵀ`` (the same
+    equation; better conditioned for small ``V``; residual and ``ρ(A − L C) < 1`` checked), then
     ``S = C P Cᵀ + V``, ``M = P Cᵀ S⁻¹``, ``L = A M``, ``P_post = (I − M C) P``.
 
     Parameters
@@ -437,7 +440,12 @@ def steady_state_kalman(A: Any, C: Any, W: Any, V: Any, sensors: Sequence[str] |
             f"mode(s) with |λ| >= 1 unobservable from y: {modes}",
             sensors, bad,
         )
-    P, Kd, info = solve_dare(A.T, C.T, W, V, return_info=True)
+    V = np.asarray(V, dtype=np.float64)
+    # Whitened outputs ỹ = Lv⁻¹ y (V = Lv Lvᵀ): the same P, with the dual DARE's R = I. An exact
+    # change of coordinates that keeps the solver accurate when V is tiny (a nearly perfect sensor).
+    Lv = np.linalg.cholesky(0.5 * (V + V.T))
+    Cw = scipy.linalg.solve_triangular(Lv, C, lower=True)
+    P, _ = solve_dare(A.T, Cw.T, W, np.eye(C.shape[0]))
     P = 0.5 * (P + P.T)
     S = C @ P @ C.T + V
     S = 0.5 * (S + S.T)
@@ -446,7 +454,8 @@ def steady_state_kalman(A: Any, C: Any, W: Any, V: Any, sensors: Sequence[str] |
     I_MC = np.eye(A.shape[0]) - M @ C
     P_post = I_MC @ P @ I_MC.T + M @ V @ M.T
     P_post = 0.5 * (P_post + P_post.T)
-    return SteadyStateKalman(P_prior=P, P_post=P_post, M=M, L=L, S=S, spectral_radius=info.spectral_radius)
+    rho = float(np.max(np.abs(np.linalg.eigvals(A - L @ C))))
+    return SteadyStateKalman(P_prior=P, P_post=P_post, M=M, L=L, S=S, spectral_radius=rho)
 
 
 @dataclass(frozen=True, eq=False)
