@@ -71,7 +71,8 @@ i_m         0.01 A        Hall-effect or shunt + 12-bit ADC current sensing: ~10
                           of the ~2 A peaks of the paper's manoeuvres
 θ_m, θ_l    4.43e-4 rad   quantisation of a 4096-count/rev (12-bit) encoder, q/√12, q = 2π/4096
 ω_m, ω_l    0.0626 rad/s  backward difference of that encoder at Ts = 0.01 s, √2·(q/√12)/Ts
-                          (treated as white; a real differenced signal is MA(1)-correlated)
+                          (treated as white; a real differenced signal is MA(1)-correlated;
+                          a constant: recompute it for another Ts)
 d           0.1 K         thermocouple / RTD channel (e.g. a 0.25 K-resolution thermocouple
                           converter: 0.25/√12 ≈ 0.07 K quantisation, plus amplifier noise)
 w (input)   0.01 rad      lumped unmodelled disturbance (load torque, friction, cogging, command
@@ -85,7 +86,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np

@@ -61,8 +61,12 @@ def _simulate(model, kf, n_rows, n_steps, seed, z0_mean=None, u_fn=None):
     for k in range(n_steps):
         y = z @ C.T + rng.standard_normal((n_rows, len(sv))) * sv
         zh = kf.update(y)
-        Z.append(z.copy()); Zh.append(zh); Pp.append(kf.P); E.append(kf.innovation)
-        NIS.append(kf.nis()); S.append(kf.innovation_cov)
+        Z.append(z.copy())
+        Zh.append(zh)
+        Pp.append(kf.P)
+        E.append(kf.innovation)
+        NIS.append(kf.nis())
+        S.append(kf.innovation_cov)
         u = np.zeros(n_rows) if u_fn is None else u_fn(k, zh)
         kf.predict(u)
         w = rng.standard_normal(n_rows) * sw
@@ -253,7 +257,7 @@ def _conditional_reference(model, kf, mu0, u, y):
     """E[z_k | y_0..y_k] and Cov by conditioning the stacked Gaussian (z_0, w, w_d, v)."""
     A, B = np.array(model.A), np.array(model.B)
     C, V, P0 = output_matrix(kf.sensors), kf.V, kf.P0
-    K1, p = y.shape[0], C.shape[0]
+    K1 = y.shape[0]
     nxi = 6 + 2 * (K1 - 1)  # z_0, w_0..w_{K-2}, wd_0..wd_{K-2} (v handled separately)
     cov_xi = scipy.linalg.block_diag(P0, np.eye(K1 - 1) * kf.noise.sigma_w**2, np.eye(K1 - 1) * kf.noise.sigma_d**2)
     T = np.zeros((K1, 6, nxi))  # z_k = T_k ξ + c_k
@@ -372,10 +376,11 @@ def test_mis_specified_filter_fails_the_same_checks(model):
         z = rng.standard_normal((n_runs, 6)) @ _psd_sqrt(truth.P0).T
         kf.reset(np.zeros(6), n_runs)
         nis, es = [], []
-        for k in range(n_steps):
+        for _ in range(n_steps):
             y = z @ C.T + rng.standard_normal((n_runs, 3)) * np.array(truth.sensor_model.std)
             kf.update(y)
-            nis.append(kf.nis().mean()); es.append(kf.innovation)
+            nis.append(kf.nis().mean())
+            es.append(kf.innovation)
             kf.predict(np.zeros(n_runs))
             z = z @ A.T + np.outer(rng.standard_normal(n_runs) * truth.noise.sigma_w, B[:, 0])
             z[:, 5] += rng.standard_normal(n_runs) * truth.noise.sigma_d
@@ -394,7 +399,6 @@ def test_plant_structure_reports_a_growing_drift(model):
     drift = seq.drift_std
     assert drift[0] == 0.0 and np.all(np.diff(drift) > 0)
     assert drift[-1] > 50 * drift[1]
-    rng = np.random.default_rng(3)
     n_runs, n_steps = 1000, 400
     u_fn = lambda k, zh: 0.5 * np.sin(0.05 * k) * np.ones(zh.shape[0])  # noqa: E731
     Z, Zh, Pp, *_ = _simulate(model, kf, n_runs, n_steps, seed=13, u_fn=u_fn)
@@ -429,11 +433,14 @@ def test_abs_thermal_model_propagates_d_through_the_quadrature(model):
     z = np.zeros((n_runs, 6))
     kf.reset(np.zeros(6), n_runs)
     sv = np.array(kf.sensor_model.std)
+    ys, us = [], []
     for k in range(n_steps):
         y = z @ kf.C.T + rng.standard_normal((n_runs, 2)) * sv
-        zh = kf.update(y)
+        kf.update(y)
         u = 2.0 * np.sign(np.sin(0.1 * k)) * np.ones(n_runs)  # a square wave: current of both signs
         kf.predict(u)
+        ys.append(y)
+        us.append(u)
         w = rng.standard_normal(n_runs) * kf.noise.sigma_w
         z = m_abs.step(z, u + w)
         z[:, 5] += rng.standard_normal(n_runs) * kf.noise.sigma_d
@@ -441,5 +448,12 @@ def test_abs_thermal_model_propagates_d_through_the_quadrature(model):
     assert z[:, 5].mean() > 0.05  # the winding heated
     assert abs(err.mean()) < 0.1 * kf.drift_std
     assert 0.7 < err.std() / kf.drift_std < 1.3
+    # The same filter on the linear thermal model, fed the same data, believes the winding cooled.
+    lin = KalmanFilter(model, ["i_m", "theta_l"])
+    lin.reset(np.zeros(6), n_runs)
+    for y, u in zip(ys, us):
+        lin.update(y)
+        lin.predict(u)
+    assert (z[:, 5] - lin.estimate[:, 5]).mean() > 0.5 * z[:, 5].mean()
 
 
