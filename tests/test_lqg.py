@@ -263,7 +263,7 @@ def test_noise_free_full_state_lqg_equals_exact_lqt(model, kind):
     ctrl.reset(prior)
     z = z0.copy()
     u_lqg = []
-    for j in range(N):
+    for _ in range(N):
         u = ctrl.act(z)  # y = C z with C = I, noise-free
         u_lqg.append(u[0])
         z = model.step(z, u[0])
