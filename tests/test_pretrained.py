@@ -4,7 +4,7 @@ up (those trained on the thermal model being compared), and they reproduce the n
 
 The reference numbers are the committed outputs of the two commands of ``docs/results.md``
 (``docs/results/compare_linear/results.json`` and ``docs/results/compare_abs/results.json``);
-here the held-out episodes are evaluated again from the shipped files, and ``J`` of every agent
+here 7 of the held-out episodes (every kind of reference) are evaluated again from the shipped files, and ``J`` of every agent
 and of the exact LQT must match (deterministic policies on fixed episodes: identical on this
 machine; 1e-6 relative allows for other BLAS kernels on another CPU, far below the 3 decimals
 that ``docs/results.md`` quotes).
@@ -62,7 +62,10 @@ def test_shipped_agents_reproduce_documented_numbers(thermal):
     names = {_name(f) for f in folders}
     assert names <= set(record["policies"]), (names, record["policies"])
     documented = {(r["policy"], r["scenario"]): r for r in record["rows"]}
-    scen = select_scenarios("heldout", None, None)
+    # 7 of the 20 held-out episodes (every kind of reference): enough to show that the shipped files
+    # reproduce the record, at a third of the cost
+    scen = [s for s in select_scenarios("heldout", None, None)
+            if s.name.endswith(("_00", "_01")) or s.name == "heldout_random_steps_02"]
     overrides = {"thermal_model": thermal} if thermal != "linear" else {}
     assert record["env_overrides"] == overrides
     res = evaluate(scen, make_policies(["exact"], [str(f) for f in folders]), env_overrides=overrides,
