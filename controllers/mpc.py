@@ -60,13 +60,13 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ema_env.config import EnvConfig
+from ema_env.config import env_config
 from ema_env.model import abs_quadrature
 
 from . import _qp
 from ._qp import COO
 from .dare import solve_dare
-from .policy import _EnvAccess
+from .env_access import episode_reference, observation_normalizer
 from .problem import augmented_lq
 
 __all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAULT_PANELS"]
@@ -92,18 +92,6 @@ _DEFAULT_OSQP = dict(
     check_termination=5, adaptive_rho=True, adaptive_rho_interval=25, verbose=False,
     warm_starting=True, scaling=10,
 )
-
-
-def _config_of(source: Any) -> EnvConfig:
-    if isinstance(source, EnvConfig):
-        return source
-    cfg = getattr(getattr(source, "unwrapped", None), "config", None)
-    if isinstance(cfg, EnvConfig):
-        return cfg
-    raise ValueError(
-        "config must be an ema_env.config.EnvConfig or an EMADegradation-v0 env, got "
-        f"{type(source).__name__}"
-    )
 
 
 class _Structure:
@@ -252,7 +240,7 @@ class MPCController:
             one): model, weights, ``action_limit``, ``terminal_cost``, ``N = episode_steps``.
         horizon: ``H`` ≥ 1 samples (default :data:`DEFAULT_HORIZON`).
         thermal_model: the model the controller plans with: ``"abs"`` (default) or ``"linear"``.
-        panels: node groups per sample of the ``"abs"`` plan (1 ≤ panels ≤ 800; default 4).
+        panels: node groups per sample of the ``"abs"`` plan (1 ≤ panels ≤ 800; default :data:`DEFAULT_PANELS`).
         terminal: ``"auto"`` | ``"dare"`` | ``"dare_plant"`` | ``"env"`` | ``"none"`` (module
             docstring).
         shrink: plan to the episode's end (``h = min(H, N − k)``, default) or always ``H`` steps
@@ -279,7 +267,7 @@ class MPCController:
         max_iter: int = 200,
         osqp_settings: dict[str, Any] | None = None,
     ) -> None:
-        cfg = _config_of(config)
+        cfg = env_config(config, "config")
         for name, val, lo in (("horizon", horizon, 1), ("panels", panels, 1), ("max_iter", max_iter, 1)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {val!r}")
@@ -501,22 +489,14 @@ class MPCController:
         l[:5] = xi
         u[:5] = xi
         l[5] = u[5] = _S * z[5]
-        core = getattr(solver, "_solver", None)
-        if core is not None:  # osqp's compiled object: skips the wrapper's per-call overhead
-            core.update_data_vec(q=q, l=np.maximum(l, -_INF), u=np.minimum(u, _INF))
-        else:  # pragma: no cover
-            solver.update(q=q, l=l, u=u)
+        solver.update(q=q, l=l, u=u)
         if self.warm and row.last is not None:
             x_ws, y_ws = self._shift(row.last, st)
             solver.warm_start(x=x_ws, y=y_ws)
         elif not self.warm:
             solver.warm_start(x=np.zeros(st.n), y=np.zeros(st.m))
-        if core is not None:
-            core.solve()
-            info, x, y = core.info, core.solution.x, core.solution.y
-        else:  # pragma: no cover
-            res = solver.solve(raise_error=False)
-            info, x, y = res.info, res.x, res.y
+        res = solver.solve(raise_error=False)
+        info, x, y = res.info, res.x, res.y
         status = info.status_val
         ok = x is not None and np.all(np.isfinite(x))
         if ok:
@@ -566,6 +546,11 @@ class MPCController:
         return xs, ys
 
     # ------------------------------------------------------------------ statistics
+    def step_times(self) -> dict[str, np.ndarray]:
+        """Per-step records of :meth:`control` since the last :meth:`reset_stats`: ``wall`` and
+        ``cpu`` (thread CPU) times in s and OSQP ``iterations``, for pooling over episodes."""
+        return {"wall": np.array(self._times), "cpu": np.array(self._cpu), "iterations": np.array(self._iters)}
+
     def stats(self) -> dict[str, float]:
         """Per-step wall times of :meth:`control` (s: median, p99, max), the same in CPU time of
         the calling thread (``cpu_*``: what the step costs when the machine is not shared), OSQP
@@ -612,8 +597,9 @@ class MPCPolicy:
     """
 
     def __init__(self, env: Any, **kwargs: Any) -> None:
-        self._access = _EnvAccess(env)
-        cfg = self._access.config
+        cfg = env_config(env)
+        self._env = env
+        self._vecnormalize = observation_normalizer(env)
         self.config = cfg
         self.controller = MPCController(cfg, **kwargs)
         self.action_limit = cfg.action_limit
@@ -638,7 +624,10 @@ class MPCPolicy:
             raise ValueError(
                 f"observation must have shape ({self._obs_dim},) or (n_envs, {self._obs_dim}), got {obs.shape}"
             )
-        obs2 = self._access.raw_obs(obs.reshape(-1, self._obs_dim)).astype(np.float64)
+        obs2 = obs.reshape(-1, self._obs_dim)
+        if self._vecnormalize is not None:
+            obs2 = self._vecnormalize.unnormalize_obs(obs2)
+        obs2 = obs2.astype(np.float64)
         n = obs2.shape[0]
         ctl = self.controller
         if self._k.size != n:
@@ -653,7 +642,7 @@ class MPCPolicy:
                 raise ValueError(f"episode_start must have shape ({n},), got {np.shape(episode_start)}")
         for i in np.flatnonzero(starts):
             self._k[i] = 0
-            ref = np.zeros(ctl.N + 1) if ctl.config.task == "regulate" else self._access.reference(int(i))
+            ref = np.zeros(ctl.N + 1) if ctl.config.task == "regulate" else episode_reference(self._env, int(i))
             ctl.reset_row(int(i), ref)
             ctl.prepare(int(i))
         u = np.empty(n)

@@ -1,7 +1,7 @@
 """The finite-horizon optimum of either thermal model, with a certified lower bound.
 
 Problem. For a reference ``r_0 … r_N`` and an initial state ``z_0 = [x_0; d_0]``, minimise the
-cost the environment accounts (SPEC §2, eq. (25) without ``½``)
+cost the environment accounts (docs/model.md §2, eq. (25) without ``½``)
 
     J(u) = Σ_{k<N} (C1 x_k − r_k)ᵀQ(C1 x_k − r_k) + u_kᵀR u_k + Q1 Δd_k²   [+ Φ_N]
     Φ_N  = (C1 x_N − r_N)ᵀS̄_N(C1 x_N − r_N) + P̄_N (A3 x_N + (A4 − 1) d_N)²
@@ -80,7 +80,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ema_env.config import EnvConfig
+from ema_env.config import EnvConfig, env_config
 from ema_env.cost import stage_utility, terminal_cost
 from ema_env.model import abs_quadrature
 
@@ -163,21 +163,14 @@ class OptimalResult:
 
 # ----------------------------------------------------------------------------- inputs
 def resolve_source(source: Any) -> tuple[EnvConfig, Any]:
-    """``(config, unwrapped env or None)`` from an :class:`EnvConfig` or an ``EMADegradation-v0``.
+    """``(config, unwrapped env or None)`` from an :class:`EnvConfig` or a single
+    ``EMADegradation-v0`` env (:func:`ema_env.config.env_config`).
 
     Raises:
         ValueError: if ``source`` is neither.
     """
-    if isinstance(source, EnvConfig):
-        return source, None
-    unwrapped = getattr(source, "unwrapped", None)
-    cfg = getattr(unwrapped, "config", None)
-    if isinstance(cfg, EnvConfig):
-        return cfg, unwrapped
-    raise ValueError(
-        "config_or_env must be an ema_env.config.EnvConfig or an EMADegradation-v0 gymnasium env "
-        f"(whose .unwrapped.config is one), got {type(source).__name__}"
-    )
+    config = env_config(source, "config_or_env")
+    return config, (None if isinstance(source, EnvConfig) else getattr(source, "unwrapped", None))
 
 
 def _episode(config: EnvConfig, env: Any, reference: Any, z0: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -259,7 +252,7 @@ def _cost(config: EnvConfig, Z: np.ndarray, u: np.ndarray, reference: np.ndarray
     U = stage_utility(config.weights, config.model, Z[:-1], u, reference[:N], Z[1:])[0]
     J = float(np.sum(U))
     if config.terminal_cost:
-        J += float(terminal_cost(config.weights, config.model, Z[-1], reference[N]))
+        J += float(terminal_cost(config.weights, config.model, Z[-1], reference[N])[0])
     return J
 
 

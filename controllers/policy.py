@@ -35,6 +35,7 @@ from ema_env.config import EnvConfig, env_config
 
 from .causal import DEFAULT_GAMMA, causal_gain
 from .dare import solve_dare
+from .env_access import episode_reference, observation_normalizer
 from .exact import classical_design, lq_design, riccati_gains, steady_state_lq_design
 from .law import FeedbackLaw, LQDesign
 from .paper import paper_design, paper_steady_state_design
@@ -44,39 +45,6 @@ __all__ = ["LQTPolicy", "METHODS", "HORIZONS"]
 
 METHODS = ("exact", "paper", "causal", "classical")
 HORIZONS = ("finite", "infinite")
-
-
-def _is_sb3_vec_env(env: Any) -> bool:
-    """Whether ``env`` is a Stable-Baselines3 ``VecEnv`` (checked without importing SB3 unless the
-    object comes from it)."""
-    if not type(env).__module__.startswith("stable_baselines3") and not hasattr(env, "step_async"):
-        return False
-    from stable_baselines3.common.vec_env import VecEnv
-
-    return isinstance(env, VecEnv)
-
-
-def _observation_normalizer(env: Any) -> Any:
-    """The ``VecNormalize`` (normalising observations) in an SB3 ``VecEnv`` chain, or None."""
-    if not _is_sb3_vec_env(env):
-        return None
-    from stable_baselines3.common.vec_env import unwrap_vec_normalize
-
-    vecnorm = unwrap_vec_normalize(env)
-    return vecnorm if vecnorm is not None and vecnorm.norm_obs else None
-
-
-def _episode_reference(env: Any, i: int) -> np.ndarray:
-    """References ``r_0 … r_N`` of sub-environment ``i`` of ``env`` (its current episode)."""
-    if _is_sb3_vec_env(env):
-        ref = env.get_attr("reference_trajectory", indices=[i])[0]
-    elif hasattr(env.unwrapped, "reference_trajectories"):
-        ref = env.unwrapped.reference_trajectories[i]
-    else:
-        ref = env.unwrapped.reference_trajectory
-    if ref is None:
-        raise RuntimeError("the environment has no reference yet: reset it before predict()")
-    return np.asarray(ref, dtype=np.float64).reshape(-1)
 
 
 class LQTPolicy:
@@ -118,7 +86,7 @@ class LQTPolicy:
         cfg = env_config(env)
         self.config = cfg
         self._env = None if isinstance(env, EnvConfig) else env
-        self._vecnormalize = _observation_normalizer(env)
+        self._vecnormalize = observation_normalizer(env)
         self.model = cfg.model
         self.weights = cfg.weights
         self.action_limit = cfg.action_limit
@@ -220,7 +188,7 @@ class LQTPolicy:
                     "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
                 )
             if fresh:
-                self._law = self.law([_episode_reference(self._env, i) for i in range(n)])
+                self._law = self.law([episode_reference(self._env, i) for i in range(n)])
                 self._k = np.zeros(n, dtype=np.int64)
             else:
                 for i in np.flatnonzero(starts):
@@ -228,7 +196,7 @@ class LQTPolicy:
                         raise RuntimeError(
                             "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
                         )
-                    self._law.set_row(int(i), self.design(_episode_reference(self._env, int(i))))
+                    self._law.set_row(int(i), self.design(episode_reference(self._env, int(i))))
                     self._k[i] = 0
         if self._k.max() >= self._law.N:
             i = int(np.argmax(self._k))

@@ -358,13 +358,13 @@ def make_config(
     return cfg
 
 
-def env_config(env: Any) -> EnvConfig:
+def env_config(env: Any, name: str = "env") -> EnvConfig:
     """The :class:`EnvConfig` behind ``env``: an ``EnvConfig`` itself, a (wrapped) gymnasium env or
     native vector env of ``EMADegradation-v0``, or a Stable-Baselines3 ``VecEnv`` over it (any
     ``VecEnvWrapper`` chain).
 
     Raises:
-        ValueError: ``env`` is none of these.
+        ValueError: ``env`` is none of these (the message names the argument ``name``).
     """
     if isinstance(env, EnvConfig):
         return env
@@ -376,7 +376,7 @@ def env_config(env: Any) -> EnvConfig:
             cfg = None
     if not isinstance(cfg, EnvConfig):
         raise ValueError(
-            "env must be EMADegradation-v0 (an EnvConfig, a gymnasium env, its native vector env, or a "
+            f"{name} must be EMADegradation-v0 (an EnvConfig, a gymnasium env, its native vector env, or a "
             f"Stable-Baselines3 VecEnv over it), got {type(env).__name__}"
         )
     return cfg

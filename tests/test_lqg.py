@@ -90,7 +90,7 @@ def test_without_temperature_sensor_the_loop_keeps_the_unstable_d_mode(model, we
 
 def test_regulator_gain_is_the_accurate_dare_solution(model, weights):
     """control.dlqr (scipy's Schur solver) lands near, not on, the solution here (the d mode at
-    |λ| ≈ 1 + 1e-5, SPEC §3): same gain to 1e-3, but a larger DARE residual than ours."""
+    |λ| ≈ 1 + 1e-5, docs/model.md §3): same gain to 1e-3, but a larger DARE residual than ours."""
     from controllers.dare import dare_residual
 
     lq = augmented_lq(model, weights)
