@@ -62,7 +62,7 @@ def test_compare_quick_without_agents(tmp_path):
     assert "no trained agents found" in p.stdout
     assert (tmp_path / "c" / "trajectories_fig2_q1=1e8.png").stat().st_size > 1000
     assert (tmp_path / "c" / "results.csv").exists()
-    assert "J / J_exact" in p.stdout
+    assert "J / J*" in p.stdout
 
 
 def test_reproduce_short(tmp_path):

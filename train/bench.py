@@ -7,7 +7,15 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
   ``gymnasium.vector.SyncVectorEnv`` of the same id at 64 sub-environments.
 - ``bench lqt``: the exact finite-horizon LQT design at N = 300000 against a straightforward
   per-stage numpy recursion (goal ≥ 10× and < 1 s), gains compared to 1e-9.
-- ``bench all``: both.
+- ``bench optimal``: the certified optimum of the ``abs`` model (:func:`controllers.solve_optimal`,
+  gap 1e-3): wall time, gap and peak memory on the 20 held-out episodes (N = 3000; goals < 5 s and
+  < 2 GB), the paper's Fig. 2 (N = 30000; < 60 s) and Fig. 3 (N = 300000; < 10 min and < 12 GB),
+  each paper case in a fresh process (its peak RSS); and the exact LQT's and the paper recursion's
+  cost over the optimum on the same episodes.
+- ``bench mpc``: the receding-horizon MPC (:class:`controllers.MPCController`, defaults) on the
+  held-out episodes of the ``abs`` model at ``Q1 = 1e8``: step time (median, 99th percentile; goals
+  < 1 ms and < 5 ms) and ``J / J*`` (goal ≤ 1.01), and the horizon study that chose ``H``.
+- ``bench all``: every benchmark.
 """
 
 from __future__ import annotations
@@ -24,8 +32,9 @@ from tqdm import tqdm
 
 import ema_env  # noqa: F401  (registers the id)
 from controllers.bench import bench_lqt_design
+from ema_env.config import make_config
 
-__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "print_report", "run_benchmarks"]
+__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "bench_optimal", "bench_mpc", "print_report", "run_benchmarks"]
 
 
 def _interleaved_best(runs: dict[str, Callable[[], int]], repeats: int) -> dict[str, float]:
@@ -138,7 +147,156 @@ def print_report(title: str, res: dict[str, Any]) -> None:
         print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
-BENCHMARKS = ("env", "lqt", "all")
+BENCHMARKS = ("env", "lqt", "optimal", "mpc", "all")
+
+
+def _optimal_cases(cases: list[tuple[str, dict[str, Any], int]], gap_tol: float = 1e-3) -> list[dict[str, Any]]:
+    """Solve each case's optimum (in this process) and run the exact LQT and the paper recursion on
+    it through the rollout engine; the process's peak RSS is reported with each row."""
+    import resource
+
+    from controllers import solve_optimal
+
+    from .evaluation.optimum import episode_start
+    from .evaluation.policies import make_policies
+    from .evaluation.protocol import evaluate, scenario_configs
+    from .evaluation.scenarios import Scenario
+
+    t0 = time.perf_counter()  # warm-up: the compiled kernels and the quadrature, once per process
+    warm = make_config(thermal_model="abs", episode_steps=20)
+    solve_optimal(warm, *episode_start(warm, 0))
+    warm_up = time.perf_counter() - t0
+    rows = []
+    for name, kw, seed in cases:
+        cfg = scenario_configs([Scenario(name, "bench", kw, seed)])[0]
+        ref, z0 = episode_start(cfg, seed)
+        t0 = time.perf_counter()
+        res = solve_optimal(cfg, reference=ref, z0=z0, gap_tol=gap_tol)
+        seconds = time.perf_counter() - t0
+        costs = {r["policy"]: r["J"] for r in evaluate([Scenario(name, "bench", kw, seed)],
+                                                         make_policies(["exact", "paper"]), optimum=False)["rows"]}
+        rows.append({
+            "case": name, "N": cfg.episode_steps, "Q1": float(cfg.weights.Q1[0, 0]), "seconds": seconds,
+            "lower_bound": res.lower_bound, "upper_bound": res.upper_bound, "gap": res.gap,
+            "solves": len(res.history), "n_groups": res.n_groups, "max_groups_per_sample": res.panels,
+            "n_variables": res.stats.n_variables, "ipm_iterations": res.stats.iterations,
+            "exact_lqt_over_optimum": costs["exact"] / res.lower_bound,
+            "paper_over_optimum": costs["paper"] / res.lower_bound,
+        })
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # KiB → GiB
+    for row in rows:
+        row.update(process_peak_rss_GB=peak, process_warm_up_seconds=warm_up)
+    return rows
+
+
+def _in_fresh_process(fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` in a new (spawned) interpreter: its ``ru_maxrss`` is this call's peak."""
+    import concurrent.futures
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+        return ex.submit(fn, *args).result()
+
+
+def _abs(scenarios: list[Any], horizon: int | None = None) -> list[tuple[str, dict[str, Any], int]]:
+    out = []
+    for s in scenarios:
+        kw = {**s.env_kwargs, "thermal_model": "abs"}
+        if horizon is not None:
+            kw["episode_steps"] = min(horizon, kw["episode_steps"])
+        out.append((s.name if horizon is None else f"{s.name}_N={kw['episode_steps']}", kw, s.seed))
+    return out
+
+
+def bench_optimal(quick: bool = False) -> dict[str, Any]:
+    """The certified optimum on the ``abs`` model (module docstring; ``quick``: two held-out
+    episodes and Fig. 2 at ``Q1 = 1e8`` truncated to N = 10000)."""
+    from .evaluation.scenarios import heldout_scenarios, paper_scenarios
+
+    held = _abs(heldout_scenarios())
+    if quick:
+        groups = [[held[0], held[15]], _abs(paper_scenarios(2)[1:2], horizon=10_000)]
+    else:
+        groups = [held] + [_abs([s]) for s in paper_scenarios(2) + paper_scenarios(3)]
+    rows: list[dict[str, Any]] = []
+    with tqdm(total=len(groups), desc="bench optimal", unit="process", leave=False) as bar:
+        for g in groups:
+            rows += _in_fresh_process(_optimal_cases, g)
+            bar.update(1)
+    held_rows = [r for r in rows if r["case"].startswith("heldout")]
+    fig2 = [r for r in rows if r["case"].startswith("fig2")]
+    fig3 = [r for r in rows if r["case"].startswith("fig3")]
+    ratios = {"heldout_seconds_max": max(r["seconds"] for r in held_rows),
+              "heldout_peak_GB": max(r["process_peak_rss_GB"] for r in held_rows),
+              "gap_max": max(r["gap"] for r in rows), "fig2_seconds_max": max(r["seconds"] for r in fig2)}
+    goals = {"heldout_seconds_max": 5.0, "heldout_peak_GB": 2.0, "gap_max": 1e-3, "fig2_seconds_max": 60.0}
+    if fig3:
+        ratios.update(fig3_seconds_max=max(r["seconds"] for r in fig3),
+                      fig3_peak_GB=max(r["process_peak_rss_GB"] for r in fig3))
+        goals.update(fig3_seconds_max=600.0, fig3_peak_GB=12.0)
+    return {"cases": rows, "ratios": ratios, "goals": goals, "lower_is_better": tuple(ratios)}
+
+
+def _mpc_run(kw: dict[str, Any], seed: int, mpc_kwargs: dict[str, Any]) -> tuple[float, dict[str, np.ndarray]]:
+    """``J`` of the MPC on one episode (the rollout engine) and its per-step times."""
+    from .evaluation.policies import MPCRows
+    from .evaluation.protocol import scenario_configs
+    from .evaluation.rollout import simulate
+    from .evaluation.scenarios import Scenario
+
+    cfg = scenario_configs([Scenario("mpc", "bench", kw, seed)])[0]
+    rows = MPCRows(cfg, **mpc_kwargs)
+    ep = simulate(cfg, seed, [rows])[0]
+    return ep.J, rows.controller.step_times()
+
+
+def bench_mpc(quick: bool = False) -> dict[str, Any]:
+    """The MPC on held-out episodes of the ``abs`` model at ``Q1 = 1e8`` (module docstring; full:
+    all 20 at the defaults, H ∈ {10, 25, 50, 100} on 4 of them; ``quick``: 2 episodes, H ∈ {25,
+    50} on one)."""
+    from controllers.mpc import DEFAULT_HORIZON
+
+    from .evaluation.optimum import certified_optimum, episode_start
+    from .evaluation.protocol import scenario_configs
+    from .evaluation.scenarios import Scenario, heldout_scenarios
+
+    held = _abs(heldout_scenarios())
+    main = [held[0], held[15]] if quick else held
+    study = [held[15]] if quick else [held[0], held[1], held[10], held[15]]
+    horizons = (25, DEFAULT_HORIZON) if quick else (10, 25, DEFAULT_HORIZON, 100)
+    J_star = {}
+    for name, kw, seed in {c[0]: c for c in main + study}.values():
+        cfg = scenario_configs([Scenario(name, "bench", kw, seed)])[0]
+        J_star[name] = certified_optimum(cfg, *episode_start(cfg, seed)).J_star
+    records: dict[tuple[str, int], tuple[float, dict[str, np.ndarray]]] = {}
+    todo = [(c, DEFAULT_HORIZON) for c in main] + [(c, H) for H in horizons for c in study if H != DEFAULT_HORIZON
+                                                   or c not in main]
+    for (name, kw, seed), H in tqdm(todo, desc="bench mpc", unit="episode", leave=False):
+        records[name, H] = _mpc_run(kw, seed, {"horizon": H})
+    main_times = {k: np.concatenate([records[c[0], DEFAULT_HORIZON][1][k] for c in main]) for k in ("wall", "cpu",
+                                                                                                    "iterations")}
+    ratio_ep = {c[0]: records[c[0], DEFAULT_HORIZON][0] / J_star[c[0]] for c in main}
+    study_rows = []
+    for H in horizons:
+        rs = [records[c[0], H][0] / J_star[c[0]] for c in study]
+        tt = np.concatenate([records[c[0], H][1]["wall"] for c in study]) * 1e3
+        study_rows.append({"H": H, "J_over_optimum_mean": float(np.mean(rs)), "J_over_optimum_max": float(np.max(rs)),
+                           "step_ms_median": float(np.median(tt)), "step_ms_p99": float(np.percentile(tt, 99))})
+    t, c = main_times["wall"] * 1e3, main_times["cpu"] * 1e3
+    ratios = {"step_ms_median": float(np.median(t)), "step_ms_p99": float(np.percentile(t, 99)),
+              "J_over_optimum_max": float(max(ratio_ep.values()))}
+    return {
+        "horizon": DEFAULT_HORIZON, "J_over_optimum": ratio_ep,
+        "J_over_optimum_mean": float(np.mean(list(ratio_ep.values()))),
+        "step_ms_max": float(t.max()), "cpu_step_ms_median": float(np.median(c)),
+        "cpu_step_ms_p99": float(np.percentile(c, 99)),
+        "osqp_iterations_median": float(np.median(main_times["iterations"])),
+        "osqp_iterations_max": int(main_times["iterations"].max()), "steps": int(t.size),
+        "horizon_study": study_rows, "ratios": ratios,
+        "goals": {"step_ms_median": 1.0, "step_ms_p99": 5.0, "J_over_optimum_max": 1.01},
+        "lower_is_better": ("step_ms_median", "step_ms_p99", "J_over_optimum_max"),
+    }
 
 
 def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
@@ -153,4 +311,19 @@ def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
     if which in ("lqt", "all"):
         report["lqt"] = bench_lqt(quick=quick)
         print_report("exact LQT design, N = 300000", report["lqt"])
+    if which in ("optimal", "all"):
+        report["optimal"] = bench_optimal(quick=quick)
+        print_report("certified optimum, abs thermal model", {k: v for k, v in report["optimal"].items()
+                                                             if k != "cases"})
+        for row in report["optimal"]["cases"]:
+            print(f"  {row['case']:28s} {row['seconds']:7.2f} s  gap {row['gap']:.2e}  "
+                  f"exact LQT/J* {row['exact_lqt_over_optimum']:.4f}  paper/J* {row['paper_over_optimum']:.4g}  "
+                  f"peak {row['process_peak_rss_GB']:.2f} GB")
+    if which in ("mpc", "all"):
+        report["mpc"] = bench_mpc(quick=quick)
+        print_report("MPC on the abs model, Q1 = 1e8", {k: v for k, v in report["mpc"].items()
+                                                        if k not in ("J_over_optimum", "horizon_study")})
+        for row in report["mpc"]["horizon_study"]:
+            print(f"  H = {row['H']:3d}: J/J* mean {row['J_over_optimum_mean']:.4f} max {row['J_over_optimum_max']:.4f}"
+                  f", step median {row['step_ms_median']:.2f} ms, p99 {row['step_ms_p99']:.2f} ms")
     return report

@@ -1,9 +1,11 @@
 """The main job: how do these policies trade tracking against winding wear?
 
 Runs the analytic controllers (the exact LQT, the paper's recursion, infinite-horizon, causal
-and classical variants, a zero policy) and the trained agents given (by default those in
+and classical variants, a zero policy), the degradation-aware MPC and the trained agents given (by default those in
 ``train/pretrained/`` trained on the thermal model being compared) on the evaluation suite
-(:mod:`train.evaluation`), writes ``results.csv``, ``summary.csv``, ``results.json`` and
+(:mod:`train.evaluation`), measures each against the optimum of the simulated model
+(``J / J*``: the exact LQT on the linear model, the certified optimum on ``"abs"``; the old ratio
+``J / J_exact`` beside it), writes ``results.csv``, ``summary.csv``, ``results.json`` and
 ``timing.json``, and plots the load position (with the reference) and the winding temperature,
 one line per policy, for one scenario of each kind (``trajectories_<scenario>.png``).
 """
@@ -15,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from .evaluation.optimum import OptimumPool
 from .evaluation.plots import plot_trajectories
 from .evaluation.policies import PolicyEntry
 from .evaluation.protocol import evaluate, scenario_configs
@@ -51,13 +54,16 @@ def compare(
     env_overrides: dict[str, Any] | None = None,
     plots: bool = True,
     progress: bool = False,
+    optimum: bool = True,
+    optimum_pool: OptimumPool | None = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """Evaluate ``policies`` on ``scenarios``, write the results and plots into ``out_dir``;
     returns the evaluation result and the files written."""
     t0 = time.perf_counter()
     configs = {s.name: c for s, c in zip(scenarios, scenario_configs(scenarios, env_overrides))}
     keep = [name for name in PLOT_SCENARIOS if name in configs] if plots else []
-    result = evaluate(scenarios, policies, env_overrides=env_overrides, keep_trajectories=keep, progress=progress)
+    result = evaluate(scenarios, policies, env_overrides=env_overrides, keep_trajectories=keep, progress=progress,
+                      optimum=optimum, optimum_pool=optimum_pool)
     out = Path(out_dir)
     paths = write_results(out, result, record)
     for name in keep:

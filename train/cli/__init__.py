@@ -4,6 +4,7 @@ Subcommands (each a module here that adds its parser and calls the library):
 
 - ``evaluate``  run policies on the evaluation suite (:mod:`train.evaluation`)
 - ``compare``   the main job: analytic policies and shipped agents, side by side (:mod:`train.compare`)
+- ``pareto``    the trade-off over ``Q1``, the optimum's curve as the front (:mod:`train.pareto`)
 - ``reproduce`` the paper's Fig. 2 and Fig. 3 and a check of its claims (:mod:`train.reproduce`)
 - ``train``     train a Stable-Baselines3 agent (:mod:`train.rl`)
 - ``report``    RL results across seeds next to the analytic policies (:mod:`train.report`)
@@ -24,12 +25,12 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..errors import UsageError
-from . import bench, compare, evaluate, report, reproduce
+from . import bench, compare, evaluate, pareto, report, reproduce
 from . import train as train_cmd
 
 __all__ = ["main", "build_parser", "Parser"]
 
-_COMMANDS = (evaluate, compare, reproduce, train_cmd, report, bench)
+_COMMANDS = (evaluate, compare, pareto, reproduce, train_cmd, report, bench)
 BUG_REPORT = "This is a bug in ema-degradation, not in how it was called: please report it with the command above."
 
 

@@ -11,27 +11,38 @@ import train.compare as compare_module
 
 from ..compare import compare, split_by_thermal_model
 from ..errors import UsageError, user_input
-from ..evaluation import ANALYTIC, make_policies, print_tables, select_scenarios, summarise
+from ..evaluation import make_policies, print_tables, select_scenarios, summarise
+from ..evaluation.optimum import OptimumPool, default_cache_dir
+from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs, scenario_configs
 from ..io import StagedDir
 from ..provenance import command_line, portable_path
 from ..rl.agents import PRETRAINED_DIR, find_agents
 from .options import add_evaluation_flags, parse_key_values
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "DEFAULT_MPC_STEPS", "QUICK_MPC_STEPS"]
+
+#: By default (no --policy) the MPC runs on episodes of at most this many steps: Fig. 2 and the
+#: held-out episodes, not Fig. 3's 3 × 300000 steps (about 10 min at ~0.7 ms per step here).
+DEFAULT_MPC_STEPS = 30_000
+#: The same for --quick: the held-out episodes only.
+QUICK_MPC_STEPS = 3_000
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("compare", help="the main job: analytic policies and trained agents, side by side",
                        description=compare_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="the 'quick' suite (Fig. 2 and 5 held-out episodes)")
-    p.add_argument("--policy", nargs="+", choices=list(ANALYTIC), metavar="NAME",
-                   help=f"analytic policies (default: all of {list(ANALYTIC)})")
+    p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME",
+                   help=f"model-based policies (default: all of {list(POLICY_NAMES)}; by default the MPC runs on "
+                        f"episodes of at most {DEFAULT_MPC_STEPS} steps, {QUICK_MPC_STEPS} with --quick)")
     p.add_argument("--agents", metavar="DIR",
                    help="folder of trained agents, one sub-folder each (default: train/pretrained)")
     p.add_argument("--no-agents", action="store_true", help="analytic policies only")
     p.add_argument("--no-plots", action="store_true", help="do not write trajectory plots")
     p.add_argument("--out", "-o", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--no-optimum", action="store_true", help="do not compute J* (no J/J*; J/J_exact only)")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima (~/.cache/ema-degradation)")
     add_evaluation_flags(p, suite_help="scenario suite (default: default; --quick: quick)")
     p.set_defaults(func=run, suite=None)
 
@@ -59,7 +70,9 @@ def run(args: argparse.Namespace) -> int:
                   "comparing the analytic policies only")
     with user_input("--agents"):
         agents, other = split_by_thermal_model(agents, thermal)
-        policies = make_policies(args.policy or list(ANALYTIC), [str(a) for a in agents])
+        policies = make_policies(args.policy or list(POLICY_NAMES), [str(a) for a in agents])
+    if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
+        limit_mpc(policies, QUICK_MPC_STEPS if args.quick else DEFAULT_MPC_STEPS)
     for name, model in other:
         print(f"skipping agent {name}: trained on thermal_model={model!r}, this comparison runs "
               f"thermal_model={thermal!r} (compare it with --env-kwargs thermal_model:{model})")
@@ -75,8 +88,10 @@ def run(args: argparse.Namespace) -> int:
         "env_overrides": overrides,
     }
     with StagedDir(out) as stage:
-        result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides, plots=not args.no_plots,
-                                progress=not args.no_progress)
+        with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
+            result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides,
+                                    plots=not args.no_plots, progress=not args.no_progress,
+                                    optimum=not args.no_optimum, optimum_pool=pool)
         final = stage.commit()
     title = f"compare: suite {suite_name!r}" + (f", overrides {overrides}" if overrides else "")
     print_tables(summarise(result["rows"]), result["rows"], title=title, per_scenario=args.per_scenario)

@@ -10,7 +10,6 @@ from typing import Any
 
 from ..errors import user_input
 from ..evaluation import (
-    ANALYTIC,
     evaluate,
     make_policies,
     print_tables,
@@ -18,9 +17,12 @@ from ..evaluation import (
     summarise,
     write_results,
 )
+from ..evaluation.optimum import OptimumPool, default_cache_dir
+from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs
 from ..io import StagedDir, write_json
 from ..provenance import command_line, portable_path
+from .compare import DEFAULT_MPC_STEPS
 from .options import add_evaluation_flags, parse_key_values
 
 __all__ = ["register", "run"]
@@ -31,11 +33,13 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("evaluate", help="run policies on the evaluation suite and write CSV/JSON",
                        description=train.evaluation.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", nargs="+", metavar="NAME", choices=list(ANALYTIC),
-                   help=f"analytic policies (default: all of {list(ANALYTIC)})")
+    p.add_argument("--policy", nargs="+", metavar="NAME", choices=list(POLICY_NAMES),
+                   help=f"model-based policies (default: all of {list(POLICY_NAMES)})")
     p.add_argument("--agent", nargs="+", metavar="PATH", help="trained agent folders (model + VecNormalize stats)")
     p.add_argument("--no-exact", action="store_true", help="with --agent: do not add the exact LQT (no J/J_exact)")
     p.add_argument("--out", "-o", metavar="DIR", help="write results.csv, summary.csv, results.json here")
+    p.add_argument("--no-optimum", action="store_true", help="do not compute J* (no J/J*; J/J_exact only)")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima (~/.cache/ema-degradation)")
     add_evaluation_flags(p)
     p.set_defaults(func=run)
 
@@ -44,17 +48,21 @@ def run(args: argparse.Namespace) -> int:
     with user_input("--scenarios"):
         scen = select_scenarios(args.suite, args.scenarios, args.horizon)
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
-    names = list(args.policy or []) if (args.policy or args.agent) else list(ANALYTIC)
+    names = list(args.policy or []) if (args.policy or args.agent) else list(POLICY_NAMES)
     if args.agent and "exact" not in names and not args.no_exact:
         names = ["exact", *names]
     with user_input("--agent"):
         policies = make_policies(names, args.agent or [])
+    if not args.policy:  # by default the MPC runs on the shorter episodes (as in compare)
+        limit_mpc(policies, DEFAULT_MPC_STEPS)
     with user_input("--env-kwargs"):
         check_inputs(scen, policies, overrides)
     stage = StagedDir(args.out) if args.out else None
     with stage if stage is not None else contextlib.nullcontext():
         t0 = time.perf_counter()
-        result = evaluate(scen, policies, env_overrides=overrides, progress=not args.no_progress)
+        with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
+            result = evaluate(scen, policies, env_overrides=overrides, progress=not args.no_progress,
+                              optimum=not args.no_optimum, optimum_pool=pool)
         wall = time.perf_counter() - t0
         summary = summarise(result["rows"])
         print_tables(summary, result["rows"], title=f"suite {args.suite!r}" + (f", overrides {overrides}" if overrides

@@ -5,7 +5,9 @@ Per policy and scenario (:func:`episode_metrics`): ``J`` and its terms ``J_track
 ``J_input``, ``J_degradation`` (terminal parts included), ``rmse`` (tracking RMSE of θ_l over
 k = 0…T, rad; for the regulator the RMSE of ``‖x‖``), ``peak_temperature`` and
 ``final_temperature`` (K above ambient), ``sum_dd2`` (``Σ Δd_k²``, K²), ``input_energy``
-(``Σ u_k² dt``, rad²·s), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
+(``Σ u_k² dt``, rad²·s), ``life_consumed`` (the fraction of the winding insulation's rated life
+that the episode's heating consumes beyond ageing at ambient temperature: Montsinger's rule,
+class F at a 40 °C ambient, :mod:`train.evaluation.insulation`), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
 (1 if the episode terminated before N) and ``steps``. :func:`ratio` divides two costs and says
 ``None`` (undefined) when the denominator is zero or not finite.
 """
@@ -18,18 +20,22 @@ import numpy as np
 
 from ema_env.config import EnvConfig
 
+from .insulation import InsulationModel
 from .rollout import Episode
+
+#: The insulation of the ``life_consumed`` metric (class F, 40 °C ambient, 20 000 h).
+DEFAULT_INSULATION = InsulationModel()
 
 __all__ = ["METRICS", "SUMMARY_METRICS", "episode_metrics", "ratio", "summary_group", "summarise"]
 
 METRICS = ("J", "J_tracking", "J_input", "J_degradation", "rmse", "peak_temperature", "final_temperature",
-           "sum_dd2", "input_energy", "saturated_fraction", "ended_early", "steps")
+           "sum_dd2", "input_energy", "life_consumed", "saturated_fraction", "ended_early", "steps")
 #: Metrics averaged per (policy, group) by :func:`summarise`.
-SUMMARY_METRICS = ("J_ratio", "J", "rmse", "peak_temperature", "sum_dd2", "input_energy",
-                   "saturated_fraction", "ended_early")
+SUMMARY_METRICS = ("J_ratio", "J_ratio_exact", "J", "J_star_gap", "rmse", "peak_temperature", "sum_dd2",
+                   "input_energy", "life_consumed", "saturated_fraction", "ended_early")
 
 
-def episode_metrics(ep: Episode, config: EnvConfig) -> dict[str, float]:
+def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel = DEFAULT_INSULATION) -> dict[str, float]:
     """The metrics of the module docstring for one episode run under ``config``."""
     m = config.model
     T = ep.steps
@@ -51,6 +57,7 @@ def episode_metrics(ep: Episode, config: EnvConfig) -> dict[str, float]:
         "final_temperature": float(ep.Z[-1, 5]),
         "sum_dd2": float(np.sum(ep.delta_d**2)),
         "input_energy": float(np.sum(ep.U**2) * m.dt),
+        "life_consumed": insulation.extra_consumed(ep.Z[1:, 5], m.dt),
         "saturated_fraction": float(np.mean(np.abs(ep.U) >= limit * (1 - 1e-12))) if T else 0.0,
         "ended_early": float(ep.terminated),
         "steps": float(T),

@@ -2,7 +2,9 @@
 
 Analytic policies by name (:data:`ANALYTIC`): each :class:`controllers.LQTPolicy` method/horizon
 (``exact``, ``exact_inf``, ``paper``, ``paper_inf``, ``causal``, ``classical``,
-``classical_inf``) and ``zero`` (u = 0). Trained agents are loaded from a folder
+``classical_inf``), ``zero`` (u = 0), and the receding-horizon controllers of :data:`MPC`
+(``mpc``: :class:`controllers.MPCController` with its defaults, H = 50, planning with the
+thermal model being simulated). Trained agents are loaded from a folder
 (:func:`train.rl.agents.load_agent`, with their frozen observation normalisation); an agent runs
 with the observation layout and action scale it was trained with (``preview_steps``,
 ``action_limit``: :data:`AGENT_INTERFACE_KEYS`) and acts through a verified numpy copy of its
@@ -23,12 +25,16 @@ from ema_env.config import EnvConfig
 
 __all__ = [
     "ANALYTIC",
+    "MPC",
+    "POLICY_NAMES",
+    "MPCRows",
     "AGENT_INTERFACE_KEYS",
     "PolicyEntry",
     "make_policies",
     "AnalyticRows",
     "AgentRows",
     "design_policies",
+    "limit_mpc",
 ]
 
 #: Analytic policies by name: (LQTPolicy method, horizon); "zero" applies u = 0.
@@ -42,14 +48,19 @@ ANALYTIC: dict[str, tuple[str, str] | None] = {
     "classical_inf": ("classical", "infinite"),
     "zero": None,
 }
+#: Receding-horizon controllers by name: keyword arguments of :class:`controllers.MPCController`.
+MPC: dict[str, dict[str, Any]] = {"mpc": {}}
+#: Every policy that can be named (``--policy``).
+POLICY_NAMES = (*ANALYTIC, *MPC)
 #: Observation/action interface kwargs an agent brings from its training configuration.
 AGENT_INTERFACE_KEYS = ("preview_steps", "action_limit", "observation_dtype")
 
 
 @dataclass
 class PolicyEntry:
-    """A policy to evaluate: ``kind`` "analytic" (``spec``: (method, horizon) or None for zero) or
-    "agent" (``spec``: the loaded :class:`train.rl.agents.TrainedAgent`)."""
+    """A policy to evaluate: ``kind`` "analytic" (``spec``: (method, horizon) or None for zero),
+    "mpc" (``spec``: MPCController keyword arguments) or "agent" (``spec``: the loaded
+    :class:`train.rl.agents.TrainedAgent`)."""
 
     name: str
     kind: str
@@ -65,9 +76,12 @@ def make_policies(names: Sequence[str] = (), agent_paths: Sequence[str | Path] =
     """
     out = []
     for name in names:
-        if name not in ANALYTIC:
-            raise ValueError(f"unknown policy {name!r}; analytic policies: {sorted(ANALYTIC)}")
-        out.append(PolicyEntry(name, "analytic", ANALYTIC[name]))
+        if name in ANALYTIC:
+            out.append(PolicyEntry(name, "analytic", ANALYTIC[name]))
+        elif name in MPC:
+            out.append(PolicyEntry(name, "mpc", dict(MPC[name])))
+        else:
+            raise ValueError(f"unknown policy {name!r}; accepted: {list(POLICY_NAMES)}")
     if agent_paths:
         from ..rl.agents import load_agent  # heavy (torch): only when agents are evaluated
 
@@ -79,6 +93,15 @@ def make_policies(names: Sequence[str] = (), agent_paths: Sequence[str | Path] =
     if dup:
         raise ValueError(f"policy names must be unique, got duplicates {dup}")
     return out
+
+
+def limit_mpc(policies: Sequence[PolicyEntry], max_steps: int) -> None:
+    """Run the MPC entries only on episodes of at most ``max_steps`` steps (one QP per step makes
+    the paper's 300000-step Fig. 3 episodes take minutes each); longer ones are reported as not
+    run."""
+    for p in policies:
+        if p.kind == "mpc":
+            p.spec["max_steps"] = int(max_steps)
 
 
 def design_policies(entries: Sequence[PolicyEntry], config: EnvConfig) -> tuple[list[LQTPolicy | None], dict[str, str]]:
@@ -147,3 +170,29 @@ class AgentRows:
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self._act(obs), dtype=np.float64).reshape(-1)
+
+
+class MPCRows:
+    """A receding-horizon controller (:class:`controllers.MPCController`) on ``rows`` rows: one QP
+    per row and step. Unless ``thermal_model`` is given it plans with the thermal model being
+    simulated (its own default is ``"abs"``)."""
+
+    needs_env_observation = False
+
+    def __init__(self, config: EnvConfig, rows: int = 1, **kwargs: Any) -> None:
+        from controllers import MPCController
+
+        self.rows = rows
+        self.config = config
+        kwargs.setdefault("thermal_model", config.model.thermal_model)
+        self.controller = MPCController(config, **kwargs)
+
+    def start(self, references: Sequence[np.ndarray]) -> None:
+        if self.config.task == "regulate":
+            self.controller.reset(np.zeros((self.rows, self.config.episode_steps + 1)))
+        else:
+            self.controller.reset(np.stack([np.asarray(r) for r in references]))
+
+    def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        u = self.controller.control(k, obs64[:, :6])
+        return np.asarray(u, dtype=np.float64).reshape(-1) / self.config.action_limit

@@ -1,11 +1,17 @@
 """The evaluation protocol: every policy on every scenario, on exactly the same episodes (same
 reference, same initial state), deterministically, through the one rollout engine.
 
-``J_ratio = J / J_exact`` divides by the exact finite-horizon LQT of the same episode (``None`` if
-``exact`` is not evaluated, could not be designed, or its cost is zero). A policy that cannot be
-designed for a scenario (e.g. an infinite-horizon design whose Riccati equation has no accurate
-stabilising solution there) gets a row with ``available = False`` and the reason; the others
-still run.
+Ratios (``None`` where the denominator is missing, zero or not finite):
+
+- ``J_ratio = J / J*``: to the optimum of the model being simulated (:mod:`.optimum`): the exact
+  LQT on the linear thermal model, the certified optimum (its lower bound) on ``"abs"``, with
+  ``J_star``, ``J_star_gap`` and ``J_star_source`` beside it;
+- ``J_ratio_exact = J / J_exact``: to the exact finite-horizon LQT of the same episode (the
+  project's earlier reference; the same as ``J_ratio`` on the linear model).
+
+A policy that cannot be designed for a scenario (e.g. an infinite-horizon design whose Riccati
+equation has no accurate stabilising solution there) gets a row with ``available = False`` and
+the reason; the others still run.
 """
 
 from __future__ import annotations
@@ -15,12 +21,14 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from ema_env.config import EnvConfig, make_config
 
 from .metrics import METRICS, episode_metrics, ratio
-from .policies import AGENT_INTERFACE_KEYS, AgentRows, AnalyticRows, PolicyEntry, design_policies
+from .optimum import Optimum, OptimumPool, episode_start
+from .policies import AGENT_INTERFACE_KEYS, AgentRows, AnalyticRows, MPCRows, PolicyEntry, design_policies
 from .rollout import Episode, simulate
 from .scenarios import Scenario
 
@@ -92,35 +100,48 @@ def evaluate(
     env_overrides: dict[str, Any] | None = None,
     keep_trajectories: Sequence[str] = (),
     progress: bool = False,
+    optimum: bool = True,
+    optimum_pool: OptimumPool | None = None,
 ) -> dict[str, Any]:
-    """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...}}``.
+    """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...},
+    "optima": {scenario: Optimum}}``.
 
     ``rows``: one dict per (policy, scenario): the metrics of :mod:`train.evaluation.metrics`,
-    ``J_ratio``, ``available`` and ``unavailable`` (the reason, or ""). ``env_overrides`` (e.g.
-    ``{"thermal_model": "abs"}``) apply to every scenario; every scenario's configuration is
-    validated before the first step (and each agent's fit to it). Episodes of the scenarios named
-    in ``keep_trajectories`` are returned as ``{scenario: {policy: Episode}}``.
+    the ratios of the module docstring, ``available`` and ``unavailable`` (the reason, or "").
+    ``env_overrides`` (e.g. ``{"thermal_model": "abs"}``) apply to every scenario; every
+    scenario's configuration is validated before the first step (and each agent's fit to it).
+    Episodes of the scenarios named in ``keep_trajectories`` are returned as
+    ``{scenario: {policy: Episode}}``. ``optimum``: compute ``J*`` (``optimum_pool``: where the
+    certified optima are solved; default one worker process, no cache).
     """
     env_overrides = dict(env_overrides or {})
     configs, agent_configs = check_inputs(scenarios, policies, env_overrides)
-    analytic = [p for p in policies if p.kind == "analytic"]
+    model_based = [p for p in policies if p.kind in ("analytic", "mpc")]
     agents = [p for p in policies if p.kind == "agent"]
+    pool = optimum_pool if optimum_pool is not None or not optimum else OptimumPool(workers=1)
+    own_pool = optimum and optimum_pool is None
+    # J*: the certified optima of "abs" start solving at once, beside the simulations
+    optima: dict[int, Any] = {}
+    if optimum:
+        for i, (sc, cfg) in enumerate(zip(scenarios, configs)):
+            if cfg.model.thermal_model == "abs":
+                optima[i] = pool.submit(cfg, *episode_start(cfg, sc.seed))
     # Scenarios that differ only in their weights share the dynamics and the episode: their
-    # analytic designs (which do depend on the weights) run as rows of one batched simulation,
-    # and each episode is costed under its own scenario's weights.
+    # model-based policies (whose designs do depend on the weights) run as rows of one batched
+    # simulation, and each episode is costed under its own scenario's weights.
     groups: dict[str, list[int]] = {}
     for i, sc in enumerate(scenarios):
         groups.setdefault(_dynamics_key({**sc.env_kwargs, **env_overrides}, sc.seed), []).append(i)
     episodes: list[dict[str, Episode]] = [{} for _ in scenarios]
     unavailable: list[dict[str, str]] = [{} for _ in scenarios]
-    total = sum(configs[g[0]].episode_steps for g in groups.values()) * (1 if analytic else 0)
+    total = sum(configs[g[0]].episode_steps for g in groups.values()) * (1 if model_based else 0)
     total += sum(c.episode_steps for c in configs) * len(agents)
     bar = tqdm(total=total, unit="step", unit_scale=True, desc="evaluating", file=sys.stderr, leave=False,
                disable=not progress)
     try:
         for members in groups.values():
-            if analytic:
-                _run_analytic(scenarios, configs, members, analytic, episodes, unavailable, bar.update)
+            if model_based:
+                _run_model_based(scenarios, configs, members, model_based, episodes, unavailable, bar.update)
             for p in agents:
                 first = None
                 for i in members:  # the agent ignores the weights: simulate once, cost per scenario
@@ -131,49 +152,94 @@ def evaluate(
                     else:
                         episodes[i][p.name] = first.recosted(aconfig)
                         bar.update(aconfig.episode_steps)
+        stars: list[Optimum | None] = []
+        for i, (sc, cfg) in enumerate(zip(scenarios, configs)):
+            if not optimum:
+                stars.append(None)
+            elif i in optima:
+                stars.append(pool.result(optima[i]))
+            else:
+                stars.append(_linear_optimum(cfg, sc, episodes[i].get("exact"), pool))
     finally:
         bar.close()
+        if own_pool:
+            pool.close()
     rows: list[dict[str, Any]] = []
     kept: dict[str, dict[str, Episode]] = {}
     for i, (sc, config) in enumerate(zip(scenarios, configs)):
         metrics = {name: episode_metrics(ep, agent_configs.get((name, sc.name), config))
                    for name, ep in episodes[i].items()}
         J_exact = metrics["exact"]["J"] if "exact" in metrics else None
+        star = stars[i]
+        J_star = None if star is None else star.J_star
         for p in policies:
             row: dict[str, Any] = {"policy": p.name, "scenario": sc.name, "group": sc.group}
             if p.name in metrics:
                 row.update(metrics[p.name])
-                row["J_ratio"] = ratio(row["J"], J_exact)
+                row["J_ratio"] = ratio(row["J"], J_star)
+                row["J_ratio_exact"] = ratio(row["J"], J_exact)
                 row.update(available=True, unavailable="")
             else:
                 row.update({m: None for m in METRICS})
-                row.update(J_ratio=None, available=False, unavailable=unavailable[i][p.name])
+                row.update(J_ratio=None, J_ratio_exact=None, available=False, unavailable=unavailable[i][p.name])
+            row.update(J_star=J_star, J_star_gap=None if star is None else star.gap,
+                       J_star_source="" if star is None else star.source)
             rows.append(row)
         if sc.name in keep_trajectories:
             kept[sc.name] = {p.name: episodes[i][p.name] for p in policies if p.name in episodes[i]}
-    return {"rows": rows, "trajectories": kept}
+    return {"rows": rows, "trajectories": kept,
+            "optima": {sc.name: star for sc, star in zip(scenarios, stars) if star is not None}}
 
 
-def _run_analytic(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], members: list[int],
-                  analytic: Sequence[PolicyEntry], episodes: list[dict[str, Episode]],
-                  unavailable: list[dict[str, str]], progress: Any) -> None:
-    """The analytic policies of the scenarios ``members`` (same dynamics and episode) as the rows of
-    one simulation under the first one's configuration; results into ``episodes``/``unavailable``."""
+def _linear_optimum(config: EnvConfig, scenario: Scenario, exact: Episode | None, pool: OptimumPool) -> Optimum:
+    """``J*`` on the linear thermal model: the exact LQT's cost when it is the optimum (terminal
+    cost on, as it is designed, and no input saturated), else the certified bounded optimum."""
+    limit = config.action_limit * (1 - 1e-12)
+    if exact is not None and config.terminal_cost and not exact.terminated and not np.any(np.abs(exact.U) >= limit):
+        plan = episode_metrics(exact, config)
+        return Optimum(plan["J"], plan["J"], 0.0, "exact LQT", 0.0, plan=plan)
+    return pool.result(pool.submit(config, *episode_start(config, scenario.seed)))
+
+
+def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], members: list[int],
+                     entries: Sequence[PolicyEntry], episodes: list[dict[str, Episode]],
+                     unavailable: list[dict[str, str]], progress: Any) -> None:
+    """The analytic and MPC policies of the scenarios ``members`` (same dynamics and episode) as
+    the rows of one simulation under the first one's configuration; results into
+    ``episodes``/``unavailable``."""
+    analytic = [p for p in entries if p.kind == "analytic"]
+    mpc = [p for p in entries if p.kind == "mpc"]
     owners: list[tuple[int, str]] = []  # (scenario index, policy name) of each row
     pols_all: list[Any] = []
     for i in members:
         pols, failed = design_policies(analytic, configs[i])
         unavailable[i].update(failed)
-        runnable = [p for p in analytic if p.name not in failed]
-        owners += [(i, p.name) for p in runnable]
+        owners += [(i, p.name) for p in analytic if p.name not in failed]
         pols_all += pols
+    controllers: list[Any] = []
+    rows_ctl = AnalyticRows(pols_all, configs[members[0]]) if pols_all else None
+    if rows_ctl is not None:
+        controllers.append(rows_ctl)
+    for i in members:
+        for p in mpc:
+            spec = dict(p.spec)
+            budget = spec.pop("max_steps", None)
+            if budget is not None and configs[i].episode_steps > budget:
+                unavailable[i][p.name] = (f"not run: N = {configs[i].episode_steps} steps is above its budget of "
+                                          f"{budget} (one QP per step); name it with --policy to run it")
+                continue
+            try:
+                controllers.append(MPCRows(configs[i], **spec))
+                owners.append((i, p.name))
+            except (ValueError, RuntimeError) as exc:
+                unavailable[i][p.name] = f"{type(exc).__name__}: {exc}"
     if not owners:
         return
     base = configs[members[0]]
-    rows_ctl = AnalyticRows(pols_all, base)
-    eps = simulate(base, scenarios[members[0]].seed, [rows_ctl], progress=progress)
+    eps = simulate(base, scenarios[members[0]].seed, controllers, progress=progress)
+    failed_rows = rows_ctl.failed if rows_ctl is not None else {}
     for r, ((i, name), ep) in enumerate(zip(owners, eps)):
-        if r in rows_ctl.failed:
-            unavailable[i][name] = rows_ctl.failed[r]
+        if r in failed_rows:
+            unavailable[i][name] = failed_rows[r]
         else:
             episodes[i][name] = ep if i == members[0] else ep.recosted(configs[i])

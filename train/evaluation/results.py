@@ -83,8 +83,15 @@ def print_tables(summary: list[dict[str, Any]], rows: list[dict[str, Any]] | Non
     """The summary as the two at-a-glance tables (module docstring), the full per-scenario table
     of ``rows`` if ``per_scenario``, and the reasons of any policy not available for a scenario."""
     console = Console(file=file, width=220)
-    console.print(_wide(summary, f"{title}: J / J_exact (exact finite-horizon LQT = 1; held-out: mean over its episodes)",
+    gaps = [s["J_star_gap"] for s in summary if s.get("J_star_gap") is not None]
+    star = ("J* = the certified optimum of the simulated model" + (f", gap ≤ {max(gaps):.2g}" if gaps and max(gaps) > 0
+                                                                    else "")) if gaps else "J* not computed"
+    console.print(_wide(summary, f"{title}: J / J* ({star}; held-out: mean over its episodes)",
                         lambda s: _cell_na(s, fmt(s["J_ratio"]))))
+    if any(s.get("J_ratio_exact") is not None and s.get("J_ratio") is not None
+           and abs(s["J_ratio_exact"] - s["J_ratio"]) > 1e-12 * abs(s["J_ratio"]) for s in summary):
+        console.print(_wide(summary, "J / J_exact (the exact finite-horizon LQT, designed on the linear model, = 1)",
+                            lambda s: _cell_na(s, fmt(s["J_ratio_exact"]))))
     console.print(_wide(summary, "tracking RMSE (rad) / peak winding temperature above ambient (K)",
                         lambda s: _cell_na(s, f"{fmt(s['rmse'])} / {fmt(s['peak_temperature'])}")))
     if per_scenario and rows is not None:

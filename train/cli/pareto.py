@@ -1,0 +1,119 @@
+"""``ema-degradation pareto``: the trade-off between tracking and winding wear over ``Q1``, the
+optimum's curve as the front (:mod:`train.pareto`)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import train.pareto as pareto_module
+
+from ..errors import UsageError, user_input
+from ..evaluation.optimum import OptimumPool, default_cache_dir
+from ..evaluation.policies import POLICY_NAMES, make_policies
+from ..evaluation.protocol import check_inputs
+from ..evaluation.scenarios import heldout_scenarios
+from ..io import StagedDir
+from ..pareto import DEFAULT_Q1_GRID, pareto_points, pareto_scenarios, plot_pareto, write_points
+from ..provenance import command_line, portable_path
+from .options import parse_key_values
+
+__all__ = ["register", "run"]
+
+#: The policies drawn by default (the infinite-horizon variants and u = 0 add little to the picture).
+DEFAULT_POLICIES = ("exact", "paper", "causal", "classical", "mpc")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return v
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("pareto", help="tracking vs winding wear over Q1: every policy's curve and the optimum's front",
+                       description=pareto_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--q1", nargs="+", type=_positive_float, metavar="Q1",
+                   help="the grid of Q1 (default 1e2 … 1e10, one per decade)")
+    p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME",
+                   help=f"model-based policies (default: {' '.join(DEFAULT_POLICIES)}; choices {list(POLICY_NAMES)})")
+    p.add_argument("--agent", nargs="+", metavar="PATH", help="trained agent folders, drawn beside them")
+    p.add_argument("--episodes", type=int, metavar="N", help="the first N held-out episodes (default all 20)")
+    p.add_argument("--quick", action="store_true",
+                   help="5 held-out episodes (2 random steps, 2 square, 1 sine) and Q1 every second decade")
+    p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="environment overrides, e.g. thermal_model:abs")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima")
+    p.add_argument("--out", "-o", default="results/pareto", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    held = heldout_scenarios()
+    if args.quick:
+        if args.episodes is not None:
+            raise UsageError("--quick sets the episodes; it cannot be combined with --episodes")
+        episodes = [held[0], held[1], held[10], held[11], held[15]]
+        grid = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID[::2]
+    else:
+        n = len(held) if args.episodes is None else args.episodes
+        if not 1 <= n <= len(held):
+            raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
+        episodes = held[:n]
+        grid = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID
+    if len(set(grid)) != len(grid):
+        raise UsageError("--q1: a value is given twice")
+    grid = tuple(sorted(grid))
+    overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
+    if "Q1" in overrides:
+        raise UsageError("--env-kwargs: Q1 is what the grid varies; give it with --q1")
+    names = list(args.policy or DEFAULT_POLICIES)
+    if "exact" not in names:
+        names.insert(0, "exact")  # the optimum of the linear model (and J/J_exact)
+    with user_input("--agent"):
+        policies = make_policies(names, args.agent or [])
+    with user_input("--env-kwargs"):
+        check_inputs(pareto_scenarios(episodes, grid), policies, overrides)
+    out = Path(args.out)
+    with StagedDir(out) as stage:
+        with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
+            points = pareto_points(episodes, policies, grid, env_overrides=overrides, optimum_pool=pool,
+                                   progress=not args.no_progress)
+        thermal = overrides.get("thermal_model", "linear")
+        record = {"command": command_line(), "q1_grid": list(grid), "episodes": [s.as_dict() for s in episodes],
+                  "policies": [p.name for p in policies], "env_overrides": overrides,
+                  "agents": [portable_path(p.spec.path, out) for p in policies if p.kind == "agent"]}
+        paths = write_points(stage.path, points, record)
+        paths.append(plot_pareto(stage.path / "pareto.png", points,
+                                 f"thermal_model={thermal!r}: {len(episodes)} held-out episodes, Q1 = "
+                                 f"{grid[0]:g} … {grid[-1]:g}"))
+        final = stage.commit()
+    _print(points)
+    print("wrote " + ", ".join(str(final / p.name) for p in paths))
+    print(f"pareto: {len(policies)} policies × {len(grid)} values of Q1 on {len(episodes)} episodes in "
+          f"{time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def _print(points: list[dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..evaluation.results import fmt
+
+    table = Table(title="J / J* per Q1 (the optimum's front = 1; its rows show the plan's UB / LB)")
+    qs = list(dict.fromkeys(p["Q1"] for p in points))
+    table.add_column("policy")
+    for q in qs:
+        table.add_column(f"{q:g}", justify="right")
+    for name in dict.fromkeys(p["policy"] for p in points):
+        by_q = {p["Q1"]: p for p in points if p["policy"] == name}
+        table.add_row(name, *(fmt(by_q[q]["J_ratio"]) if q in by_q else "" for q in qs))
+    Console(width=220).print(table)
