@@ -85,7 +85,7 @@ w_d (on d)  1e-4 K        per sample: a random walk of 1e-3 K/√s (ambient chan
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -93,6 +93,16 @@ import numpy as np
 import scipy.linalg
 
 from ema_env.model import EMAModel
+from ema_env.sensors import (
+    DEFAULT_SENSOR_STD,
+    DEFAULT_SENSORS,
+    ENCODER_COUNTS,
+    SENSOR_NAMES,
+    SENSOR_UNITS,
+    check_sensors,
+    output_matrix,
+    sensor_std,
+)
 
 from .dare import solve_dare
 
@@ -115,27 +125,11 @@ __all__ = [
     "CovarianceSequence",
     "Estimator",
     "KalmanFilter",
+    "EXACT_SENSOR_STD",
+    "initial_state_prior",
+    "kalman_filter_for",
 ]
 
-#: Names of the measurable components of ``z``, in the order of ``z``.
-SENSOR_NAMES: tuple[str, ...] = ("i_m", "theta_m", "omega_m", "theta_l", "omega_l", "d")
-SENSOR_UNITS: dict[str, str] = {
-    "i_m": "A", "theta_m": "rad", "omega_m": "rad/s", "theta_l": "rad", "omega_l": "rad/s", "d": "K",
-}
-#: Motor current, load position and a winding-temperature sensor.
-DEFAULT_SENSORS: tuple[str, ...] = ("i_m", "theta_l", "d")
-#: Counts per revolution of the default position encoder (12 bit).
-ENCODER_COUNTS = 4096
-_Q_ENC = 2.0 * math.pi / ENCODER_COUNTS / math.sqrt(12.0)  # encoder quantisation std (rad)
-#: Default measurement-noise standard deviations (module docstring: where they come from).
-DEFAULT_SENSOR_STD: dict[str, float] = {
-    "i_m": 0.01,
-    "theta_m": _Q_ENC,
-    "omega_m": math.sqrt(2.0) * _Q_ENC / 0.01,
-    "theta_l": _Q_ENC,
-    "omega_l": math.sqrt(2.0) * _Q_ENC / 0.01,
-    "d": 0.1,
-}
 KINDS: tuple[str, ...] = ("steady", "time_varying")
 STRUCTURES: tuple[str, ...] = ("auto", "augmented", "plant")
 
@@ -158,50 +152,6 @@ class NotDetectableError(ValueError):
 
 
 # ---------------------------------------------------------------------------- sensors and noise
-def _check_sensors(sensors: Any) -> tuple[str, ...]:
-    if isinstance(sensors, str):
-        sensors = (sensors,)
-    try:
-        names = tuple(sensors)
-    except TypeError:
-        raise ValueError(f"sensors must be a sequence of names from {SENSOR_NAMES}, got {sensors!r}") from None
-    if not names:
-        raise ValueError(f"sensors must name at least one of {SENSOR_NAMES}, got an empty sequence")
-    unknown = [s for s in names if not isinstance(s, str) or s not in SENSOR_NAMES]
-    if unknown:
-        raise ValueError(f"unknown sensor name(s) {unknown!r}; accepted: {list(SENSOR_NAMES)}")
-    dup = sorted({s for s in names if names.count(s) > 1})
-    if dup:
-        raise ValueError(f"sensors must not repeat a name, got {list(names)} ({dup} repeated)")
-    return names
-
-
-def output_matrix(sensors: Sequence[str] = DEFAULT_SENSORS) -> np.ndarray:
-    """Output matrix ``C`` (p × 6) with ``y = C z`` for the named sensors.
-
-    Parameters
-    ----------
-    sensors : sequence of str
-        Names from :data:`SENSOR_NAMES` (``"i_m", "theta_m", "omega_m", "theta_l", "omega_l",
-        "d"``), in the order of ``y``; default ``("i_m", "theta_l", "d")``.
-
-    Returns
-    -------
-    C : ndarray, shape (p, 6)
-        Row ``j`` is the unit vector of ``z`` picking ``sensors[j]``.
-
-    Raises
-    ------
-    ValueError
-        Empty sequence, unknown or repeated name (the message lists the accepted names).
-    """
-    names = _check_sensors(sensors)
-    C = np.zeros((len(names), len(SENSOR_NAMES)))
-    for j, s in enumerate(names):
-        C[j, SENSOR_NAMES.index(s)] = 1.0
-    return C
-
-
 def _positive(name: str, value: Any, *, allow_zero: bool) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
@@ -245,25 +195,8 @@ class SensorModel:
     std: Any = None
 
     def __post_init__(self) -> None:
-        names = _check_sensors(self.sensors)
-        if self.std is None:
-            stds = tuple(DEFAULT_SENSOR_STD[s] for s in names)
-        elif isinstance(self.std, Mapping):
-            extra = sorted(set(self.std) - set(names))
-            if extra:
-                raise ValueError(f"std given for {extra}, which are not among the sensors {list(names)}")
-            stds = tuple(
-                _positive(f"std[{s!r}]", self.std[s], allow_zero=False) if s in self.std else DEFAULT_SENSOR_STD[s]
-                for s in names
-            )
-        else:
-            try:
-                seq = list(np.asarray(self.std, dtype=object).reshape(-1))
-            except Exception:  # pragma: no cover
-                raise ValueError(f"std must be a mapping or a sequence of {len(names)} numbers") from None
-            if len(seq) != len(names):
-                raise ValueError(f"std must give {len(names)} values (one per sensor {list(names)}), got {len(seq)}")
-            stds = tuple(_positive(f"std[{s!r}]", v, allow_zero=False) for s, v in zip(names, seq))
+        names = check_sensors(self.sensors)
+        stds = sensor_std(names, self.std, allow_zero=False)
         object.__setattr__(self, "sensors", names)
         object.__setattr__(self, "std", stds)
         C = output_matrix(names)
@@ -563,7 +496,7 @@ class KalmanFilter:
     ) -> None:
         if not isinstance(model, EMAModel):
             raise ValueError(f"model must be an EMAModel, got {type(model).__name__}")
-        sm = sensors if isinstance(sensors, SensorModel) else SensorModel(tuple(_check_sensors(sensors)))
+        sm = sensors if isinstance(sensors, SensorModel) else SensorModel(tuple(check_sensors(sensors)))
         if noise is None:
             noise = NoiseModel()
         if not isinstance(noise, NoiseModel):
@@ -865,3 +798,48 @@ class KalmanFilter:
             f"KalmanFilter(sensors={list(self.sensors)}, kind={self.kind!r}, structure={self.structure!r}, "
             f"sigma_w={self.noise.sigma_w}, sigma_d={self.noise.sigma_d})"
         )
+
+
+# ---------------------------------------------------------------------------- from an env's configuration
+#: Measurement-noise floor (in each sensor's unit) for a sensor the env measures exactly (σ = 0):
+#: the filter needs an invertible V.
+EXACT_SENSOR_STD = 1e-6
+
+
+def initial_state_prior(config: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance of the env's initial state ``z_0`` (:class:`ema_env.config.EnvConfig`):
+    ``initial_state="rest"``: zero and zero; ``"random"``: ``θ_l ~ U(−θ, θ)``, ``ω_l ~ U(−ω, ω)``
+    (variances θ²/3, ω²/3), ``θ_m = n θ_l``, ``ω_m = n ω_l`` (``n = N_cl N_cm``, exactly
+    correlated), ``i_m = 0``, ``d ~ U(0, d)`` (mean d/2, variance d²/12), independent."""
+    mean, cov = np.zeros(6), np.zeros((6, 6))
+    if config.initial_state == "random":
+        p = config.model.params
+        n = p.N_cl * p.N_cm
+        th, om, d = (config.init_kwargs[k] for k in ("theta", "omega", "d"))
+        g_th = np.array([0.0, n, 0.0, 1.0, 0.0, 0.0])
+        g_om = np.array([0.0, 0.0, n, 0.0, 1.0, 0.0])
+        cov += np.outer(g_th, g_th) * th**2 / 3.0 + np.outer(g_om, g_om) * om**2 / 3.0
+        mean[5], cov[5, 5] = d / 2.0, d**2 / 12.0
+    return mean, cov
+
+
+def kalman_filter_for(config: Any, kind: str = "time_varying", structure: str = "auto") -> KalmanFilter:
+    """The Kalman filter of an env that shows ``y`` (``observation="output"``): its sensors and
+    measurement noise (a σ of 0, an exact sensor, becomes :data:`EXACT_SENSOR_STD`), its process
+    noise (``process_noise``, ``temperature_noise``) and, as the prior, the distribution of its
+    initial state (:func:`initial_state_prior`). ``kind="time_varying"`` (default: optimal from that
+    prior) or ``"steady"``; ``structure`` as :class:`KalmanFilter` (``"auto"``: the 6-state filter
+    with a temperature sensor, else the 5 plant states and ``d`` propagated).
+
+    Raises:
+        ValueError: the config does not observe an output; NotDetectableError: a steady filter the
+            sensors cannot support.
+    """
+    if config.observation != "output":
+        raise ValueError("kalman_filter_for needs an env with observation='output' (it shows y, not the state)")
+    std = [max(float(s), EXACT_SENSOR_STD) for s in config.sensor_std]
+    sensors = SensorModel(tuple(config.sensors), std=std)
+    noise = NoiseModel(sigma_w=config.process_std, sigma_d=config.temperature_std)
+    _, P0 = initial_state_prior(config)
+    return KalmanFilter(config.model, sensors, noise, kind=kind, structure=structure,
+                        P0=P0 if kind == "time_varying" else None)

@@ -460,6 +460,15 @@ class MPCController:
         out = np.array([self._control_row(i, int(k), Z2[i]) for i in range(Z2.shape[0])])
         return float(out[0]) if single else out
 
+    def control_row(self, i: int, k: int, z: np.ndarray) -> float:
+        """Input ``u_k`` (rad) of row ``i`` at its own step ``k`` (rows may be at different steps,
+        e.g. sub-environments that reset at different times; see :meth:`reset_row`)."""
+        if i >= len(self._rows) or self._rows[i].reference is None:
+            raise RuntimeError(f"MPCController: row {i} has no episode; call reset_row({i}, reference) first")
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < self.N:
+            raise RuntimeError(f"k must be a step 0 … {self.N - 1} of the episode, got {k!r}")
+        return self._control_row(int(i), int(k), np.asarray(z, dtype=np.float64).reshape(6))
+
     def _control_row(self, i: int, k: int, z: np.ndarray, record: bool = True) -> float:
         t0 = time.perf_counter()
         c0 = time.thread_time()

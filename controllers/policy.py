@@ -22,6 +22,12 @@ Methods (``task="regulate"`` gives the corresponding LQR):
 
 ``horizon="finite"`` (default; time-varying gains over the episode) or ``"infinite"``
 (steady-state gains); ``causal`` is infinite-horizon only.
+
+Partial measurement. On an env with ``observation="output"`` (it shows ``y = C z + v``, not the
+state) the policy needs ``estimator="kalman"``: the LQG of the separation principle, the same
+gains on the Kalman estimate ``ẑ_{k|k}`` of :func:`controllers.estimation.kalman_filter_for` (the
+env's sensors, noise and initial-state distribution), ``u_k = −K_k ẑ_{k|k} + f_k``. One filter
+per sub-environment (they may reset at different times).
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from ema_env.config import EnvConfig, env_config
 from .causal import DEFAULT_GAMMA, causal_gain
 from .dare import solve_dare
 from .env_access import episode_reference, observation_normalizer
+from .estimation import initial_state_prior, kalman_filter_for
 from .exact import classical_design, lq_design, riccati_gains, steady_state_lq_design
 from .law import FeedbackLaw, LQDesign
 from .paper import paper_design, paper_steady_state_design
@@ -58,6 +65,11 @@ class LQTPolicy:
         gamma: discount of the causal LQT (default :data:`controllers.causal.DEFAULT_GAMMA`).
         F: reference generator of the causal LQT acting on the observed window
             ``[r_k … r_{k+H}]`` ((H+1) × (H+1); default: shift and hold the last sample).
+        estimator: ``None`` (the env shows the state) or ``"kalman"`` (it shows ``y``: module
+            docstring).
+        kalman: the filter's ``kind``, ``"time_varying"`` (default) or ``"steady"``.
+        kalman_structure: ``"auto"`` (default), ``"augmented"`` (6 states) or ``"plant"`` (5 states,
+            ``d`` propagated): :class:`controllers.estimation.KalmanFilter`.
 
     Raises:
         ValueError: unknown ``method``/``horizon``, a combination that does not exist, or an
@@ -68,7 +80,7 @@ class LQTPolicy:
 
     def __init__(
         self, env: Any, method: str = "exact", horizon: str | None = None, gamma: float | None = None,
-        F: Any = None,
+        F: Any = None, estimator: str | None = None, kalman: str = "time_varying", kalman_structure: str = "auto",
     ):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -84,6 +96,19 @@ class LQTPolicy:
         self.horizon = horizon
         self.gamma = DEFAULT_GAMMA if gamma is None else float(gamma)
         cfg = env_config(env)
+        if estimator not in (None, "kalman"):
+            raise ValueError(f"estimator must be None or 'kalman', got {estimator!r}")
+        if cfg.observation == "output" and estimator is None:
+            raise ValueError("the env shows y = C z + v (observation='output'), not the state: pass "
+                             "estimator='kalman' (the LQG)")
+        if cfg.observation != "output" and estimator is not None:
+            raise ValueError("estimator='kalman' needs an env with observation='output'; this one shows the state")
+        self.estimator = estimator
+        self._kalman = (kalman, kalman_structure)
+        self._filters: list[Any] = []
+        if estimator is not None:
+            self._prior_mean, _ = initial_state_prior(cfg)
+            kalman_filter_for(cfg, *self._kalman)  # a filter the sensors cannot support is refused here
         self.config = cfg
         self._env = None if isinstance(env, EnvConfig) else env
         self._vecnormalize = observation_normalizer(env)
@@ -204,6 +229,15 @@ class LQTPolicy:
                 f"sub-environment {i} is at step {int(self._k[i])} but its design covers N = {self._law.N} "
                 "steps; pass episode_start at resets"
             )
+        if self.estimator is not None:  # the LQG: the law on [ẑ_{k|k}, reference window]
+            p = len(self.config.sensors)
+            if len(self._filters) != n:
+                self._filters = [kalman_filter_for(self.config, *self._kalman) for _ in range(n)]
+                starts = np.ones(n, dtype=bool)
+            for i in np.flatnonzero(starts):
+                self._filters[i].reset(self._prior_mean, n_rows=1)
+            zhat = np.stack([f.update(obs2[i, :p]) for i, f in enumerate(self._filters)])
+            obs2 = np.concatenate([zhat, obs2[:, p:]], axis=1)
         u = self._law.control(self._k, obs2)
         self._k += 1
         a = u / self.action_limit
@@ -211,6 +245,9 @@ class LQTPolicy:
         self.n_predictions += n
         self.n_clipped += int(clipped.sum())
         a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
+        if self.estimator is not None:  # the time update with the input the env applies
+            for i, f in enumerate(self._filters):
+                f.predict(float(a[i, 0]) * self.action_limit)
         return (a if batched else a[0]), None
 
     @property

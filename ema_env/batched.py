@@ -16,6 +16,7 @@ from gymnasium.utils import seeding
 
 from .config import EnvConfig, episode_bytes
 from .cost import stage_utility, terminal_cost
+from .sensors import SENSOR_NAMES
 from .validate import integer, memory
 
 __all__ = ["BatchedEMA", "check_num_envs", "parse_batch_actions"]
@@ -43,15 +44,16 @@ def parse_batch_actions(actions: Any, n: int) -> np.ndarray:
 def check_num_envs(config: EnvConfig, num_envs: Any, name: str = "num_envs") -> int:
     """``num_envs`` as an int ≥ 1 whose episodes fit in memory (``ValueError`` naming ``name``)."""
     num_envs = integer(name, num_envs, minimum=1)
-    memory(name, num_envs, num_envs * episode_bytes(config.episode_steps, config.preview_steps),
-           f"{num_envs} episodes' references and observations")
+    memory(name, num_envs, num_envs * episode_bytes(config.episode_steps, config.preview_steps, config.noise_per_step),
+           f"{num_envs} episodes' references, observations and noise")
     return num_envs
 
 
 class BatchedEMA:
     """State, references and generators of ``num_envs`` episodes, stepped together.
 
-    Layout: a (num_envs, 7 + H) float64 buffer holds ``[z_k, r_k … r_{k+H}]`` per row, which is
+    Layout: a (num_envs, 7 + H) float64 buffer holds ``[z_k, r_k … r_{k+H}]`` per row (and
+    ``log10 Q1`` of the episode in a last column with ``q1_range``), which is
     the observation (one cast to float32). During a step column 6 takes the input ``u_k``, so
     that one sample of every sub-environment is a single matrix product written straight into
     the second buffer (:meth:`EMAModel.step_stacked`); the two buffers then swap. The buffers
@@ -66,8 +68,12 @@ class BatchedEMA:
         self.n = int(num_envs)
         N, H = config.episode_steps, config.preview_steps
         self.N = N
-        self._w = np.zeros((self.n, 7 + H), order="F")
-        self._w_next = np.zeros((self.n, 7 + H), order="F")
+        # q1_range: a last column holds log10 Q1 of the row's episode (part of the observation)
+        self._q1_col = config.q1_range is not None
+        width = 7 + H + (1 if self._q1_col else 0)
+        self._w = np.zeros((self.n, width), order="F")
+        self._w_next = np.zeros((self.n, width), order="F")
+        self._q1 = np.full(self.n, float(config.weights.Q1[0, 0]))
         self.k = np.zeros(self.n, dtype=np.int64)
         # References time-major, (N + 1 + H, n): at a step the sub-environments read nearby
         # memory (their k are mostly equal), not one cache line per row of a (n, L) array.
@@ -82,6 +88,12 @@ class BatchedEMA:
         self._terminal = config.terminal_cost
         self._limit = config.action_limit
         self._obs_dtype = config.observation_dtype
+        # observation="output": y = C z + v (the measured components, noise pre-drawn per episode)
+        self._output = config.observation == "output"
+        self._sidx = [SENSOR_NAMES.index(name) for name in config.sensors]
+        p = len(self._sidx)
+        self._meas_t = np.zeros((N + 1, self.n, p)) if self._output and np.any(config.sensor_std > 0) else None
+        self._proc_t = np.zeros((N, self.n, 2)) if config.process_std > 0 or config.temperature_std > 0 else None
 
     @property
     def z(self) -> np.ndarray:
@@ -100,7 +112,16 @@ class BatchedEMA:
         ref = self.config.draw_reference(rng)
         self._refs_t[:, i] = ref
         self._w[i, :6] = self.config.draw_initial_state(rng, options)
-        self._w[i, 6:] = ref[: self._cols.size]
+        self._w[i, 6 : 7 + self._cols.size - 1] = ref[: self._cols.size]
+        if self._meas_t is not None or self._proc_t is not None:
+            meas, proc = self.config.draw_noise(rng)
+            if meas is not None:
+                self._meas_t[:, i] = meas
+            if proc is not None:
+                self._proc_t[:, i] = proc
+        if self._q1_col:
+            self._q1[i] = self.config.draw_q1(rng)
+            self._w[i, -1] = np.log10(self._q1[i])
         self.k[i] = 0
         self.done[i] = False
 
@@ -112,24 +133,46 @@ class BatchedEMA:
         """Reference samples ``r_0 … r_{N+H}`` of sub-environment ``i`` (a copy)."""
         return self._refs_t[:, i].copy()
 
-    def observe64(self) -> np.ndarray:
-        """Observations ``[z, r_k … r_{k+H}]`` of all sub-environments in float64, shape
-        (n, 7 + H): a read-only view of the state buffer, valid until the next :meth:`step`."""
+    def state_observation64(self) -> np.ndarray:
+        """``[z, r_k … r_{k+H}]`` of all sub-environments in float64 whatever the observation (a
+        read-only view of the state buffer, valid until the next :meth:`step`): what a
+        full-information reference controller sees."""
         view = self._w.view()
         view.setflags(write=False)
         return view
 
+    def observe64(self) -> np.ndarray:
+        """Observations of all sub-environments in float64, shape (n, obs_dim):
+        ``[z, r_k … r_{k+H}]`` (a read-only view of the state buffer, valid until the next
+        :meth:`step`) or, with ``observation="output"``, ``[y_k, r_k … r_{k+H}]``,
+        ``y_k = C z_k + v_k`` (a new array)."""
+        if not self._output:
+            view = self._w.view()
+            view.setflags(write=False)
+            return view
+        y = self._w[:, self._sidx]
+        if self._meas_t is not None:
+            y = y + self._meas_t.reshape(-1, self._meas_t.shape[2])[self.k * self.n + self._ref_base]
+        return np.concatenate([y, self._w[:, 6:]], axis=1)
+
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
-        """Observations ``[z, r_k … r_{k+H}]`` of the sub-environments ``idx`` (all by default)."""
-        w = self._w if idx is None else self._w[idx]
-        return w.astype(self._obs_dtype, order="C")
+        """Observations (as :meth:`observe64`) of the sub-environments ``idx`` (all by default), in
+        the configuration's observation dtype."""
+        if not self._output:
+            w = self._w if idx is None else self._w[idx]
+            return w.astype(self._obs_dtype, order="C")
+        obs = self.observe64()
+        return (obs if idx is None else obs[idx]).astype(self._obs_dtype, order="C")
 
     def reset_info(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        return {
+        info = {
             "state": self._w[idx, :6].copy(),
             "reference": self._refs_t[0, idx].copy(),
             "step": self.k[idx].copy(),
         }
+        if self._q1_col:
+            info["Q1"] = self._q1[idx].copy()
+        return info
 
     # ---------------------------------------------------------------- step
     def step(self, a: np.ndarray, active: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -149,10 +192,17 @@ class BatchedEMA:
         clipped = np.abs(a) > 1.0
         u = np.minimum(np.maximum(a, -1.0), 1.0) * self._limit
         r_k = w[:, 6].copy()
-        w[:, 6] = u
-        self.model.step_stacked(w[:, :7], out=nxt[:, :6])
+        if self._proc_t is None:
+            w[:, 6] = u
+            self.model.step_stacked(w[:, :7], out=nxt[:, :6])
+        else:  # the plant gets u + w_k, the winding a disturbance w_d,k (the cost keeps u)
+            noise = self._proc_t.reshape(-1, 2)[np.minimum(self.k, self.N - 1) * self.n + self._ref_base]
+            w[:, 6] = u + noise[:, 0]
+            self.model.step_stacked(w[:, :7], out=nxt[:, :6])
+            nxt[:, 5] += noise[:, 1]
         z, zn = w[:, :6], nxt[:, :6]
-        U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn)
+        U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn,
+                                                      Q1=self._q1 if self._q1_col else None)
         if active is not None:
             off = ~active
             zn[off] = z[off]
@@ -164,7 +214,10 @@ class BatchedEMA:
         if self._cols.size == 1:
             nxt[:, 6] = self._ref_at(self.k)
         else:
-            nxt[:, 6:] = self._refs_t.ravel()[(self.k * self.n + self._ref_base)[:, None] + self._cols * self.n]
+            nxt[:, 6 : 6 + self._cols.size] = self._refs_t.ravel()[(self.k * self.n + self._ref_base)[:, None]
+                                                                   + self._cols * self.n]
+        if self._q1_col:
+            nxt[:, -1] = w[:, -1]
         if active is not None:
             w[off, 6] = r_k[off]
             nxt[off, 6:] = w[off, 6:]
@@ -191,7 +244,8 @@ class BatchedEMA:
             if last.any():
                 phi, phi_tracking, phi_degradation = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
                 idx = np.flatnonzero(last)
-                terms = terminal_cost(self.weights, self.model, zn[idx], self._ref_at(self.k[idx], idx))
+                terms = terminal_cost(self.weights, self.model, zn[idx], self._ref_at(self.k[idx], idx),
+                                      P_N=self._q1[idx] if self.config.terminal_follows_q1 else None)
                 phi[idx], phi_tracking[idx], phi_degradation[idx] = terms[:3]
                 reward = reward - phi
         self.done |= terminated | truncated

@@ -23,6 +23,7 @@ from .envelope import observation_bounds, operating_envelope
 from .model import EMAModel
 from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
+from .sensors import DEFAULT_SENSORS, SENSOR_NAMES, check_sensors, output_matrix, sensor_std
 from .validate import boolean, choice, integer, mapping, memory, non_negative_real, positive_real
 
 __all__ = [
@@ -32,6 +33,10 @@ __all__ = [
     "build_model",
     "build_reference",
     "build_initial_state",
+    "build_measurement",
+    "build_q1_range",
+    "LOG10_Q1_BOUND",
+    "OBSERVATIONS",
     "INITIAL_STATES",
     "INIT_DEFAULTS",
     "DEFAULT_ACTION_LIMIT",
@@ -72,16 +77,74 @@ class EnvConfig:
     init_kwargs: dict[str, float]
     observation_dtype: type
     envelope: np.ndarray  # (6,) termination bounds |z_i| <= envelope_i (d: failure threshold)
-    obs_high: np.ndarray  # (6 + 1 + H,) observation Box bounds (symmetric)
+    obs_high: np.ndarray  # (6 + 1 + H,) bounds of the full-state observation (symmetric)
+    observation: str = "state"  # "state": [z, r window]; "output": [y, r window]
+    sensors: tuple[str, ...] = ()  # the measured components (observation="output")
+    sensor_std: np.ndarray | None = None  # (p,) measurement-noise σ per sensor
+    process_std: float = 0.0  # σ_w (rad) of the disturbance at the plant input, per sample
+    temperature_std: float = 0.0  # σ_d (K) of the disturbance of d, per sample
+    q1_range: tuple[float, float] | None = None  # Q1 drawn per episode, log-uniform (None: weights.Q1)
     kwargs: dict[str, Any] = field(default_factory=dict)  # as given, for the record
 
     @property
     def obs_dim(self) -> int:
-        return 6 + 1 + self.preview_steps
+        measured = len(self.sensors) if self.observation == "output" else 6
+        return measured + 1 + self.preview_steps + (1 if self.q1_range is not None else 0)
+
+    @property
+    def terminal_follows_q1(self) -> bool:
+        """Whether an episode's ``P̄_N`` is its drawn ``Q1`` (``q1_range`` set, ``P_N`` not given)."""
+        return self.q1_range is not None and self.kwargs.get("P_N") is None
+
+    def draw_q1(self, rng: np.random.Generator) -> float:
+        """An episode's ``Q1``: log-uniform in ``q1_range`` (drawn last at ``reset``, after the noise,
+        so that the rest of the episode is that of the same seed without it; no draw when the range
+        is a single value), else the weights' ``Q1``."""
+        if self.q1_range is None:
+            return float(self.weights.Q1[0, 0])
+        low, high = self.q1_range
+        if low == high:
+            return float(low)
+        return float(10.0 ** rng.uniform(np.log10(low), np.log10(high)))
+
+    @property
+    def output_matrix(self) -> np.ndarray:
+        """``C`` (p × 6) of the measured output ``y = C z + v`` (observation="output")."""
+        return output_matrix(self.sensors)
+
+    @property
+    def noise_per_step(self) -> int:
+        """Noise samples an episode draws per step (for the memory it needs)."""
+        meas = len(self.sensors) if self.observation == "output" and np.any(self.sensor_std > 0) else 0
+        return meas + (2 if self.process_std > 0 or self.temperature_std > 0 else 0)
+
+    @property
+    def has_noise(self) -> bool:
+        """Whether episodes draw noise (measurement noise of an output observation, or process noise)."""
+        measured = self.observation == "output" and self.sensor_std is not None and bool(np.any(self.sensor_std > 0))
+        return measured or self.process_std > 0 or self.temperature_std > 0
 
     def observation_space(self) -> spaces.Box:
-        high = self.obs_high.astype(self.observation_dtype)
+        high = self.obs_high
+        if self.observation == "output":  # measured components: their bounds plus 8 σ of noise
+            idx = [SENSOR_NAMES.index(s) for s in self.sensors]
+            high = np.concatenate([high[idx] + 8.0 * self.sensor_std, high[6:]])
+        if self.q1_range is not None:  # the last entry: log10 Q1 of the episode (a bound of every range)
+            high = np.append(high, LOG10_Q1_BOUND)
+        high = high.astype(self.observation_dtype)
         return spaces.Box(-high, high, dtype=self.observation_dtype)
+
+    def draw_noise(self, rng: np.random.Generator) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The episode's noise, drawn after the reference and the initial state: measurement noise
+        ``v_0 … v_N`` ((N + 1, p), observation="output") and process noise ``[w_k, w_d,k]`` for
+        ``k < N`` ((N, 2)); ``None`` for what is switched off (nothing is drawn then)."""
+        N = self.episode_steps
+        meas = proc = None
+        if self.observation == "output" and np.any(self.sensor_std > 0):
+            meas = rng.standard_normal((N + 1, len(self.sensors))) * self.sensor_std
+        if self.process_std > 0 or self.temperature_std > 0:
+            proc = rng.standard_normal((N, 2)) * np.array([self.process_std, self.temperature_std])
+        return meas, proc
 
     def action_space(self) -> spaces.Box:
         return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -177,6 +240,12 @@ class EnvConfig:
             "params": self.model.params.as_dict(),
             "weights": self.weights.as_dict(),
             "observation_dtype": np.dtype(self.observation_dtype).name,
+            "observation": self.observation,
+            "sensors": list(self.sensors),
+            "sensor_std": None if self.sensor_std is None else self.sensor_std.tolist(),
+            "process_std": self.process_std,
+            "temperature_std": self.temperature_std,
+            "q1_range": None if self.q1_range is None else list(self.q1_range),
         }
 
 
@@ -266,6 +335,52 @@ def build_reference(
     return None, {}, arr
 
 
+OBSERVATIONS = ("state", "output")
+
+
+def build_measurement(observation: str, sensors: Any, sensor_noise: Any, process_noise: Any, temperature_noise: Any,
+                      ) -> tuple[str, tuple[str, ...], np.ndarray | None, float, float]:
+    """``(observation, sensors, sensor_std, process_std, temperature_std)`` validated:
+    ``observation="output"`` measures ``sensors`` (default ``i_m, θ_l, d``) with Gaussian noise of
+    standard deviations ``sensor_noise`` (a mapping sensor → σ, a sequence, or None for the
+    defaults of :data:`ema_env.sensors.DEFAULT_SENSOR_STD`; 0 is an exact measurement);
+    ``process_noise`` (σ_w, rad) disturbs the plant input and ``temperature_noise`` (σ_d, K)
+    the winding temperature, per sample (default 0)."""
+    choice("observation", observation, OBSERVATIONS)
+    if observation == "state":
+        if sensors is not None or sensor_noise is not None:
+            raise ValueError("sensors and sensor_noise apply to observation='output' (the agent sees y); "
+                             "observation='state' shows the whole state")
+        names: tuple[str, ...] = ()
+        std = None
+    else:
+        names = check_sensors(DEFAULT_SENSORS if sensors is None else sensors)
+        std = np.array(sensor_std(names, sensor_noise, allow_zero=True, name="sensor_noise"))
+        std.setflags(write=False)
+    return (observation, names, std, non_negative_real("process_noise", process_noise),
+            non_negative_real("temperature_noise", temperature_noise))
+
+
+#: Bound of the ``log10 Q1`` observation entry with ``q1_range`` (the same for every range, so an
+#: agent conditioned on ``Q1`` runs at any ``Q1`` inside it, e.g. a range of a single value).
+LOG10_Q1_BOUND = 30.0
+
+
+def build_q1_range(q1_range: Any) -> tuple[float, float] | None:
+    """``(low, high)`` of the per-episode ``Q1`` (``1e-30 ≤ low ≤ high ≤ 1e30``), or None."""
+    if q1_range is None:
+        return None
+    if isinstance(q1_range, (str, bytes)) or not hasattr(q1_range, "__len__") or len(q1_range) != 2:
+        raise ValueError(f"q1_range must be a pair (low, high) of positive numbers, got {q1_range!r}")
+    low = positive_real("q1_range[0]", q1_range[0])
+    high = positive_real("q1_range[1]", q1_range[1])
+    if low > high:
+        raise ValueError(f"q1_range must have low <= high, got {q1_range!r}")
+    if not (10.0**-LOG10_Q1_BOUND <= low and high <= 10.0**LOG10_Q1_BOUND):
+        raise ValueError(f"q1_range must lie within [1e-30, 1e30], got {q1_range!r}")
+    return low, high
+
+
 def _observation_dtype(value: Any) -> type:
     try:
         obs_dtype = np.dtype(value).type
@@ -276,10 +391,11 @@ def _observation_dtype(value: Any) -> type:
     return obs_dtype
 
 
-def episode_bytes(episode_steps: int, preview_steps: int) -> int:
+def episode_bytes(episode_steps: int, preview_steps: int, noise_per_step: int = 0) -> int:
     """Bytes one episode needs for its reference (generated and kept: twice ``N + 1 + H``
-    float64 samples) and its observation buffers."""
-    return 16 * (episode_steps + 1 + preview_steps) + 48 * (7 + preview_steps)
+    float64 samples), its observation buffers and ``noise_per_step`` pre-drawn noise samples per
+    step."""
+    return 16 * (episode_steps + 1 + preview_steps) + 48 * (7 + preview_steps) + 8 * noise_per_step * (episode_steps + 1)
 
 
 def make_config(
@@ -301,6 +417,12 @@ def make_config(
     initial_state: str | None = None,
     init_kwargs: dict[str, Any] | None = None,
     observation_dtype: Any = np.float32,
+    observation: str = "state",
+    sensors: Any = None,
+    sensor_noise: Any = None,
+    process_noise: Any = 0.0,
+    temperature_noise: Any = 0.0,
+    q1_range: Any = None,
     params: EMAParameters | None = None,
     A2c: Any = None,
     render_mode: str | None = None,
@@ -318,7 +440,9 @@ def make_config(
         thermal_model=thermal_model, dt=dt, action_limit=action_limit,
         terminal_cost=terminal_cost, preview_steps=preview_steps,
         failure_temperature=failure_temperature, initial_state=initial_state,
-        init_kwargs=init_kwargs, observation_dtype=observation_dtype, **param_overrides,
+        init_kwargs=init_kwargs, observation_dtype=observation_dtype, observation=observation, sensors=sensors,
+        sensor_noise=sensor_noise, process_noise=process_noise, temperature_noise=temperature_noise,
+        q1_range=q1_range, **param_overrides,
     )
     if render_mode is not None:
         raise ValueError(f"render_mode must be None (EMADegradation-v0 does not render), got {render_mode!r}")
@@ -326,9 +450,11 @@ def make_config(
     model = build_model(params, param_overrides, dt, thermal_model, A2c)
     episode_steps = integer("episode_steps", episode_steps, minimum=1)
     preview_steps = integer("preview_steps", preview_steps, minimum=0)
+    measurement = build_measurement(observation, sensors, sensor_noise, process_noise, temperature_noise)
+    noise = (len(measurement[1]) if measurement[0] == "output" else 0) + (2 if measurement[3] or measurement[4] else 0)
     memory("preview_steps" if preview_steps > episode_steps else "episode_steps",
            preview_steps if preview_steps > episode_steps else episode_steps,
-           episode_bytes(episode_steps, preview_steps), "one episode's reference and observations")
+           episode_bytes(episode_steps, preview_steps, noise), "one episode's reference, observations and noise")
     action_limit = positive_real("action_limit", action_limit)
     failure_temperature = positive_real("failure_temperature", failure_temperature)
     terminal_cost = boolean("terminal_cost", terminal_cost)
@@ -343,7 +469,9 @@ def make_config(
         preview_steps=preview_steps, reference_name=ref_name, reference_kwargs=ref_kwargs,
         reference_array=ref_array, action_limit=action_limit, terminal_cost=terminal_cost,
         failure_temperature=failure_temperature, initial_state=initial_state, init_kwargs=init,
-        observation_dtype=obs_dtype, envelope=envelope, obs_high=obs_high, kwargs=given,
+        observation_dtype=obs_dtype, envelope=envelope, obs_high=obs_high, observation=measurement[0],
+        sensors=measurement[1], sensor_std=measurement[2], process_std=measurement[3], temperature_std=measurement[4],
+        q1_range=build_q1_range(q1_range), kwargs=given,
     )
     if ref_array is not None:
         cfg.check_reference_bounds(ref_array)

@@ -129,10 +129,12 @@ def stage_utility(
     u: Any,
     r: Any,
     z_next: np.ndarray,
+    Q1: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``U_k`` and its terms for state(s) ``z`` (…, 6), input(s) ``u`` (…), reference(s) ``r``
     (…; ignored by ``task="regulate"``) and the next state(s) ``z_next`` (…, 6). ``model``
-    supplies the tracked output ``C1 x = x[model.output_index]``.
+    supplies the tracked output ``C1 x = x[model.output_index]``. ``Q1`` (scalar or (…,))
+    replaces the weights' ``Q1`` (an episode's own, drawn with ``q1_range``).
 
     Returns:
         ``(U, tracking_cost, input_cost, degradation_cost, delta_d)``, each of shape ``z.shape[:-1]``.
@@ -144,7 +146,7 @@ def stage_utility(
         err = _error_term(weights.Q, z[..., :5])
     inp = weights._r * u * u
     dd = z_next[..., 5] - z[..., 5]
-    deg = weights._q1 * dd * dd
+    deg = (weights._q1 if Q1 is None else Q1) * dd * dd
     if type(err) is np.ndarray:  # batched: sum in place
         U = err + inp
         U += deg
@@ -153,11 +155,13 @@ def stage_utility(
 
 
 def terminal_cost(
-    weights: CostWeights, model: Any, z_N: np.ndarray, r_N: Any
+    weights: CostWeights, model: Any, z_N: np.ndarray, r_N: Any, P_N: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``Φ_N`` of docs/model.md §2 and its terms, for final state(s) ``z_N`` (…, 6) and final
     reference(s) ``r_N``: ``Φ_N = (C1 x_N − r_N)ᵀ S̄_N (C1 x_N − r_N) + Δd_Nᵀ P̄_N Δd_N`` with
     ``Δd_N = A3 x_N + (A4 − I) d_N`` (regulator: ``x_Nᵀ S̄_N x_N`` for the first term).
+
+    ``P_N`` (scalar or (…,)) replaces the weights' ``P̄_N`` (an episode's own ``Q1``).
 
     Returns:
         ``(Φ_N, tracking_term, degradation_term, Δd_N)``, each of shape ``z_N.shape[:-1]``, as
@@ -168,5 +172,5 @@ def terminal_cost(
     else:
         err = _error_term(weights.S_N, z_N[..., :5])
     dd = model.terminal_delta_d(z_N)
-    deg = weights.P_N[0, 0] * dd * dd
+    deg = (weights.P_N[0, 0] if P_N is None else P_N) * dd * dd
     return err + deg, err, deg, dd

@@ -117,7 +117,7 @@ def test_output_matrix_picks_the_named_components():
 
 @pytest.mark.parametrize(
     "bad, match",
-    [(["i_m", "speed"], r"unknown sensor name\(s\) \['speed'\]; accepted: \['i_m', 'theta_m'"),
+    [(["i_m", "speed"], r"unknown sensor name\(s\) \['speed'\].*accepted: \['i_m', 'theta_m'"),
      ([], "at least one"), (["d", "d"], "repeat"), (3, "sequence of names")],
 )
 def test_output_matrix_rejects_bad_names(bad, match):
@@ -137,7 +137,7 @@ def test_sensor_model_noise_and_defaults():
     y = sm.measure(np.zeros((20000, 6)), rng)
     np.testing.assert_allclose(y.std(axis=0), sm.std, rtol=0.03)
     for kwargs, match in [({"std": {"theta_m": 1.0}}, "not among the sensors"), ({"std": [1.0]}, "3 values"),
-                          ({"std": {"d": 0.0}}, "> 0"), ({"std": {"d": float("nan")}}, "finite")]:
+                          ({"std": {"d": 0.0}}, r"std\['d'\] must be a positive"), ({"std": {"d": float("nan")}}, "finite")]:
         with pytest.raises(ValueError, match=match):
             SensorModel(**kwargs)
 

@@ -24,7 +24,7 @@ from .evaluation.protocol import evaluate, scenario_configs
 from .evaluation.results import write_results
 from .evaluation.scenarios import Scenario
 from .io import write_json
-from .rl.agents import agent_thermal_model
+from .rl.agents import agent_thermal_model, read_agent_config
 
 __all__ = ["PLOT_SCENARIOS", "split_by_thermal_model", "compare"]
 
@@ -32,16 +32,22 @@ __all__ = ["PLOT_SCENARIOS", "split_by_thermal_model", "compare"]
 PLOT_SCENARIOS = ("fig2_q1=1e8", "fig3_q1=1e8", "heldout_random_steps_00", "heldout_square_00", "heldout_sine_00")
 
 
-def split_by_thermal_model(agents: Sequence[Path], thermal_model: str) -> tuple[list[Path], list[tuple[str, str]]]:
-    """The agents trained on ``thermal_model`` (their ``config.yml`` env kwargs, default
-    ``"linear"``), and ``(name, thermal model)`` of the others."""
+def split_by_thermal_model(agents: Sequence[Path], thermal_model: str,
+                           observation: str = "state") -> tuple[list[Path], list[tuple[str, str]]]:
+    """The agents trained on ``thermal_model`` and ``observation`` (their ``config.yml`` env kwargs,
+    defaults ``"linear"`` and ``"state"``), and ``(name, "key=value")`` of the others: an agent
+    that measured only the outputs is compared on output observations, where the model-based
+    policies act on Kalman estimates, and not beside full-state policies."""
     keep, other = [], []
     for folder in agents:
         model = agent_thermal_model(folder)
-        if model == thermal_model:
-            keep.append(Path(folder))
+        seen = str((read_agent_config(Path(folder)).get("env_kwargs") or {}).get("observation", "state"))
+        if model != thermal_model:
+            other.append((Path(folder).name, f"thermal_model:{model}"))
+        elif seen != observation:
+            other.append((Path(folder).name, f"observation:{seen}"))
         else:
-            other.append((Path(folder).name, model))
+            keep.append(Path(folder))
     return keep, other
 
 

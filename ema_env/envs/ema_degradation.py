@@ -10,6 +10,7 @@ import numpy as np
 
 from ..config import EnvConfig, make_config
 from ..cost import stage_utility, terminal_cost
+from ..sensors import SENSOR_NAMES
 
 __all__ = ["EMADegradationEnv"]
 
@@ -134,6 +135,11 @@ class EMADegradationEnv(gym.Env):
         self._d_fail = float(cfg.failure_temperature)
         self._H1 = cfg.preview_steps + 1
         self._obs_dtype = cfg.observation_dtype
+        self._sidx = [SENSOR_NAMES.index(name) for name in cfg.sensors] if cfg.observation == "output" else None
+        self._meas: np.ndarray | None = None
+        self._proc: np.ndarray | None = None
+        self._q1: float | None = None  # the episode's Q1 with q1_range
+        self._obs_dim = cfg.obs_dim
 
     # ------------------------------------------------------------------ gym API
     def reset(
@@ -142,6 +148,9 @@ class EMADegradationEnv(gym.Env):
         super().reset(seed=seed)
         ref = self.config.draw_reference(self.np_random)
         z0 = self.config.draw_initial_state(self.np_random, options)
+        if self.config.has_noise:
+            self._meas, self._proc = self.config.draw_noise(self.np_random)
+        self._q1 = self.config.draw_q1(self.np_random) if self.config.q1_range is not None else None
         self._ref = ref
         traj = ref[: self.episode_steps + 1].reshape(-1, 1)
         traj.setflags(write=False)
@@ -149,7 +158,10 @@ class EMADegradationEnv(gym.Env):
         self._z = z0
         self._k = 0
         self._done = False
-        return self._observe(z0, 0), {"state": z0.copy(), "reference": float(ref[0]), "step": 0}
+        info = {"state": z0.copy(), "reference": float(ref[0]), "step": 0}
+        if self._q1 is not None:
+            info["Q1"] = self._q1
+        return self._observe(z0, 0), info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._z is None:
@@ -164,8 +176,12 @@ class EMADegradationEnv(gym.Env):
         k = self._k
         z = self._z
         r_k = self._ref[k]
-        zn = self.model.step(z, u)
-        U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn)
+        if self._proc is None:
+            zn = self.model.step(z, u)
+        else:  # the plant gets u + w_k, the winding a disturbance w_d,k (the cost keeps u)
+            zn = self.model.step(z, u + float(self._proc[k, 0]))
+            zn[5] += self._proc[k, 1]
+        U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn, Q1=self._q1)
         utility = float(U)
         k1 = k + 1
         self._k = k1
@@ -190,7 +206,8 @@ class EMADegradationEnv(gym.Env):
         if terminated:
             info["termination_reason"] = reason
         elif truncated and self.config.terminal_cost:
-            phi, phi_tracking, phi_degradation, _ = terminal_cost(self.weights, self.model, zn, self._ref[k1])
+            phi, phi_tracking, phi_degradation, _ = terminal_cost(
+                self.weights, self.model, zn, self._ref[k1], P_N=self._q1 if self.config.terminal_follows_q1 else None)
             info["terminal_cost"] = float(phi)
             info["terminal_tracking_cost"] = float(phi_tracking)
             info["terminal_degradation_cost"] = float(phi_degradation)
@@ -203,9 +220,16 @@ class EMADegradationEnv(gym.Env):
 
     # ------------------------------------------------------------------ helpers
     def _observe(self, z: np.ndarray, k: int) -> np.ndarray:
-        obs = np.empty(6 + self._H1, dtype=self._obs_dtype)
-        obs[:6] = z
-        obs[6:] = self._ref[k : k + self._H1]
+        obs = np.empty(self._obs_dim, dtype=self._obs_dtype)
+        if self._sidx is None:
+            p = 6
+            obs[:6] = z
+        else:  # observation="output": y_k = C z_k + v_k
+            p = len(self._sidx)
+            obs[:p] = z[self._sidx] if self._meas is None else z[self._sidx] + self._meas[k]
+        obs[p : p + self._H1] = self._ref[k : k + self._H1]
+        if self._q1 is not None:
+            obs[-1] = np.log10(self._q1)
         return obs
 
     @property

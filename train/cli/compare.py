@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         scen = select_scenarios(suite_name, args.scenarios, args.horizon)
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
     with user_input("--env-kwargs"):
-        thermal = scenario_configs(scen[:1], overrides)[0].model.thermal_model
+        first = scenario_configs(scen[:1], overrides)[0]
+    thermal, observation = first.model.thermal_model, first.observation
     agent_dir = Path(args.agents) if args.agents is not None else PRETRAINED_DIR
     agents: list[Path] = []
     if not args.no_agents:
@@ -69,13 +70,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"no trained agents found in {agent_dir} (train one: ema-degradation train --algo sac); "
                   "comparing the analytic policies only")
     with user_input("--agents"):
-        agents, other = split_by_thermal_model(agents, thermal)
+        agents, other = split_by_thermal_model(agents, thermal, observation)
         policies = make_policies(args.policy or list(POLICY_NAMES), [str(a) for a in agents])
     if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
         limit_mpc(policies, QUICK_MPC_STEPS if args.quick else DEFAULT_MPC_STEPS)
-    for name, model in other:
-        print(f"skipping agent {name}: trained on thermal_model={model!r}, this comparison runs "
-              f"thermal_model={thermal!r} (compare it with --env-kwargs thermal_model:{model})")
+    for name, task in other:
+        print(f"skipping agent {name}: trained with {task}, this comparison runs thermal_model:{thermal} "
+              f"observation:{observation} (compare it with --env-kwargs {task})")
     with user_input("--env-kwargs"):
         check_inputs(scen, policies, overrides)
     out = Path(args.out)

@@ -8,7 +8,8 @@ k = 0…T, rad; for the regulator the RMSE of ``‖x‖``), ``peak_temperature``
 (``Σ u_k² dt``, rad²·s), ``life_consumed`` (the fraction of the winding insulation's rated life
 that the episode's heating consumes beyond ageing at ambient temperature: Montsinger's rule,
 class F at a 40 °C ambient, :mod:`train.evaluation.insulation`), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
-(1 if the episode terminated before N) and ``steps``. :func:`ratio` divides two costs and says
+(1 if the episode terminated before N) and ``steps``; for a policy that estimates the state
+(``observation="output"``) ``est_rmse_<state>``, the RMSE of ``ẑ_{k|k} − z_k`` per component. :func:`ratio` divides two costs and says
 ``None`` (undefined) when the denominator is zero or not finite.
 """
 
@@ -28,8 +29,12 @@ DEFAULT_INSULATION = InsulationModel()
 
 __all__ = ["METRICS", "SUMMARY_METRICS", "episode_metrics", "ratio", "summary_group", "summarise"]
 
+#: The components of the state, for the estimation RMSE.
+STATE_NAMES = ("i_m", "theta_m", "omega_m", "theta_l", "omega_l", "d")
+ESTIMATION_METRICS = tuple(f"est_rmse_{s}" for s in STATE_NAMES)
 METRICS = ("J", "J_tracking", "J_input", "J_degradation", "rmse", "peak_temperature", "final_temperature",
-           "sum_dd2", "input_energy", "life_consumed", "saturated_fraction", "ended_early", "steps")
+           "sum_dd2", "input_energy", "life_consumed", "saturated_fraction", "ended_early", "steps",
+           *ESTIMATION_METRICS)
 #: Metrics averaged per (policy, group) by :func:`summarise`.
 SUMMARY_METRICS = ("J_ratio", "J_ratio_exact", "J", "J_star_gap", "rmse", "peak_temperature", "sum_dd2",
                    "input_energy", "life_consumed", "saturated_fraction", "ended_early")
@@ -61,7 +66,15 @@ def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel 
         "saturated_fraction": float(np.mean(np.abs(ep.U) >= limit * (1 - 1e-12))) if T else 0.0,
         "ended_early": float(ep.terminated),
         "steps": float(T),
+        **_estimation_rmse(ep),
     }
+
+
+def _estimation_rmse(ep: Episode) -> dict[str, float | None]:
+    if ep.estimates is None or ep.estimates.shape[0] == 0:
+        return {k: None for k in ESTIMATION_METRICS}
+    err = ep.estimates - ep.Z[: ep.estimates.shape[0]]
+    return {k: float(v) for k, v in zip(ESTIMATION_METRICS, np.sqrt(np.mean(err**2, axis=0)))}
 
 
 def ratio(num: float | None, den: float | None) -> float | None:

@@ -5,7 +5,11 @@ Ratios (``None`` where the denominator is missing, zero or not finite):
 
 - ``J_ratio = J / J*``: to the optimum of the model being simulated (:mod:`.optimum`): the exact
   LQT on the linear thermal model, the certified optimum (its lower bound) on ``"abs"``, with
-  ``J_star``, ``J_star_gap`` and ``J_star_source`` beside it;
+  ``J_star``, ``J_star_gap`` and ``J_star_source`` beside it. Where the policies see only a noisy
+  output (``observation="output"``) on the linear model, or the plant is disturbed
+  (``process_noise``, ``temperature_noise``), ``J*`` is the **full-information** exact LQT on the
+  same episode (the same noise), which the evaluation adds as the row
+  ``exact_full_information``: ``J / J*`` is then the price of measuring less;
 - ``J_ratio_exact = J / J_exact``: to the exact finite-horizon LQT of the same episode (the
   project's earlier reference; the same as ``J_ratio`` on the linear model).
 
@@ -19,11 +23,13 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from controllers import LQTPolicy
 from ema_env.config import EnvConfig, make_config
 
 from .metrics import METRICS, episode_metrics, ratio
@@ -58,8 +64,13 @@ def scenario_configs(scenarios: Sequence[Scenario], env_overrides: dict[str, Any
 def agent_config(agent: Any, kwargs: dict[str, Any]) -> EnvConfig:
     """The configuration an agent runs a scenario with: the scenario's kwargs and the agent's
     observation/action interface (:data:`AGENT_INTERFACE_KEYS`), checked against the spaces it was
-    trained on (``ValueError`` naming what differs)."""
+    trained on (``ValueError`` naming what differs). An agent trained with ``q1_range`` (conditioned
+    on the trade-off) gets ``q1_range = (Q1, Q1)`` with the scenario's ``Q1``: it observes
+    ``log10 Q1`` of the scenario, whose cost and episode are unchanged."""
     interface = {k: agent.env_kwargs[k] for k in AGENT_INTERFACE_KEYS if k in agent.env_kwargs}
+    if agent.env_kwargs.get("q1_range") is not None:  # conditioned on Q1: it observes the scenario's
+        q1 = float(make_config(**kwargs).weights.Q1[0, 0])
+        interface["q1_range"] = (q1, q1)  # a single value: no draw, the episode is the scenario's
     config = make_config(**{**kwargs, **interface})
     agent.check_env(config)
     return config
@@ -124,7 +135,7 @@ def evaluate(
     optima: dict[int, Any] = {}
     if optimum:
         for i, (sc, cfg) in enumerate(zip(scenarios, configs)):
-            if cfg.model.thermal_model == "abs":
+            if cfg.model.thermal_model == "abs" and not _process_noise(cfg):
                 optima[i] = pool.submit(cfg, *episode_start(cfg, sc.seed))
     # Scenarios that differ only in their weights share the dynamics and the episode: their
     # model-based policies (whose designs do depend on the weights) run as rows of one batched
@@ -147,7 +158,8 @@ def evaluate(
                 for i in members:  # the agent ignores the weights: simulate once, cost per scenario
                     aconfig = agent_configs[p.name, scenarios[i].name]
                     if first is None:
-                        first = simulate(aconfig, scenarios[i].seed, [AgentRows(p.spec)], progress=bar.update)[0]
+                        first = simulate(aconfig, scenarios[i].seed, [AgentRows(p.spec, 1, aconfig)],
+                                         progress=bar.update)[0]
                         episodes[i][p.name] = first
                     else:
                         episodes[i][p.name] = first.recosted(aconfig)
@@ -158,6 +170,8 @@ def evaluate(
                 stars.append(None)
             elif i in optima:
                 stars.append(pool.result(optima[i]))
+            elif needs_full_information(cfg):
+                stars.append(_full_information_optimum(cfg, episodes[i].get(FULL_INFORMATION)))
             else:
                 stars.append(_linear_optimum(cfg, sc, episodes[i].get("exact"), pool))
     finally:
@@ -172,23 +186,48 @@ def evaluate(
         J_exact = metrics["exact"]["J"] if "exact" in metrics else None
         star = stars[i]
         J_star = None if star is None else star.J_star
-        for p in policies:
-            row: dict[str, Any] = {"policy": p.name, "scenario": sc.name, "group": sc.group}
-            if p.name in metrics:
-                row.update(metrics[p.name])
+        names = [p.name for p in policies] + ([FULL_INFORMATION] if FULL_INFORMATION in episodes[i]
+                                              or FULL_INFORMATION in unavailable[i] else [])
+        for name in names:
+            row: dict[str, Any] = {"policy": name, "scenario": sc.name, "group": sc.group}
+            if name in metrics:
+                row.update(metrics[name])
                 row["J_ratio"] = ratio(row["J"], J_star)
                 row["J_ratio_exact"] = ratio(row["J"], J_exact)
                 row.update(available=True, unavailable="")
             else:
                 row.update({m: None for m in METRICS})
-                row.update(J_ratio=None, J_ratio_exact=None, available=False, unavailable=unavailable[i][p.name])
+                row.update(J_ratio=None, J_ratio_exact=None, available=False, unavailable=unavailable[i][name])
             row.update(J_star=J_star, J_star_gap=None if star is None else star.gap,
                        J_star_source="" if star is None else star.source)
             rows.append(row)
         if sc.name in keep_trajectories:
-            kept[sc.name] = {p.name: episodes[i][p.name] for p in policies if p.name in episodes[i]}
+            kept[sc.name] = {name: episodes[i][name] for name in names if name in episodes[i]}
     return {"rows": rows, "trajectories": kept,
             "optima": {sc.name: star for sc, star in zip(scenarios, stars) if star is not None}}
+
+
+#: The full-information reference row (the exact LQT given the true state) added where the policies
+#: see only ``y`` or the plant is disturbed: ``J*`` there.
+FULL_INFORMATION = "exact_full_information"
+
+
+def _process_noise(config: EnvConfig) -> bool:
+    return config.process_std > 0 or config.temperature_std > 0
+
+
+def needs_full_information(config: EnvConfig) -> bool:
+    """Whether ``J*`` is the full-information LQT's cost: the env shows ``y`` (the price of
+    measuring less) on the linear model, or the plant is disturbed (no certified deterministic
+    optimum applies)."""
+    return _process_noise(config) or (config.observation == "output" and config.model.thermal_model == "linear")
+
+
+def _full_information_optimum(config: EnvConfig, full: Episode | None) -> Optimum:
+    if full is None:
+        return Optimum(None, None, None, "full-information LQT", 0.0, "the full-information LQT could not run")
+    plan = episode_metrics(full, config)
+    return Optimum(plan["J"], plan["J"], 0.0, "full-information LQT", 0.0, plan=plan)
 
 
 def _linear_optimum(config: EnvConfig, scenario: Scenario, exact: Episode | None, pool: OptimumPool) -> Optimum:
@@ -220,6 +259,14 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
     rows_ctl = AnalyticRows(pols_all, configs[members[0]]) if pols_all else None
     if rows_ctl is not None:
         controllers.append(rows_ctl)
+    for i in members:  # the full-information reference where the policies see y or the plant is noisy
+        if needs_full_information(configs[i]):
+            try:
+                ref = LQTPolicy(configs[i], estimator="kalman" if configs[i].observation == "output" else None)
+                controllers.append(AnalyticRows([ref], configs[members[0]], full_information=True))
+                owners.append((i, FULL_INFORMATION))
+            except (ValueError, RuntimeError) as exc:
+                unavailable[i][FULL_INFORMATION] = f"{type(exc).__name__}: {exc}"
     for i in members:
         for p in mpc:
             spec = dict(p.spec)
@@ -237,9 +284,15 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
         return
     base = configs[members[0]]
     eps = simulate(base, scenarios[members[0]].seed, controllers, progress=progress)
-    failed_rows = rows_ctl.failed if rows_ctl is not None else {}
+    failed_rows = dict(rows_ctl.failed) if rows_ctl is not None else {}
+    estimates = []  # per row: the controller's state estimates (observation="output")
+    for c in controllers:
+        est = None if c.estimator is None else c.estimator.estimates()
+        estimates += [None if est is None else est[:, j] for j in range(c.rows)]
     for r, ((i, name), ep) in enumerate(zip(owners, eps)):
         if r in failed_rows:
             unavailable[i][name] = failed_rows[r]
-        else:
-            episodes[i][name] = ep if i == members[0] else ep.recosted(configs[i])
+            continue
+        if estimates[r] is not None:
+            ep = replace(ep, estimates=estimates[r][: ep.steps])
+        episodes[i][name] = ep if i == members[0] else ep.recosted(configs[i])

@@ -34,6 +34,9 @@ class RowController(Protocol):
     #: Whether :meth:`act` reads ``obs`` (the env's observation dtype); if no controller does, the
     #: engine skips that cast.
     needs_env_observation: bool
+    #: Whether the controller is a full-information reference: it is given the state
+    #: ``[z, r_k … r_{k+H}]`` as ``obs64`` even when the env shows ``y`` (``observation="output"``).
+    full_information: bool
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         """Episodes begin; ``references[i]`` is ``r_0 … r_N`` of row ``i``."""
@@ -56,6 +59,8 @@ class Episode:
             or if the episode terminated early).
         terminated, reason: whether and why it ended early.
         seed: the seed it was reset with.
+        estimates: ``ẑ_{k|k}`` (T, 6) of a policy that estimates the state (``observation="output"``),
+            else None.
     """
 
     Z: np.ndarray
@@ -70,6 +75,7 @@ class Episode:
     terminated: bool
     reason: str
     seed: int
+    estimates: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -137,14 +143,16 @@ def simulate(
     a = np.zeros(n)
     tick = max(1, N // 100)
     cast = any(c.needs_env_observation for c in controllers)
+    oracle = [getattr(c, "full_information", False) for c in controllers]
     recorded = [(terms[key], key) for key in terms]
     everyone = True  # no row has ended yet (the common case: one array product per step)
     for k in range(N):
         obs64 = core.observe64()
         obs = core.observe() if cast else obs64
+        state64 = core.state_observation64() if any(oracle) else None
         for j, c in enumerate(controllers):
             s = slice(bounds[j], bounds[j + 1])
-            a[s] = c.act(k, obs64[s], obs[s])
+            a[s] = c.act(k, state64[s] if oracle[j] else obs64[s], obs[s])
         np.clip(a, -1.0, 1.0, out=a)
         if everyone:
             out = core.step(a)
