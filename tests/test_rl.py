@@ -471,3 +471,31 @@ def test_bad_hyperparameter_files(content, words, tmp_path, capsys):
     for w in words:
         assert w in err, (w, err)
     assert not (tmp_path / "run").exists()
+
+
+def test_frame_stacked_agent_on_noisy_outputs(tmp_path):
+    """``frame_stack`` (SB3's VecFrameStack over the normalised observations) on an env that
+    shows y: the run's test costs equal the loaded agent stepped here on a single env, its
+    ``predict`` keeping the stack (zeros before the first frame, reset at episode starts)."""
+    from train.rl.agents import load_agent
+
+    out = tmp_path / "stacked"
+    env_kw = ["observation:output", "process_noise:0.01"]
+    _run(_train_cmd("sac", out, 192, "--seed", "3", "--test-episodes", "2", env=env_kw, eval_freq=0,
+                    ckpt_freq=0) + ["--hyperparams", "frame_stack:3"])
+    agent = load_agent(out)
+    assert agent.frame_stack == 3 and agent.observation_space.shape == (4,)
+    assert agent.model.observation_space.shape == (12,)
+    metrics = json.loads((out / "metrics.json").read_text())
+    kw = {"episode_steps": 50, "observation": "output", "process_noise": 0.01}
+    for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
+        env = gym.make(ENV_ID, **kw)
+        obs, _ = env.reset(seed=seed)
+        total, start, done = 0.0, True, False
+        while not done:
+            action, _ = agent.predict(obs, episode_start=np.array([start]))
+            start = False
+            obs, _, term, trunc, info = env.step(action)
+            total += info["utility"]
+            done = term or trunc
+        assert total == pytest.approx(J, rel=1e-5)

@@ -4,7 +4,9 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
 - ``bench env``: single-env ``step()`` throughput of ``EMADegradation-v0`` (linear and ``abs``)
   against Gymnasium's ``Pendulum-v1`` (goals ≥ 1.0 and ≥ 0.5); the native vector env at 1024
   sub-environments against the single env (goal ≥ 100×); and the native vector env against
-  ``gymnasium.vector.SyncVectorEnv`` of the same id at 64 sub-environments.
+  ``gymnasium.vector.SyncVectorEnv`` of the same id at 64 sub-environments; and the observation
+  options (noisy outputs with process noise, ``observation="output"``) against the full-state
+  observation, single and at 1024 sub-environments (goal: < 20 % more per step).
 - ``bench lqt``: the exact finite-horizon LQT design at N = 300000 against a straightforward
   per-stage numpy recursion (goal ≥ 10× and < 1 s), gains compared to 1e-9.
 - ``bench optimal``: the certified optimum of the ``abs`` model (:func:`controllers.solve_optimal`,
@@ -15,7 +17,10 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
 - ``bench mpc``: the receding-horizon MPC (:class:`controllers.MPCController`, defaults) on the
   held-out episodes of the ``abs`` model at ``Q1 = 1e8``: step time (median, 99th percentile; goals
   < 1 ms and < 5 ms) and ``J / J*`` (goal ≤ 1.01), and the horizon study that chose ``H``.
-- ``bench all``: every benchmark.
+- ``bench sweep``: a grid of 8 tiny training runs (PPO, 4096 steps each) through ``ema-degradation
+  sweep`` on a local Ray with 2 CPUs, Ray's start included, against the same 8 ``train`` commands
+  run two at a time by hand (a pool of 2 subprocesses); goal ≤ 1.3× the by-hand wall time.
+- ``bench all``: every benchmark (``sweep`` too).
 """
 
 from __future__ import annotations
@@ -34,7 +39,8 @@ import ema_env  # noqa: F401  (registers the id)
 from controllers.bench import bench_lqt_design
 from ema_env.config import make_config
 
-__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "bench_optimal", "bench_mpc", "print_report", "run_benchmarks"]
+__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "bench_optimal", "bench_mpc", "bench_sweep", "print_report",
+           "run_benchmarks"]
 
 
 def _interleaved_best(runs: dict[str, Callable[[], int]], repeats: int) -> dict[str, float]:
@@ -81,6 +87,11 @@ def _vector_env_run(venv: Any, steps: int, seed: int = 0) -> Callable[[], int]:
     return run
 
 
+#: The observation options of ``bench env``: noisy outputs (default sensors and noise) and process
+#: noise on the plant input and the winding.
+NOISY_OUTPUT = {"observation": "output", "process_noise": 0.01, "temperature_noise": 1e-4}
+
+
 def bench_env(quick: bool = False) -> dict[str, Any]:
     """Measure the env throughputs and their ratios (see module docstring)."""
     steps = 4_000 if quick else 20_000
@@ -99,6 +110,10 @@ def bench_env(quick: bool = False) -> dict[str, Any]:
         "vector1024_abs_env_steps_per_s": _vector_env_run(
             gym.make_vec("EMADegradation-v0", num_envs=1024, thermal_model="abs", **vec), max(10, vsteps // 10)
         ),
+        "ema_output_steps_per_s": _single_env_run(lambda: gym.make("EMADegradation-v0", **NOISY_OUTPUT), steps),
+        "vector1024_output_env_steps_per_s": _vector_env_run(
+            gym.make_vec("EMADegradation-v0", num_envs=1024, **NOISY_OUTPUT, **vec), vsteps
+        ),
         "vector64_env_steps_per_s": _vector_env_run(gym.make_vec("EMADegradation-v0", num_envs=64, **vec), vsteps),
         "sync64_env_steps_per_s": _vector_env_run(
             gym.make_vec("EMADegradation-v0", num_envs=64, vectorization_mode="sync"), max(20, vsteps // 10)
@@ -110,12 +125,16 @@ def bench_env(quick: bool = False) -> dict[str, Any]:
         "abs_vs_pendulum": res["ema_abs_steps_per_s"] / res["pendulum_steps_per_s"],
         "vector1024_vs_single": res["vector1024_env_steps_per_s"] / res["ema_linear_steps_per_s"],
         "vector64_vs_sync64": res["vector64_env_steps_per_s"] / res["sync64_env_steps_per_s"],
+        "output_vs_state_single": res["ema_output_steps_per_s"] / res["ema_linear_steps_per_s"],
+        "output_vs_state_vector1024": res["vector1024_output_env_steps_per_s"] / res["vector1024_env_steps_per_s"],
     }
     res["goals"] = {
         "linear_vs_pendulum": 1.0,
         "abs_vs_pendulum": 0.5,
         "vector1024_vs_single": 100.0,
         "vector64_vs_sync64": None,
+        "output_vs_state_single": 1 / 1.2,  # observation options add < 20 % to a step
+        "output_vs_state_vector1024": 1 / 1.2,
     }
     return res
 
@@ -147,7 +166,7 @@ def print_report(title: str, res: dict[str, Any]) -> None:
         print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
-BENCHMARKS = ("env", "lqt", "optimal", "mpc", "all")
+BENCHMARKS = ("env", "lqt", "optimal", "mpc", "sweep", "all")
 
 
 def _optimal_cases(cases: list[tuple[str, dict[str, Any], int]], gap_tol: float = 1e-3) -> list[dict[str, Any]]:
@@ -299,6 +318,44 @@ def bench_mpc(quick: bool = False) -> dict[str, Any]:
     }
 
 
+def bench_sweep(quick: bool = False) -> dict[str, Any]:
+    """Wall time of a grid of tiny runs through :func:`train.sweep.run_sweep` on a local Ray (2
+    CPUs) against the same ``train`` commands, two at a time, by hand (module docstring)."""
+    import subprocess
+    import sys
+    import tempfile
+    from concurrent.futures import ThreadPoolExecutor
+    from pathlib import Path
+
+    from .sweep import SweepSpec, expand, run_sweep
+
+    seeds = list(range(4 if quick else 8))
+    spec = SweepSpec(algos=["ppo"], seeds=seeds, env_kwargs={"episode_steps": 200},
+                     eval_env_kwargs={"episode_steps": 200}, hyperparams={"n_steps": 128, "batch_size": 128},
+                     timesteps=4096, eval_freq=2048, eval_episodes=2, test_episodes=2, checkpoint_freq=2048)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    with tempfile.TemporaryDirectory(prefix="ema-bench-sweep-") as tmp:
+        runs = expand(spec)
+
+        def by_hand(run: Any) -> int:
+            cmd = [sys.executable, "-m", "train", *run.train_args, "-o", str(Path(tmp) / "hand" / run.name)]
+            return subprocess.run(cmd, env=env, capture_output=True, check=False).returncode
+
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(2) as pool:
+            codes = list(pool.map(by_hand, runs))
+        hand = time.perf_counter() - t0
+        if any(codes):
+            raise RuntimeError(f"bench sweep: a by-hand run failed (exit codes {codes})")
+        t0 = time.perf_counter()
+        run_sweep(spec, Path(tmp) / "sweep", num_cpus=2, report_suite=None, command="ema-degradation bench sweep",
+                  log=lambda msg: None)
+        ray_wall = time.perf_counter() - t0
+    return {"runs": len(runs), "timesteps_per_run": spec.timesteps, "by_hand_2_at_a_time_s": hand,
+            "sweep_local_ray_2cpus_s": ray_wall, "ratios": {"sweep_over_by_hand": ray_wall / hand},
+            "goals": {"sweep_over_by_hand": 1.3}, "lower_is_better": ("sweep_over_by_hand",)}
+
+
 def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
     """Run the benchmark(s) ``which`` (:data:`BENCHMARKS`), printing each report; returns them all
     with the machine they ran on."""
@@ -326,4 +383,7 @@ def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
         for row in report["mpc"]["horizon_study"]:
             print(f"  H = {row['H']:3d}: J/J* mean {row['J_over_optimum_mean']:.4f} max {row['J_over_optimum_max']:.4f}"
                   f", step median {row['step_ms_median']:.2f} ms, p99 {row['step_ms_p99']:.2f} ms")
+    if which in ("sweep", "all"):
+        report["sweep"] = bench_sweep(quick=quick)
+        print_report("sweep on a local Ray against two runs at a time by hand (s)", report["sweep"])
     return report

@@ -144,7 +144,10 @@ class TrainedAgent:
         model: the Stable-Baselines3 model.
         normalizer: the frozen ``VecNormalize`` (``obs_rms``, ``clip_obs``, ``epsilon``,
             ``norm_obs``; no env attached) whose ``normalize_obs`` :meth:`predict` applies.
-        observation_space, action_space: the spaces it was trained on.
+        frame_stack: frames the model sees at once (the ``frame_stack`` hyperparameter, SB3's
+            ``VecFrameStack``: the last ``n`` observations, oldest first, zeros before the
+            episode's first, then normalised); :meth:`predict` keeps that stack itself.
+        observation_space, action_space: the spaces of one env step it was trained on (one frame).
     """
 
     def __init__(
@@ -163,9 +166,24 @@ class TrainedAgent:
         self.env_kwargs: dict[str, Any] = dict(config.get("env_kwargs") or {})
         self.name = name
         self.path = path
-        self.observation_space: spaces.Box = model.observation_space
+        hp = config.get("hyperparams") or {}
+        self.frame_stack = int(hp.get("frame_stack", 1))
+        #: ``(base, scale)`` of a residual agent (:mod:`train.rl.residual`), else None
+        self.residual: tuple[str, float] | None = None
+        if self.algo == "residual":
+            from .residual import residual_settings
+
+            self.residual = residual_settings(hp)
+        stacked = model.observation_space
+        frame = int(np.prod(stacked.shape)) // self.frame_stack  # one frame of what the model sees
+        d = frame - (1 if self.residual else 0)  # of what the env shows
+        self.observation_space: spaces.Box = (stacked if d == frame and self.frame_stack == 1 else
+                                              spaces.Box(stacked.low[:d], stacked.high[:d], dtype=stacked.dtype))
+        self._frame = frame
+        self._base: Any = None
         self.action_space: spaces.Box = model.action_space
-        self._obs_dim = int(np.prod(self.observation_space.shape))
+        self._obs_dim = d
+        self._stack: np.ndarray | None = None
         self._trained_config: EnvConfig | None = trained_config
 
     # ------------------------------------------------------------------ interface
@@ -178,7 +196,7 @@ class TrainedAgent:
 
     @property
     def preview_steps(self) -> int:
-        return self._obs_dim - 7
+        return self.trained_config.preview_steps
 
     def check_env(self, env: Any) -> None:
         """Raise ``ValueError`` unless ``env`` has the spaces this agent was trained on.
@@ -253,9 +271,17 @@ class TrainedAgent:
 
     # ------------------------------------------------------------------ SB3 API
     def normalize_obs(self, observation: np.ndarray) -> np.ndarray:
+        """Raw (stacked, with ``frame_stack > 1``) observations normalised with the frozen
+        statistics (float32)."""
         if self.normalizer is None:
             return np.asarray(observation, dtype=np.float32)
         return self.normalizer.normalize_obs(observation)
+
+    def act_stacked(self, stacked: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Actions for raw stacked observations (n, frame_stack · obs_dim), oldest frame first
+        (normalised, then SB3's ``predict``)."""
+        action, _ = self.model.predict(self.normalize_obs(np.asarray(stacked)), deterministic=deterministic)
+        return action
 
     def predict(
         self,
@@ -264,18 +290,54 @@ class TrainedAgent:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        """Action(s) in ``[-1, 1]`` for RAW observation(s) of shape (obs_dim,) or (n, obs_dim)."""
+        """Action(s) in ``[-1, 1]`` for RAW observation(s) of shape (obs_dim,) or (n, obs_dim); with
+        ``frame_stack > 1`` the stack of the last frames is kept here (reset where
+        ``episode_start`` is true, and at the first call)."""
         obs = np.asarray(observation)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self._obs_dim:
             raise ValueError(
                 f"agent {self.name!r} takes observations of shape ({self._obs_dim},) or (n, {self._obs_dim}) "
                 f"(trained with preview_steps={self.preview_steps}), got {obs.shape}"
             )
-        return self.model.predict(self.normalize_obs(obs), state=state, episode_start=episode_start,
-                                  deterministic=deterministic)
+        if self.frame_stack == 1 and self.residual is None:
+            return self.model.predict(self.normalize_obs(obs), state=state, episode_start=episode_start,
+                                      deterministic=deterministic)
+        rows = obs.reshape(-1, self._obs_dim)
+        n = rows.shape[0]
+        fresh = self._stack is None or self._stack.shape[0] != n
+        if fresh:
+            self._stack = np.zeros((n, self.frame_stack * self._frame), dtype=np.float64)
+            episode_start = np.ones(n, dtype=bool)
+        starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n)
+        self._stack[starts] = 0.0
+        frame = rows.astype(np.float64)
+        if self.residual is not None:  # the base controller's action, designed for the trained env
+            from .residual import BaseController
+
+            if fresh or self._base is None or self._base.rows != n:
+                self._base = BaseController(self.trained_config, self.residual[0], n)
+            if starts.any():
+                self._base.start(np.flatnonzero(starts))
+            a_base = self._base.act(frame)
+            frame = np.concatenate([frame, a_base[:, None]], axis=1)
+        self._stack = push_frame(self._stack, frame)
+        action = np.asarray(self.act_stacked(self._stack, deterministic=deterministic), dtype=np.float64)
+        if self.residual is not None:
+            action = np.clip(a_base[:, None] + self.residual[1] * action, -1.0, 1.0).astype(np.float32)
+        return (action if obs.ndim == 2 else action[0]), state
 
     def __repr__(self) -> str:
         return f"TrainedAgent(name={self.name!r}, algo={self.algo!r}, env_kwargs={self.env_kwargs!r})"
+
+
+def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """The stack (n, k·d) with its oldest frame dropped and ``frame`` (n, d) appended (SB3's
+    ``VecFrameStack`` order: oldest first)."""
+    d = frame.shape[1]
+    out = np.empty_like(stack)
+    out[:, :-d] = stack[:, d:]
+    out[:, -d:] = frame
+    return out
 
 
 # ---------------------------------------------------------------------- loading
@@ -371,7 +433,8 @@ def load_agent(
         raise AgentLoadError(f"{folder / 'model.zip'} is not a loadable {config['algo']} model "
                              f"({type(exc).__name__}: {exc})") from None
     normalizer = load_normalizer(folder / "vecnormalize.pkl")
-    obs_shape = trained.observation_space().shape
+    stack = int((config.get("hyperparams") or {}).get("frame_stack", 1))
+    obs_shape = ((trained.observation_space().shape[0] + (1 if config["algo"] == "residual" else 0)) * stack,)
     if model.observation_space.shape != obs_shape:
         raise AgentLoadError(
             f"{folder}: model.zip takes observations of shape {model.observation_space.shape}, but config.yml's "

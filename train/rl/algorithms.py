@@ -1,20 +1,32 @@
 """The reinforcement-learning algorithms ``ema-degradation train`` offers, by name (the one map
-from a name to a Stable-Baselines3 class)."""
+from a name to a Stable-Baselines3 class).
+
+- ``ppo``, ``sac``, ``td3``: Stable-Baselines3.
+- ``ars``: Augmented Random Search (Mania, Guy & Recht 2018; ``sb3_contrib.ARS``), with its
+  ``LinearPolicy`` a static linear policy: near-optimal on linear-quadratic problems.
+- ``residual``: SAC learning a residual on top of a model-based controller (Silver et al. 2018;
+  Johannink et al. 2019): the env's action is ``clip(a_base + scale · a_residual)``, with the base
+  controller's action in the observation (:mod:`train.rl.residual`).
+"""
 
 from __future__ import annotations
 
 __all__ = ["ALGOS", "OFF_POLICY", "algorithm_class"]
 
-ALGOS = ("ppo", "sac", "td3")
+ALGOS = ("ppo", "sac", "td3", "ars", "residual")
 #: Algorithms with a replay buffer (checkpointed with the model).
-OFF_POLICY = ("sac", "td3")
+OFF_POLICY = ("sac", "td3", "residual")
 
 
 def algorithm_class(algo: str) -> type:
     """The Stable-Baselines3 class of ``algo`` (``ValueError`` listing :data:`ALGOS` otherwise)."""
     from stable_baselines3 import PPO, SAC, TD3
 
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3, "residual": SAC}
+    if algo == "ars":
+        from sb3_contrib import ARS
+
+        return ARS
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     return classes[algo]

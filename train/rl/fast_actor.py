@@ -10,6 +10,8 @@ falls back to ``agent.predict``.
 - SAC: ``tanh(mu(latent_pi(x)))`` (``squash_output``: actions already in [-1, 1]).
 - TD3: ``mu(x)`` (its last layer is a ``Tanh``).
 - PPO: ``action_net(mlp_extractor.policy_net(x))``, clipped to the action bounds.
+- ARS: ``action_net(x)`` (its ``LinearPolicy``: one ``Linear``, then ``Tanh`` when squashed;
+  otherwise clipped).
 """
 
 from __future__ import annotations
@@ -78,6 +80,9 @@ def _actor_layers(model: Any) -> tuple[list[tuple[str, Any]], str] | None:
             return None
         a = _layers(actor.mu)
         return None if a is None else (a, "none")
+    if type(model).__name__ == "ARS":  # sb3_contrib, imported only when used
+        a = _layers(pol.action_net)
+        return None if a is None else (a, "none" if pol.squash_output else "clip")
     if isinstance(model, PPO):
         if not isinstance(pol.pi_features_extractor, FlattenExtractor) or pol.squash_output:
             return None
@@ -87,7 +92,9 @@ def _actor_layers(model: Any) -> tuple[list[tuple[str, Any]], str] | None:
 
 
 def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
-    """``act(raw_obs (n, d)) -> actions (n, m)`` equal to ``agent.predict(raw_obs, deterministic=True)``.
+    """``act(raw_obs (n, frame_stack · d)) -> actions (n, m)`` equal to
+    ``agent.act_stacked(raw_obs, deterministic=True)`` (for ``frame_stack = 1`` the same as
+    ``agent.predict``).
 
     The copy is verified on ``check_samples`` random observations (within the training
     observation box's plausible range: the normalisation's mean ± 3 std); if it differs by more
@@ -95,7 +102,7 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
     instead.
     """
     def slow(obs: np.ndarray) -> np.ndarray:
-        a, _ = agent.predict(obs, deterministic=True)
+        a = agent.act_stacked(obs, deterministic=True)
         return np.asarray(a, dtype=np.float64).reshape(obs.shape[0], -1)
 
     try:
@@ -106,7 +113,7 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
         return slow
     layers, post = found
     norm = agent.normalizer
-    if norm is not None and getattr(norm, "norm_obs", False):
+    if norm is not None and getattr(norm, "norm_obs", False):  # statistics of the stacked observation
         mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
         std = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
         clip = float(norm.clip_obs)
@@ -125,7 +132,7 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
         return y
 
     rng = np.random.default_rng(seed)
-    d = agent.observation_space.shape[0]
+    d = int(np.prod(agent.model.observation_space.shape))  # what the network takes (stacked, augmented)
     if mean is not None:
         probe = mean + 3.0 * std * rng.uniform(-1, 1, size=(check_samples, d))
     else:

@@ -5,8 +5,10 @@ A file ``train/hyperparams/<algo>.yml`` maps an env id to a mapping of: ``n_envs
 ``n_timesteps``, ``policy``, ``normalize`` (bool, a mapping or a ``"dict(...)"`` string of
 ``VecNormalize`` keywords), ``env_kwargs``, ``eval_env_kwargs``, ``policy_kwargs`` (a mapping or a
 string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``noise_type`` /
-``noise_std`` for TD3/SAC, any keyword of the algorithm's constructor, and two extensions:
-``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``).
+``noise_std`` for TD3/SAC, ``frame_stack`` (SB3's ``VecFrameStack`` over the normalised
+observations, as the zoo), any keyword of the algorithm's constructor, and two extensions:
+``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``), and for
+``--algo residual`` ``base`` and ``residual_scale`` (:mod:`train.rl.residual`).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
 ``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
@@ -43,7 +45,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
-            "noise_type", "noise_std", "reward_scale", "reward_clip")
+            "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
 _SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
@@ -75,6 +77,7 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
     "target_update_interval": ("int", 1, None, True),
     "n_envs": ("int", 1, None, True),
     "n_timesteps": ("int", 1, None, True),
+    "frame_stack": ("int", 1, None, True),
     "stats_window_size": ("int", 1, None, True),
 }
 
@@ -104,12 +107,16 @@ def accepted_hyperparams(algo: str) -> list[str]:
     """Keys accepted in the hyperparameters of ``algo``: its constructor's keywords and the zoo keys."""
     params = inspect.signature(algorithm_class(algo).__init__).parameters
     keys = [k for k in params if k not in _NOT_HYPERPARAMS]
-    zoo = [k for k in ZOO_KEYS if algo in OFF_POLICY or not k.startswith("noise_")]
+    zoo = [k for k in ZOO_KEYS if (algo in OFF_POLICY or not k.startswith("noise_"))
+           and (algo == "residual" or k not in ("base", "residual_scale"))]
     return sorted(set(keys) | set(zoo))
 
 
-def _algo_default(algo: str, key: str) -> Any:
-    return inspect.signature(algorithm_class(algo).__init__).parameters[key].default
+def _algo_default(algo: str, key: str, fallback: Any = None) -> Any:
+    """The algorithm constructor's default for ``key``; ``fallback`` when it has no such
+    argument (ARS has no discount factor)."""
+    param = inspect.signature(algorithm_class(algo).__init__).parameters.get(key)
+    return fallback if param is None else param.default
 
 
 _EVAL_NAMESPACE: dict[str, Any] | None = None
@@ -224,6 +231,14 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             if not ok:
                 raise UsageError(f"{source}: train_freq must be an integer >= 1 or [n, 'step'|'episode'], got {value!r}")
             continue
+        if key in ("base", "residual_scale"):
+            from .residual import residual_settings
+
+            try:
+                residual_settings({key: value})
+            except ValueError as exc:
+                raise UsageError(f"{source}: {exc}") from None
+            continue
         if key in RANGES:
             _in_range(key, value, source)
     if algo == "ppo":
@@ -246,7 +261,7 @@ def normalize_kwargs(algo: str, hp: dict[str, Any]) -> dict[str, Any]:
     if bad:
         raise UsageError(f"normalize: unknown key(s) {bad}; accepted: {list(_NORMALIZE_KEYS)}")
     out = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "clip_reward": 10.0,
-           "gamma": float(hp.get("gamma", _algo_default(algo, "gamma"))), "epsilon": 1e-8}
+           "gamma": float(hp.get("gamma", _algo_default(algo, "gamma", 0.99))), "epsilon": 1e-8}
     out.update(value)
     for key in ("clip_obs", "clip_reward", "epsilon"):
         v = out[key]

@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -51,10 +51,19 @@ from .agents import TrainedAgent, load_normalizer
 from .algorithms import OFF_POLICY, algorithm_class
 from .callbacks import BoundaryCallback
 from .hyperparams import algo_kwargs, reward_scaling
+from .residual import ResidualAction, residual_settings
 from .run_config import dump_config, now, read_run_config
 from .wrappers import ScaledReward
 
 __all__ = ["Trainer", "start_run", "resume_run", "configure_torch", "read_manifest", "read_metrics"]
+
+
+class _StopTraining(Exception):
+    """Raised from a callback to stop training when ``on_eval`` asks to."""
+
+
+#: ``on_eval(timestep, validation seeds, mean validation J) -> stop?`` (:func:`start_run`).
+EvalHook = Callable[[int, list[int], float], bool]
 
 
 def _log(msg: str) -> None:
@@ -133,8 +142,12 @@ class Trainer:
     _eval_config = None
 
     def __init__(self, cfg: dict[str, Any], run_dir: Path, device: str = "cpu",
-                 tensorboard: str | None = None, progress: bool = False, verbose: int = 1) -> None:
+                 tensorboard: str | None = None, progress: bool = False, verbose: int = 1,
+                 on_eval: EvalHook | None = None) -> None:
         self.cfg = cfg
+        self.on_eval = on_eval
+        self.stopped = False  # on_eval asked to stop (a pruned trial)
+        self._learning = False
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.device = device
@@ -144,7 +157,8 @@ class Trainer:
         self.algo = cfg["algo"]
         self.off_policy = self.algo in OFF_POLICY
         self.model: Any = None
-        self.train_env: Any = None
+        self.train_env: Any = None  # what the model learns on (VecNormalize, or VecFrameStack over it)
+        self.normalizer: Any = None  # the VecNormalize (its statistics are saved with the model)
         self.evaluations: dict[str, list] = {"timesteps": [], "results": [], "ep_lengths": []}
         self.best: dict[str, Any] | None = None
         self.last_eval_t = 0
@@ -158,21 +172,33 @@ class Trainer:
 
     # ------------------------------------------------------------------ build
     def _make_train_env(self, seed: int | None, normalize: bool = True):
-        from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+        from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor, VecNormalize
 
         from ema_env.sb3 import make_sb3_vec_env
 
-        venv = VecMonitor(make_sb3_vec_env(n_envs=self.cfg["n_envs"], seed=seed, **self.cfg["env_kwargs"]))
         hp = self.cfg["hyperparams"]
+        venv = make_sb3_vec_env(n_envs=self.cfg["n_envs"], seed=seed, **self.cfg["env_kwargs"])
+        if self.algo == "residual":  # the agent's action is added to a base controller's
+            base, scale = residual_settings(hp)
+            venv = ResidualAction(venv, venv.config, base, scale)
+        venv = VecMonitor(venv)
         if hp.get("reward_scale") is not None or hp.get("reward_clip") is not None:
             venv = ScaledReward(venv, *reward_scaling(hp.get("reward_scale"), hp.get("reward_clip")))
+        stack = int(hp.get("frame_stack", 1))
+        if stack > 1:  # stack, then normalise: SAC/TD3 store VecNormalize's original (stacked) observations
+            venv = VecFrameStack(venv, stack)
         return VecNormalize(venv, training=True, **self.cfg["normalize"]) if normalize else venv
+
+    def _set_envs(self, normalizer: Any) -> None:
+        """The VecNormalize the model learns on (over a ``VecFrameStack`` with ``frame_stack``)."""
+        self.normalizer = normalizer
+        self.train_env = normalizer
 
     def build_fresh(self) -> None:
         """A new model (raises UsageError if the hyperparameters are rejected)."""
         cls = algorithm_class(self.algo)
         seed = self.cfg["seed"]
-        self.train_env = self._make_train_env(seed)
+        self._set_envs(self._make_train_env(seed))
         policy, kwargs = algo_kwargs(self.algo, self.cfg["hyperparams"])
         try:
             self.model = cls(policy, self.train_env, seed=seed, device=self.device, verbose=self.verbose,
@@ -192,8 +218,9 @@ class Trainer:
             env = VecNormalize.load(str(ck / manifest["vecnormalize"]), self._make_train_env(None, normalize=False))
             env.training = True
             env.norm_reward = bool(self.cfg["normalize"]["norm_reward"])
-            self.train_env = env
-            self.model = algorithm_class(self.algo).load(ck / manifest["model"], env=env, device=self.device)
+            self._set_envs(env)
+            self.model = algorithm_class(self.algo).load(ck / manifest["model"], env=self.train_env,
+                                                         device=self.device)
             if self.off_policy:
                 self.model.load_replay_buffer(ck / manifest["replay_buffer"])
         except Exception as exc:  # noqa: BLE001 - a damaged zip/pickle raises almost anything
@@ -272,14 +299,14 @@ class Trainer:
     # ------------------------------------------------------------------ evaluation / checkpoints
     def agent(self) -> TrainedAgent:
         """The current policy with the current (frozen for evaluation) normalisation."""
-        return TrainedAgent(self.model, self.train_env, self.cfg, name=self.run_dir.name, path=self.run_dir)
+        return TrainedAgent(self.model, self.normalizer, self.cfg, name=self.run_dir.name, path=self.run_dir)
 
     def evaluate(self, seeds: Sequence[int], agent: TrainedAgent | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Returns and lengths of one episode per seed of the evaluation env (the rollout engine)."""
         if self._eval_config is None:
             self._eval_config = make_config(**self.cfg["eval_env_kwargs"])
         seeds = [int(s) for s in seeds]
-        episodes = simulate(self._eval_config, seeds, [AgentRows(agent or self.agent(), rows=len(seeds))])
+        episodes = simulate(self._eval_config, seeds, [AgentRows(agent or self.agent(), len(seeds), self._eval_config)])
         return np.array([-ep.J for ep in episodes]), np.array([ep.steps for ep in episodes], dtype=np.int64)
 
     def on_boundary(self) -> None:
@@ -294,7 +321,8 @@ class Trainer:
 
     def do_eval(self, t: int) -> None:
         e = self.cfg["eval"]
-        returns, lengths = self.evaluate(range(e["seed"], e["seed"] + e["episodes"]))
+        seeds = list(range(e["seed"], e["seed"] + e["episodes"]))
+        returns, lengths = self.evaluate(seeds)
         self.evaluations["timesteps"].append(t)
         self.evaluations["results"].append(returns.tolist())
         self.evaluations["ep_lengths"].append(lengths.tolist())
@@ -306,12 +334,15 @@ class Trainer:
             best = {"timesteps": t, "mean_reward": mean, "J_mean": -mean,
                     "model": _ckpt_name("best_model", t), "vecnormalize": _ckpt_name("best_vecnormalize", t)}
             atomic_save(self.ckpt_dir / best["model"], self.model.save)
-            atomic_save(self.ckpt_dir / best["vecnormalize"], self.train_env.save)
+            atomic_save(self.ckpt_dir / best["vecnormalize"], self.normalizer.save)
             self.best = best
             self._restore_best_folder()
         note = "new best" if new_best else f"best J={self.best['J_mean']:.6g} at {self.best['timesteps']}"
         _log(f"[eval] timesteps={t} J={-mean:.6g} ± {returns.std():.3g} ({len(returns)} episodes)  {note}"
              f"  wall={self._wall():.0f}s")
+        if self.on_eval is not None and self.on_eval(t, seeds, -mean) and self._learning:
+            self.stopped = True
+            raise _StopTraining  # (ARS ignores a callback's False: stop every algorithm alike)
 
     def save_checkpoint(self, t: int) -> None:
         ck = self.ckpt_dir
@@ -324,7 +355,7 @@ class Trainer:
             "replay_buffer": _ckpt_name("replay_buffer", t) if self.off_policy else None,
         }
         atomic_save(ck / manifest["model"], self.model.save)
-        atomic_save(ck / manifest["vecnormalize"], self.train_env.save)
+        atomic_save(ck / manifest["vecnormalize"], self.normalizer.save)
         if self.off_policy:
             atomic_save(ck / manifest["replay_buffer"], self.model.save_replay_buffer)
         if t not in self.ckpts:
@@ -364,6 +395,15 @@ class Trainer:
         if remaining <= 0:
             return
         log_interval = 1 if self.algo == "ppo" else 4
+        self._learning = True
+        try:
+            self._learn(remaining, log_interval)
+        except _StopTraining:
+            pass
+        finally:
+            self._learning = False
+
+    def _learn(self, remaining: int, log_interval: int) -> None:
         self.model.learn(
             total_timesteps=remaining,
             callback=BoundaryCallback(self.on_boundary),
@@ -382,7 +422,7 @@ class Trainer:
         if self.last_ckpt_t != t or not (self.ckpt_dir / "manifest.json").exists():
             self.save_checkpoint(t)
         atomic_save(self.run_dir / "model.zip", self.model.save)
-        atomic_save(self.run_dir / "vecnormalize.pkl", self.train_env.save)
+        atomic_save(self.run_dir / "vecnormalize.pkl", self.normalizer.save)
         wall = self._wall()
         overhead = self.overhead_before + self.overhead
         steps_this = t - int(self.segments[-1]["start"])
@@ -450,10 +490,15 @@ def _run(trainer: Trainer, manifest: dict[str, Any] | None, resume: bool) -> dic
 
 def start_run(cfg: dict[str, Any], run_dir: str | Path, *, device: str = "cpu", threads: int = 1,
               tensorboard: str | None = None, progress: bool = False, verbose: int = 1,
-              command: str | None = None) -> dict[str, Any]:
+              command: str | None = None, on_eval: EvalHook | None = None) -> dict[str, Any]:
     """Train the run configured by ``cfg`` (:func:`train.rl.run_config.resolve_config`) in the new
     or empty folder ``run_dir``; returns the metrics. ``command``: the command as typed, recorded in
     ``config.yml`` (default: this process's arguments).
+
+    ``on_eval(t, seeds, J)``, if given, is called after every validation (timestep, the seeds
+    evaluated, the mean cost); when it returns True training stops there and the run
+    is left unfinished (no final evaluation, no ``metrics.json``): the result is then
+    ``{"stopped": True, "timesteps", "best_eval", "evaluations"}`` (a pruned tuning trial).
 
     Raises:
         train.io.RunLocked: another training holds ``run_dir``.
@@ -473,10 +518,14 @@ def start_run(cfg: dict[str, Any], run_dir: str | Path, *, device: str = "cpu", 
         cfg["command"] = command if command is not None else command_line()
         cfg["created"] = now()
         cfg["versions"] = versions()
-        trainer = Trainer(cfg, run_dir, device=device, tensorboard=tensorboard, progress=progress, verbose=verbose)
+        trainer = Trainer(cfg, run_dir, device=device, tensorboard=tensorboard, progress=progress, verbose=verbose,
+                          on_eval=on_eval)
         trainer.build_fresh()  # hyperparameters the algorithm rejects: refused before config.yml exists
         atomic_write_text(run_dir / "config.yml", dump_config(cfg))
         trainer.learn()
+        if trainer.stopped:
+            return {"stopped": True, "timesteps": int(trainer.model.num_timesteps), "best_eval": trainer.best,
+                    "evaluations": trainer.evaluations}
         return trainer.finalize()
 
 

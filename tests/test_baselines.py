@@ -1,0 +1,154 @@
+"""The learned baselines of the trade-off: Q1-conditioned episodes, ARS with a linear policy, and
+residual RL over the causal LQT — checked against the env's documented draws, a single-env
+rollout summed here, and the base controller's own episode."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+from gymnasium.utils import seeding
+
+import ema_env  # noqa: F401
+from ema_env.config import make_config
+
+ENV_ID = "EMADegradation-v0"
+HP = Path(__file__).resolve().parents[1] / "train" / "hyperparams"
+
+
+def test_q1_draw_is_seeded_and_observed():
+    """Q1 ~ log-uniform in q1_range, drawn after everything else (the rest of the episode is the
+    unconditioned one of the same seed), log10 Q1 the last observation entry, and the cost uses it."""
+    kw = dict(q1_range=(1e2, 1e10), episode_steps=50)
+    env = gym.make(ENV_ID, **kw)
+    obs, info = env.reset(seed=12)
+    rng, _ = seeding.np_random(12)
+    cfg = make_config(**kw)
+    cfg.draw_reference(rng)
+    cfg.draw_initial_state(rng, None)
+    q1 = 10 ** rng.uniform(2.0, 10.0)
+    assert info["Q1"] == pytest.approx(q1, rel=1e-15) and obs[-1] == pytest.approx(np.log10(q1), rel=1e-6)
+    plain = gym.make(ENV_ID, episode_steps=50)
+    obs0, _ = plain.reset(seed=12)
+    np.testing.assert_array_equal(obs[:-1], obs0)
+    _, reward, *_, step = env.step(np.array([0.5], dtype=np.float32))
+    assert step["degradation_cost"] == pytest.approx(q1 * step["delta_d"] ** 2, rel=1e-12)
+    again, info2 = gym.make(ENV_ID, **kw).reset(seed=12)
+    assert info2["Q1"] == info["Q1"]
+    fixed = gym.make(ENV_ID, q1_range=(1e5, 1e5), episode_steps=50)
+    o, i = fixed.reset(seed=12)
+    assert i["Q1"] == 1e5 and np.array_equal(o[:-1], obs0)  # a single value draws nothing
+    with pytest.raises(ValueError, match="q1_range"):
+        gym.make(ENV_ID, q1_range=(1e5, 1e2))
+
+
+def _fast_file(algo: str, folder: Path) -> Path:
+    data = yaml.safe_load((HP / f"{algo}.yml").read_text())
+    for key in ("env_kwargs", "eval_env_kwargs"):
+        data[ENV_ID].pop(key, None)
+    path = folder / f"{algo}.yml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = ()) -> None:
+    cmd = [sys.executable, "-m", "train", "train", "--algo", algo, "-n", str(n), "-o", str(out),
+           "--hyperparams-file", str(_fast_file(algo, out.parent)), "--env-kwargs", "episode_steps:40", *env,
+           "--eval-freq", "0", "--eval-episodes", "2", "--test-episodes", "2", "--checkpoint-freq", "0",
+           "--verbose", "0", "--hyperparams", *hp]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+def _single_env_cost(agent, seed: int, **kw) -> float:
+    env = gym.make(ENV_ID, **kw)
+    obs, _ = env.reset(seed=seed)
+    total, start, done = 0.0, True, False
+    while not done:
+        a, _ = agent.predict(obs, episode_start=np.array([start]))
+        start = False
+        obs, _, term, trunc, info = env.step(a)
+        total += info["utility"]
+        done = term or trunc
+    return total
+
+
+def test_ars_linear_policy_trains_and_loads(tmp_path):
+    from train.rl.agents import load_agent
+    from train.rl.fast_actor import numpy_actor
+
+    out = tmp_path / "ars"
+    _train("ars", out, 480, "n_delta:2", "n_top:1")
+    agent = load_agent(out)
+    assert agent.algo == "ars" and type(agent.model).__name__ == "ARS"
+    linear = [m for m in agent.model.policy.modules() if m.__class__.__name__ == "Linear"]
+    assert len(linear) == 1  # a static linear policy
+    metrics = json.loads((out / "metrics.json").read_text())
+    for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
+        assert _single_env_cost(agent, seed, episode_steps=40) == pytest.approx(J, rel=1e-5)
+    obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
+    ref, _ = agent.predict(obs)
+    np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)
+
+
+def test_zero_residual_is_the_base_controller_bit_for_bit(tmp_path):
+    """A residual agent whose network outputs exactly zero: its episode is the causal LQT's."""
+    import torch
+
+    from train.evaluation import Scenario, evaluate, make_policies
+    from train.rl.agents import load_agent
+
+    out = tmp_path / "res"
+    _train("residual", out, 96, "learning_starts:32", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")
+    agent = load_agent(out)
+    assert agent.residual == ("causal", 0.2)
+    assert agent.model.observation_space.shape == (8,) and agent.observation_space.shape == (7,)
+    with torch.no_grad():
+        agent.model.actor.mu.weight.zero_()
+        agent.model.actor.mu.bias.zero_()
+    kw = dict(episode_steps=300, initial_state="random", reference="random_steps", terminal_cost=True)
+    scen = [Scenario("s", "t", kw, 7)]
+    base = evaluate(scen, make_policies(["causal"]), keep_trajectories=["s"], optimum=False)
+    pols = make_policies([])
+    from train.evaluation.policies import PolicyEntry
+
+    res = evaluate(scen, pols + [PolicyEntry("residual", "agent", agent)], keep_trajectories=["s"], optimum=False)
+    np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].Z, base["trajectories"]["s"]["causal"].Z)
+    np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].U, base["trajectories"]["s"]["causal"].U)
+
+
+def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
+    """An agent trained with q1_range runs a scenario with q1_range = (Q1, Q1) of the scenario: the
+    evaluation's J is a single env's episode at that Q1 (observing log10 Q1), whose cost is the
+    scenario's cost of the same actions (recomputed here from the plain env)."""
+    from train.evaluation import Scenario, evaluate
+    from train.evaluation.policies import PolicyEntry
+    from train.rl.agents import load_agent
+
+    out = tmp_path / "ars_q1"
+    _train("ars", out, 160, "n_delta:2", "n_top:1", env=("q1_range:(1e2,1e10)",))
+    agent = load_agent(out)
+    kw = dict(episode_steps=40, Q1=1e5, initial_state="random", reference="random_steps")
+    res = evaluate([Scenario("s", "t", kw, 3)], [PolicyEntry("ars_q1", "agent", agent)],
+                   keep_trajectories=["s"], optimum=False)
+    row = next(r for r in res["rows"] if r["policy"] == "ars_q1")
+    env = gym.make(ENV_ID, q1_range=(1e5, 1e5), **kw)
+    plain = gym.make(ENV_ID, **kw)
+    obs, _ = env.reset(seed=3)
+    plain.reset(seed=3)
+    assert obs[-1] == pytest.approx(5.0)
+    total, plain_total, done = 0.0, 0.0, False
+    while not done:
+        a, _ = agent.predict(obs)
+        obs, _, term, trunc, info = env.step(a)
+        *_, pinfo = plain.step(a)
+        total += info["utility"]
+        plain_total += pinfo["utility"]
+        done = term or trunc
+    assert row["J"] == pytest.approx(total, rel=1e-5) and total == pytest.approx(plain_total, rel=1e-12)

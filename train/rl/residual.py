@@ -1,0 +1,140 @@
+"""Residual reinforcement learning on top of a model-based controller (Silver et al. 2018,
+"Residual policy learning"; Johannink et al. 2019): the agent learns only what the model misses.
+
+The env's (normalised) action is ``a = clip(a_base + scale · a_residual, −1, 1)``: ``a_base`` the
+base controller's action for the current observation, ``a_residual ∈ [−1, 1]`` the agent's. The
+agent observes ``[obs, a_base]``; with a zero residual the episode is the base controller's, bit
+for bit. Base controllers (the ``base`` hyperparameter): ``"causal"``, the causal LQT
+(:class:`controllers.LQTPolicy` method ``causal``: it sees the same reference window as the agent,
+so a residual over it cannot cheat by knowing the future) and ``"mpc"`` (:class:`controllers.
+MPCController`, which reads the episode's reference ``H`` steps ahead). Hyperparameters:
+``base`` (default ``"causal"``) and ``residual_scale`` (default 0.2: the residual can move the
+action by 20 % of its range).
+
+:class:`BaseController` computes ``a_base`` for rows of observations (training: the SB3 env's
+raw observations; evaluation: the rollout engine's), :class:`ResidualAction` is the training
+wrapper (a ``VecEnvWrapper`` directly over the raw env, below ``VecMonitor``/``VecNormalize``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+
+from ema_env.config import EnvConfig
+
+__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "residual_settings"]
+
+BASES = ("causal", "mpc")
+DEFAULT_SCALE = 0.2
+
+
+def residual_settings(hyperparams: dict[str, Any]) -> tuple[str, float]:
+    """``(base, residual_scale)`` from the hyperparameters (defaults ``"causal"``, 0.2)."""
+    base = hyperparams.get("base", "causal")
+    scale = hyperparams.get("residual_scale", DEFAULT_SCALE)
+    if base not in BASES:
+        raise ValueError(f"base must be one of {BASES}, got {base!r}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 2:
+        raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
+    return base, float(scale)
+
+
+class BaseController:
+    """The base controller's normalised action for rows of ``[z, r_k … r_{k+H}]`` observations of
+    ``config`` (full state; raw, not normalised)."""
+
+    def __init__(self, config: EnvConfig, base: str, rows: int) -> None:
+        if config.observation != "state":
+            raise ValueError("a residual agent needs the state in its observation (observation='state')")
+        self.config = config
+        self.base = base
+        self.rows = rows
+        self._k = np.zeros(rows, dtype=np.int64)
+        if base == "causal":
+            from controllers import FeedbackLaw, LQTPolicy
+
+            gains = LQTPolicy(config, method="causal").causal_gains
+            self._law = FeedbackLaw.from_designs([gains] * rows, N=1, window=config.preview_steps + 1)
+            self._mpc = None
+        else:
+            from controllers import MPCController
+
+            self._law = None
+            self._mpc = MPCController(config, thermal_model=config.model.thermal_model)
+
+    def start(self, rows: np.ndarray, references: list[np.ndarray] | None = None) -> None:
+        """Episodes start in ``rows`` (the MPC needs their references)."""
+        self._k[rows] = 0
+        if self._mpc is not None:
+            if references is None:
+                raise ValueError("the MPC base needs the episodes' references")
+            for i, r in zip(rows, references):
+                self._mpc.reset_row(int(i), r)
+                self._mpc.prepare(int(i))
+
+    def act(self, obs64: np.ndarray, advance: bool = True) -> np.ndarray:
+        """``a_base`` (rows,) in ``[−1, 1]`` for the rows' observations (each at its own step)."""
+        if self._law is not None:
+            u = self._law.control(0, obs64)
+        else:
+            u = np.array([self._mpc.control_row(i, int(min(self._k[i], self.config.episode_steps - 1)), obs64[i, :6])
+                          for i in range(self.rows)])
+        if advance:
+            self._k += 1
+        return np.clip(u / self.config.action_limit, -1.0, 1.0)
+
+
+class ResidualAction(VecEnvWrapper):
+    """Training wrapper (module docstring) over the raw SB3 ``VecEnv`` of ``EMADegradation-v0``:
+    observations ``[obs, a_base]``, actions residuals. ``infos`` carry ``base_action`` and
+    ``residual``; a finished episode's ``terminal_observation`` is augmented with the base action
+    of that observation (the causal base is stateless; the MPC's is its last action)."""
+
+    def __init__(self, venv: VecEnv, config: EnvConfig, base: str = "causal", scale: float = DEFAULT_SCALE) -> None:
+        low = np.append(venv.observation_space.low, -1.0).astype(np.float32)
+        high = np.append(venv.observation_space.high, 1.0).astype(np.float32)
+        super().__init__(venv, observation_space=spaces.Box(low, high, dtype=np.float32))
+        self.scale = float(scale)
+        self.controller = BaseController(config, base, venv.num_envs)
+        self._a_base = np.zeros(venv.num_envs)
+        self._residual = np.zeros(venv.num_envs)
+
+    def _references(self, rows: np.ndarray) -> list[np.ndarray] | None:
+        if self.controller.base != "mpc":
+            return None
+        return [np.asarray(self.venv.get_attr("reference_trajectory", indices=[int(i)])[0]).reshape(-1) for i in rows]
+
+    def _augment(self, obs: np.ndarray) -> np.ndarray:
+        self._a_base = self.controller.act(np.asarray(obs, dtype=np.float64))
+        return np.concatenate([obs, self._a_base[:, None].astype(obs.dtype)], axis=1)
+
+    def reset(self) -> VecEnvObs:
+        obs = self.venv.reset()
+        rows = np.arange(self.num_envs)
+        self.controller.start(rows, self._references(rows))
+        return self._augment(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._residual = np.asarray(actions, dtype=np.float64).reshape(self.num_envs)
+        a = np.clip(self._a_base + self.scale * self._residual, -1.0, 1.0)
+        self.venv.step_async(a[:, None].astype(np.float32))
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i, info in enumerate(infos):
+            info["base_action"] = float(self._a_base[i])
+            info["residual"] = float(self._residual[i])
+            if "terminal_observation" in info:
+                t_obs = np.asarray(info["terminal_observation"], dtype=np.float64)[None]
+                a_t = (self.controller.act(np.repeat(t_obs, self.num_envs, axis=0), advance=False)[i]
+                       if self.controller.base == "causal" else self._a_base[i])
+                info["terminal_observation"] = np.append(info["terminal_observation"], np.float32(a_t))
+        ended = np.flatnonzero(dones)
+        if ended.size:
+            self.controller.start(ended, self._references(ended))
+        return self._augment(obs), rewards, dones, infos
