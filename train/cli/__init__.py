@@ -8,6 +8,8 @@ Subcommands (each a module here that adds its parser and calls the library):
 - ``reproduce`` the paper's Fig. 2 and Fig. 3 and a check of its claims (:mod:`train.reproduce`)
 - ``train``     train a Stable-Baselines3 agent (:mod:`train.rl`)
 - ``report``    RL results across seeds next to the analytic policies (:mod:`train.report`)
+- ``sweep``     a grid of training runs as Ray tasks, resumable (:mod:`train.sweep`)
+- ``tune``      hyperparameter search with Optuna, pruned on validation cost (:mod:`train.tune`)
 - ``bench``     performance benchmarks (:mod:`train.bench`)
 
 The boundary (:func:`main`): a user's mistake (a :class:`train.errors.UsageError`, argparse's
@@ -25,12 +27,12 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..errors import UsageError
-from . import bench, compare, evaluate, pareto, report, reproduce
+from . import bench, compare, evaluate, pareto, report, reproduce, sweep, tune
 from . import train as train_cmd
 
 __all__ = ["main", "build_parser", "Parser"]
 
-_COMMANDS = (evaluate, compare, pareto, reproduce, train_cmd, report, bench)
+_COMMANDS = (evaluate, compare, pareto, reproduce, train_cmd, report, sweep, tune, bench)
 BUG_REPORT = "This is a bug in ema-degradation, not in how it was called: please report it with the command above."
 
 
