@@ -92,8 +92,11 @@ class BatchedEMA:
         self._output = config.observation == "output"
         self._sidx = [SENSOR_NAMES.index(name) for name in config.sensors]
         p = len(self._sidx)
-        self._meas_t = np.zeros((N + 1, self.n, p)) if self._output and np.any(config.sensor_std > 0) else None
-        self._proc_t = np.zeros((N, self.n, 2)) if config.process_std > 0 or config.temperature_std > 0 else None
+        # pre-drawn noise, time-major with the rows last: (N + 1, p, n) and (N, 2, n), so that at a
+        # step each component is one contiguous slice when the rows' episodes are in step
+        self._meas_t = np.zeros((N + 1, p, self.n)) if self._output and np.any(config.sensor_std > 0) else None
+        self._proc_t = np.zeros((N, 2, self.n)) if config.process_std > 0 or config.temperature_std > 0 else None
+        self._in_step: bool | None = True  # whether all rows are at the same k (None: not known)
 
     @property
     def z(self) -> np.ndarray:
@@ -116,14 +119,15 @@ class BatchedEMA:
         if self._meas_t is not None or self._proc_t is not None:
             meas, proc = self.config.draw_noise(rng)
             if meas is not None:
-                self._meas_t[:, i] = meas
+                self._meas_t[:, :, i] = meas
             if proc is not None:
-                self._proc_t[:, i] = proc
+                self._proc_t[:, :, i] = proc
         if self._q1_col:
             self._q1[i] = self.config.draw_q1(rng)
             self._w[i, -1] = np.log10(self._q1[i])
         self.k[i] = 0
         self.done[i] = False
+        self._in_step = None
 
     def _ref_at(self, k: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         base = self._ref_base if idx is None else self._ref_base[idx]
@@ -150,10 +154,31 @@ class BatchedEMA:
             view = self._w.view()
             view.setflags(write=False)
             return view
-        y = self._w[:, self._sidx]
-        if self._meas_t is not None:
-            y = y + self._meas_t.reshape(-1, self._meas_t.shape[2])[self.k * self.n + self._ref_base]
-        return np.concatenate([y, self._w[:, 6:]], axis=1)
+        return self._output_observation(np.float64)
+
+    def _noise_now(self, table: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """The rows' samples ``table[k_i, :, i]`` as (components, n): a slice when every row is
+        at the same step (known without a scan after the first check), else a gather."""
+        if self._in_step is None:
+            self._in_step = bool((self.k == self.k[0]).all())
+        if self._in_step:
+            return table[int(k[0])]
+        comp, n = table.shape[1], self.n
+        flat = table.reshape(-1)
+        return flat[(k * comp * n + self._ref_base)[None, :] + (np.arange(comp) * n)[:, None]]
+
+    def _output_observation(self, dtype: Any) -> np.ndarray:
+        """``[y_k, r_k … r_{k+H}]`` of every row, written once into a new ``dtype`` array."""
+        p = len(self._sidx)
+        out = np.empty((self.n, p + self._w.shape[1] - 6), dtype=dtype)
+        noise = None if self._meas_t is None else self._noise_now(self._meas_t, self.k)
+        for j, s in enumerate(self._sidx):
+            if noise is None:
+                out[:, j] = self._w[:, s]
+            else:
+                np.add(self._w[:, s], noise[j], out=out[:, j])
+        out[:, p:] = self._w[:, 6:]
+        return out
 
     def observe(self, idx: np.ndarray | None = None) -> np.ndarray:
         """Observations (as :meth:`observe64`) of the sub-environments ``idx`` (all by default), in
@@ -161,8 +186,8 @@ class BatchedEMA:
         if not self._output:
             w = self._w if idx is None else self._w[idx]
             return w.astype(self._obs_dtype, order="C")
-        obs = self.observe64()
-        return (obs if idx is None else obs[idx]).astype(self._obs_dtype, order="C")
+        obs = self._output_observation(self._obs_dtype)
+        return obs if idx is None else obs[idx]
 
     def reset_info(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         info = {
@@ -196,10 +221,10 @@ class BatchedEMA:
             w[:, 6] = u
             self.model.step_stacked(w[:, :7], out=nxt[:, :6])
         else:  # the plant gets u + w_k, the winding a disturbance w_d,k (the cost keeps u)
-            noise = self._proc_t.reshape(-1, 2)[np.minimum(self.k, self.N - 1) * self.n + self._ref_base]
-            w[:, 6] = u + noise[:, 0]
+            noise = self._noise_now(self._proc_t, np.minimum(self.k, self.N - 1))
+            np.add(u, noise[0], out=w[:, 6])
             self.model.step_stacked(w[:, :7], out=nxt[:, :6])
-            nxt[:, 5] += noise[:, 1]
+            nxt[:, 5] += noise[1]
         z, zn = w[:, :6], nxt[:, :6]
         U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn,
                                                       Q1=self._q1 if self._q1_col else None)
@@ -209,6 +234,7 @@ class BatchedEMA:
             for arr in (U, e_cost, u_cost, d_cost, dd):
                 arr[off] = 0.0
             self.k += active
+            self._in_step = None
         else:
             self.k += 1
         if self._cols.size == 1:

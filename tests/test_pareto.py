@@ -51,7 +51,7 @@ def test_abs_optimum_bounds_every_policy_and_is_cached(tmp_path):
     for r in res["rows"]:
         assert r["J_star_source"] == "certified QP" and 0 <= r["J_star_gap"] <= 1e-3
         assert r["J"] >= r["J_star"] * (1 - 1e-12), r
-    for name, star in res["optima"].items():
+    for star in res["optima"].values():
         assert star.J_star <= star.upper_bound <= star.J_star * (1 + star.gap) * (1 + 1e-12)
         assert star.plan["J"] == pytest.approx(star.upper_bound, rel=1e-9)  # the plan, costed as the env does
     cached = sorted((tmp_path / "optimum").glob("*.json"))

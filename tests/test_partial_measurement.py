@@ -165,3 +165,27 @@ def test_batched_lqg_in_the_evaluation_equals_the_policy_on_one_env():
         assert rows["exact"][f"est_rmse_{name}"] > 0
     err = ep.estimates - ep.Z[:-1]
     assert rows["exact"]["est_rmse_d"] == pytest.approx(np.sqrt(np.mean(err[:, 5] ** 2)))
+
+
+def test_rows_out_of_step_read_their_own_noise():
+    """Rows at different steps (a row held for 5 steps): each row's noisy observations are those
+    of a single env of the same seed (the batched core reads noise by a gather then, not a slice)."""
+    from ema_env.batched import BatchedEMA
+
+    b = BatchedEMA(make_config(**KW), 2)
+    for i, s in enumerate((7, 8)):
+        b.seed(i, s)
+        b.reset_env(i)
+    rows = {0: [], 1: []}
+    for t in range(20):
+        active = np.array([True, t >= 5])
+        b.step(np.full(2, float(np.float32(0.1))), active=active)  # the env parses float32 actions
+        obs = b.observe()
+        for i in (0, 1):
+            if active[i]:
+                rows[i].append(obs[i])
+    for i, s in enumerate((7, 8)):
+        env = gym.make(ENV_ID, **KW)
+        env.reset(seed=s)
+        ref = [env.step(np.array([0.1], dtype=np.float32))[0] for _ in range(len(rows[i]))]
+        np.testing.assert_array_equal(np.array(rows[i]), np.array(ref))

@@ -153,7 +153,12 @@ def test_pruned_trial_stops_training_at_the_evaluation(tmp_path):
                              eval_env_kwargs={"episode_steps": 40}, timesteps=20000, eval_freq=500,
                              eval_episodes=2, test_episodes=0, checkpoint_freq=0)
         calls: list[int] = []
-        res = start_run(cfg, tmp_path / algo, verbose=0, on_eval=lambda t, s, J: calls.append(t) or len(calls) >= 2)
+
+        def stop_at_second(t: int, seeds: list[int], J: float, calls: list[int] = calls) -> bool:
+            calls.append(t)
+            return len(calls) >= 2
+
+        res = start_run(cfg, tmp_path / algo, verbose=0, on_eval=stop_at_second)
         assert res["stopped"] and len(calls) == 2 and res["timesteps"] < 20000, (algo, res["timesteps"], calls)
         assert not (tmp_path / algo / "metrics.json").exists()
 

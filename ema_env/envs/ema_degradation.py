@@ -135,9 +135,12 @@ class EMADegradationEnv(gym.Env):
         self._d_fail = float(cfg.failure_temperature)
         self._H1 = cfg.preview_steps + 1
         self._obs_dtype = cfg.observation_dtype
-        self._sidx = [SENSOR_NAMES.index(name) for name in cfg.sensors] if cfg.observation == "output" else None
+        self._sidx = (np.array([SENSOR_NAMES.index(name) for name in cfg.sensors])
+                      if cfg.observation == "output" else None)
         self._meas: np.ndarray | None = None
         self._proc: np.ndarray | None = None
+        self._proc_w: list[float] = []  # the episode's input noise as Python floats (per-step speed)
+        self._proc_d: list[float] = []
         self._q1: float | None = None  # the episode's Q1 with q1_range
         self._obs_dim = cfg.obs_dim
 
@@ -150,6 +153,8 @@ class EMADegradationEnv(gym.Env):
         z0 = self.config.draw_initial_state(self.np_random, options)
         if self.config.has_noise:
             self._meas, self._proc = self.config.draw_noise(self.np_random)
+            if self._proc is not None:
+                self._proc_w, self._proc_d = self._proc[:, 0].tolist(), self._proc[:, 1].tolist()
         self._q1 = self.config.draw_q1(self.np_random) if self.config.q1_range is not None else None
         self._ref = ref
         traj = ref[: self.episode_steps + 1].reshape(-1, 1)
@@ -179,8 +184,8 @@ class EMADegradationEnv(gym.Env):
         if self._proc is None:
             zn = self.model.step(z, u)
         else:  # the plant gets u + w_k, the winding a disturbance w_d,k (the cost keeps u)
-            zn = self.model.step(z, u + float(self._proc[k, 0]))
-            zn[5] += self._proc[k, 1]
+            zn = self.model.step(z, u + self._proc_w[k])
+            zn[5] += self._proc_d[k]
         U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn, Q1=self._q1)
         utility = float(U)
         k1 = k + 1
@@ -226,7 +231,8 @@ class EMADegradationEnv(gym.Env):
             obs[:6] = z
         else:  # observation="output": y_k = C z_k + v_k
             p = len(self._sidx)
-            obs[:p] = z[self._sidx] if self._meas is None else z[self._sidx] + self._meas[k]
+            y = z.take(self._sidx)
+            obs[:p] = y if self._meas is None else np.add(y, self._meas[k], out=y)
         obs[p : p + self._H1] = self._ref[k : k + self._H1]
         if self._q1 is not None:
             obs[-1] = np.log10(self._q1)
