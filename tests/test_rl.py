@@ -488,6 +488,9 @@ def test_frame_stacked_agent_on_noisy_outputs(tmp_path):
     assert agent.model.observation_space.shape == (12,)
     metrics = json.loads((out / "metrics.json").read_text())
     kw = {"episode_steps": 50, "observation": "output", "process_noise": 0.01}
+    trained_on = gym.make(ENV_ID, **kw)  # one frame's space is the env's (SB3 repeats each bound)
+    np.testing.assert_array_equal(agent.observation_space.high, trained_on.observation_space.high)
+    agent.check_env(trained_on)
     for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
         env = gym.make(ENV_ID, **kw)
         obs, _ = env.reset(seed=seed)

@@ -7,7 +7,8 @@ evaluated on the suite (:mod:`train.evaluation`) with the thermal model it was t
 the analytic policies on the same episodes. Per algorithm and thermal model it reports, over the
 seeds: the mean, standard deviation, interquartile mean (IQM) and a 95 % bootstrap confidence
 interval of the IQM (``scipy.stats.bootstrap``, percentile method, 2000 resamples, seed 0) of each
-agent's ``J / J_exact`` (mean over the held-out episodes, and per paper scenario), its tracking
+agent's ``J / J*`` (``J*`` the optimum of the simulated model: the exact LQT on the linear model, the
+certified optimum on ``abs``; mean over the held-out episodes, and per paper scenario), its tracking
 RMSE and peak temperature (held-out means), and the training steps and wall time from the run's
 ``metrics.json``. Writes ``report.json`` and ``report.md`` atomically.
 """
@@ -122,7 +123,7 @@ def to_markdown(rep: dict[str, Any]) -> str:
     for tm, block in rep["by_thermal_model"].items():
         lines.append(f"### thermal_model = {tm!r}\n")
         scen_names = list(next(iter(block["analytic"].values())).keys())
-        head = "| policy | seeds | " + " | ".join(f"J/J_exact {s}" for s in scen_names) + " | RMSE held-out (rad) | peak T held-out (K) | steps | wall (s) |"
+        head = "| policy | seeds | " + " | ".join(f"J/J* {s}" for s in scen_names) + " | RMSE held-out (rad) | peak T held-out (K) | steps | wall (s) |"
         lines.append(head)
         lines.append("|" + "---|" * (head.count("|") - 1))
         for name, d in block["analytic"].items():

@@ -177,8 +177,12 @@ class TrainedAgent:
         stacked = model.observation_space
         frame = int(np.prod(stacked.shape)) // self.frame_stack  # one frame of what the model sees
         d = frame - (1 if self.residual else 0)  # of what the env shows
-        self.observation_space: spaces.Box = (stacked if d == frame and self.frame_stack == 1 else
-                                              spaces.Box(stacked.low[:d], stacked.high[:d], dtype=stacked.dtype))
+        # one frame's bounds: SB3's VecFrameStack repeats each bound (np.repeat), while the data
+        # are the frames one after the other
+        self.observation_space: spaces.Box = (
+            stacked if d == frame and self.frame_stack == 1 else
+            spaces.Box(stacked.low[:: self.frame_stack][:d], stacked.high[:: self.frame_stack][:d],
+                       dtype=stacked.dtype))
         self._frame = frame
         self._base: Any = None
         self.action_space: spaces.Box = model.action_space
