@@ -62,6 +62,16 @@ class EMADegradationEnv(gym.Env):
     ``|i_m| ≤ 53.1 A, |θ| ≤ 102 rad, |ω| ≤ 183 rad/s``), for ``d`` it is the failure threshold;
     the reference entries are bounded by the load-position envelope.
 
+    ``observation="output"``: the first six entries are replaced by the measured outputs
+    ``y_k = C z_k + v_k`` of ``sensors`` (default ``i_m, θ_l, d``: current, load position and a
+    winding-temperature sensor), ``v_k ~ N(0, diag σ²)`` with ``sensor_noise`` (default σ: 0.01 A,
+    the quantisation step / √12 of a 4096-count encoder on ``θ_l``, 0.1 K; ``docs/lqg.md``), so the
+    observation is ``[y_k, r_k … r_{k+H}]`` (``(p + 1 + H,)``; bounds: the measured components'
+    plus 8 σ). ``info["state"]`` is the true state either way.
+
+    ``q1_range=(low, high)``: each episode draws its ``Q1`` log-uniformly in the range and the
+    observation gets a last entry ``log10 Q1`` (bounded by ±30); ``info["Q1"]`` holds it.
+
     ## Rewards
 
     ``reward = −U_k`` with (docs/model.md §2, eq. (25); ``Δd_k = d_{k+1} − d_k`` as simulated)
@@ -81,8 +91,10 @@ class EMADegradationEnv(gym.Env):
     ``regulate``): ``θ_l ~ U(−θ, θ)``, ``ω_l ~ U(−ω, ω)``, ``θ_m = N_cl N_cm θ_l``,
     ``ω_m = N_cl N_cm ω_l``, ``i_m = 0``, ``d ~ U(0, d)`` with ``init_kwargs`` ``theta=1``,
     ``omega=1``, ``d=0``. ``reset(options={"x0": [5 numbers], "d0": number, "initial_state": …})``
-    overrides them. The reference is drawn first, then the initial state, both from
-    ``self.np_random``: the same seed gives the same episode, to the bit.
+    overrides them. The reference is drawn first, then the initial state, then the episode's
+    noise (``observation="output"``: ``v_0 … v_N``; ``process_noise`` / ``temperature_noise``:
+    ``w_0 … w_{N−1}``), then ``Q1`` (``q1_range``), all from ``self.np_random``: the same seed
+    gives the same episode, to the bit, and an option's draws leave the others' unchanged.
 
     ## Episode End
 
@@ -108,10 +120,19 @@ class EMADegradationEnv(gym.Env):
       ``observation_dtype`` (float32), ``params`` (an :class:`EMAParameters`), ``A2c``
       (continuous degradation → plant coupling, zero) and any Table 1 field by name
       (``R_tt=0.2``, ``T0=-1e-3``, …).
+    - Measurement and noise: ``observation`` (``"state"`` (default) | ``"output"``), ``sensors``
+      (names among ``i_m, theta_m, omega_m, theta_l, omega_l, d``), ``sensor_noise`` (σ per
+      sensor: a mapping, a sequence, or None for the defaults; 0 measures exactly),
+      ``process_noise`` (σ_w, rad, added to the plant's input; the cost keeps the commanded
+      ``u``), ``temperature_noise`` (σ_d, K per sample, added to ``d``). Defaults: no noise.
+    - ``q1_range`` (None): ``Q1`` drawn per episode and observed (above); ``P_N`` follows the
+      drawn ``Q1`` unless given.
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version; the options ``observation``, ``sensors``, ``sensor_noise``,
+      ``process_noise``, ``temperature_noise`` and ``q1_range`` were added later with defaults
+      that keep the original observation, dynamics and draws (the same seed, the same episode).
     """
 
     metadata = {"render_modes": [], "render_fps": 100}
