@@ -601,12 +601,35 @@ class MPCPolicy:
     with one QP per row and returns the normalised action ``u / action_limit`` clipped to
     ``[-1, 1]`` (float32). Keyword arguments go to :class:`MPCController`.
 
+    On an env that shows noisy outputs (``observation="output"``) pass ``estimator="kalman"``: the
+    MPC then plans from the Kalman estimate ``ẑ_{k|k}`` of
+    :func:`controllers.estimation.kalman_filter_for` (``kalman``: ``"time_varying"`` or
+    ``"steady"``; ``kalman_structure``), certainty equivalence as in :class:`controllers.LQTPolicy`.
+
     Raises:
-        ValueError: an ``env`` that is not ``EMADegradation-v0``, or a bad controller argument.
+        ValueError: an ``env`` that is not ``EMADegradation-v0``, a bad controller argument, an
+            output env without ``estimator="kalman"`` (or a state env with it), or sensors for
+            which the filter cannot exist (:class:`controllers.estimation.NotDetectableError`).
     """
 
-    def __init__(self, env: Any, **kwargs: Any) -> None:
+    def __init__(self, env: Any, estimator: str | None = None, kalman: str = "time_varying",
+                 kalman_structure: str = "auto", **kwargs: Any) -> None:
+        from .estimation import initial_state_prior, kalman_filter_for
+
         cfg = env_config(env)
+        if estimator not in (None, "kalman"):
+            raise ValueError(f"estimator must be None or 'kalman', got {estimator!r}")
+        if cfg.observation == "output" and estimator is None:
+            raise ValueError("the env shows y = C z + v (observation='output'), not the state: pass "
+                             "estimator='kalman'")
+        if cfg.observation != "output" and estimator is not None:
+            raise ValueError("estimator='kalman' needs an env with observation='output'; this one shows the state")
+        self.estimator = estimator
+        self._kalman = (kalman, kalman_structure)
+        self._filters: list[Any] = []
+        if estimator is not None:
+            self._prior_mean, _ = initial_state_prior(cfg)
+            kalman_filter_for(cfg, *self._kalman)  # a filter the sensors cannot support is refused here
         self._env = env
         self._vecnormalize = observation_normalizer(env)
         self.config = cfg
@@ -654,6 +677,18 @@ class MPCPolicy:
             ref = np.zeros(ctl.N + 1) if ctl.config.task == "regulate" else episode_reference(self._env, int(i))
             ctl.reset_row(int(i), ref)
             ctl.prepare(int(i))
+        if self.estimator is not None:  # plan from ẑ_{k|k} given y_0 … y_k
+            from .estimation import kalman_filter_for
+
+            p = len(self.config.sensors)
+            if len(self._filters) != n:
+                self._filters = [kalman_filter_for(self.config, *self._kalman) for _ in range(n)]
+                starts = np.ones(n, dtype=bool)
+            for i in np.flatnonzero(starts):
+                self._filters[i].reset(self._prior_mean, n_rows=1)
+            states = np.stack([f.update(obs2[i, :p]) for i, f in enumerate(self._filters)])
+        else:
+            states = obs2[:, :6]
         u = np.empty(n)
         for i in range(n):
             k = int(self._k[i])
@@ -662,13 +697,16 @@ class MPCPolicy:
                     f"sub-environment {i} is at step {k} but episodes have N = {ctl.N} steps; "
                     "pass episode_start at resets"
                 )
-            u[i] = ctl._control_row(i, k, obs2[i, :6])
+            u[i] = ctl._control_row(i, k, states[i])
         self._k += 1
         a = u / self.action_limit
         clipped = np.abs(a) > 1.0
         self.n_predictions += n
         self.n_clipped += int(clipped.sum())
         a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
+        if self.estimator is not None:  # the time update with the input the env applies
+            for i, f in enumerate(self._filters):
+                f.predict(float(a[i, 0]) * self.action_limit)
         return (a if batched else a[0]), None
 
     @property

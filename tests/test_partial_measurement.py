@@ -189,3 +189,23 @@ def test_rows_out_of_step_read_their_own_noise():
         env.reset(seed=s)
         ref = [env.step(np.array([0.1], dtype=np.float32))[0] for _ in range(len(rows[i]))]
         np.testing.assert_array_equal(np.array(rows[i]), np.array(ref))
+
+
+def test_mpc_on_a_kalman_estimate_without_noise_is_the_mpc():
+    """MPCPolicy(estimator="kalman") with every sensor and no noise plans from the state itself:
+    the same inputs as the MPC on the state (up to the filter's σ floor); without an estimator
+    it refuses an output env."""
+    from controllers import MPCPolicy
+
+    base = dict(episode_steps=120, initial_state="random", reference="square", reference_kwargs={"period": 1.0},
+                thermal_model="abs")
+    full = gym.make(ENV_ID, **base)
+    out = gym.make(ENV_ID, **base, observation="output", sensors=list(SENSOR_NAMES), sensor_noise=[0.0] * 6)
+    a_mpc, _, J_mpc = _rollout(full, MPCPolicy(full, horizon=20), 5)
+    a_est, _, J_est = _rollout(out, MPCPolicy(out, horizon=20, estimator="kalman"), 5)
+    np.testing.assert_allclose(a_est, a_mpc, rtol=0, atol=1e-4)
+    assert J_est == pytest.approx(J_mpc, rel=1e-4)
+    with pytest.raises(ValueError, match="estimator='kalman'"):
+        MPCPolicy(out)
+    with pytest.raises(ValueError, match="observation='output'"):
+        MPCPolicy(full, estimator="kalman")
