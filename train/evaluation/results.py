@@ -22,6 +22,7 @@ from rich.table import Table
 
 from ..io import atomic_write_text, write_json
 from .metrics import SUMMARY_METRICS, summarise
+from .protocol import FULL_INFORMATION
 
 __all__ = ["write_results", "print_tables", "fmt"]
 
@@ -86,6 +87,8 @@ def print_tables(summary: list[dict[str, Any]], rows: list[dict[str, Any]] | Non
     gaps = [s["J_star_gap"] for s in summary if s.get("J_star_gap") is not None]
     star = ("J* = the certified optimum of the simulated model" + (f", gap ≤ {max(gaps):.2g}" if gaps and max(gaps) > 0
                                                                     else "")) if gaps else "J* not computed"
+    if gaps and any(s["policy"] == FULL_INFORMATION for s in summary):
+        star = "J* = the optimum with full information: the exact LQT that sees the state, same episode and noise"
     console.print(_wide(summary, f"{title}: J / J* ({star}; held-out: mean over its episodes)",
                         lambda s: _cell_na(s, fmt(s["J_ratio"]))))
     if any(s.get("J_ratio_exact") is not None and s.get("J_ratio") is not None
