@@ -61,20 +61,13 @@ solution: :class:`NotDetectableError`. Two ways out:
   ``x̂_{k|k}``). The d-row of the gain is zero; ``P`` (through Joseph's form) reports the drift,
   the growing variance of ``d − d̂``: ``drift_std = sqrt(P[5, 5])``.
 
-Default noise levels (:data:`DEFAULT_SENSOR_STD`, :class:`NoiseModel`); the paper gives none,
-these are order-of-magnitude values of common hardware, to be replaced by a data sheet:
+Default noise levels: the sensors' in :mod:`ema_env.sensors` (:data:`DEFAULT_SENSOR_STD`, where
+each value is justified), the process noise of :class:`NoiseModel` here; the paper gives none,
+these are order-of-magnitude values, to be replaced by a data sheet:
 
 ==========  ============  =======================================================================
-sensor      σ             why
+noise       σ             why
 ==========  ============  =======================================================================
-i_m         0.01 A        Hall-effect or shunt + 12-bit ADC current sensing: ~10 mA rms, ≈ 0.5 %
-                          of the ~2 A peaks of the paper's manoeuvres
-θ_m, θ_l    4.43e-4 rad   quantisation of a 4096-count/rev (12-bit) encoder, q/√12, q = 2π/4096
-ω_m, ω_l    0.0626 rad/s  backward difference of that encoder at Ts = 0.01 s, √2·(q/√12)/Ts
-                          (treated as white; a real differenced signal is MA(1)-correlated;
-                          a constant: recompute it for another Ts)
-d           0.1 K         thermocouple / RTD channel (e.g. a 0.25 K-resolution thermocouple
-                          converter: 0.25/√12 ≈ 0.07 K quantisation, plus amplifier noise)
 w (input)   0.01 rad      lumped unmodelled disturbance (load torque, friction, cogging, command
                           quantisation) as an equivalent input; a modelling choice
 w_d (on d)  1e-4 K        per sample: a random walk of 1e-3 K/√s (ambient changes, error of the

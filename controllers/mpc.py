@@ -66,7 +66,8 @@ from ema_env.model import abs_quadrature
 from . import _qp
 from ._qp import COO
 from .dare import solve_dare
-from .env_access import episode_reference, observation_normalizer
+from .env_access import episode_reference
+from .observation import ObservationReader
 from .problem import augmented_lq
 
 __all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAULT_PANELS"]
@@ -614,33 +615,16 @@ class MPCPolicy:
 
     def __init__(self, env: Any, estimator: str | None = None, kalman: str = "time_varying",
                  kalman_structure: str = "auto", **kwargs: Any) -> None:
-        from .estimation import initial_state_prior, kalman_filter_for
-
         cfg = env_config(env)
-        if estimator not in (None, "kalman"):
-            raise ValueError(f"estimator must be None or 'kalman', got {estimator!r}")
-        if cfg.observation == "output" and estimator is None:
-            raise ValueError("the env shows y = C z + v (observation='output'), not the state: pass "
-                             "estimator='kalman'")
-        if cfg.observation != "output" and estimator is not None:
-            raise ValueError("estimator='kalman' needs an env with observation='output'; this one shows the state")
+        self.reader = ObservationReader(cfg, env, estimator, kalman, kalman_structure)
         self.estimator = estimator
-        self._kalman = (kalman, kalman_structure)
-        self._filters: list[Any] = []
-        if estimator is not None:
-            self._prior_mean, _ = initial_state_prior(cfg)
-            kalman_filter_for(cfg, *self._kalman)  # a filter the sensors cannot support is refused here
         self._env = env
-        self._vecnormalize = observation_normalizer(env)
         self.config = cfg
         self.controller = MPCController(cfg, **kwargs)
         self.action_limit = cfg.action_limit
         self.observation_space = cfg.observation_space()
         self.action_space = cfg.action_space()
-        self._obs_dim = cfg.obs_dim
         self._k = np.zeros(0, dtype=np.int64)
-        self.n_predictions = 0
-        self.n_clipped = 0
 
     def predict(
         self,
@@ -650,16 +634,7 @@ class MPCPolicy:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
         """Normalised action(s) for observation(s) (obs_dim,) or (n_envs, obs_dim)."""
-        obs = np.asarray(observation)
-        batched = obs.ndim == 2
-        if obs.shape[-1] != self._obs_dim or obs.ndim not in (1, 2):
-            raise ValueError(
-                f"observation must have shape ({self._obs_dim},) or (n_envs, {self._obs_dim}), got {obs.shape}"
-            )
-        obs2 = obs.reshape(-1, self._obs_dim)
-        if self._vecnormalize is not None:
-            obs2 = self._vecnormalize.unnormalize_obs(obs2)
-        obs2 = obs2.astype(np.float64)
+        obs2, batched = self.reader.read(observation)
         n = obs2.shape[0]
         ctl = self.controller
         if self._k.size != n:
@@ -677,18 +652,7 @@ class MPCPolicy:
             ref = np.zeros(ctl.N + 1) if ctl.config.task == "regulate" else episode_reference(self._env, int(i))
             ctl.reset_row(int(i), ref)
             ctl.prepare(int(i))
-        if self.estimator is not None:  # plan from ẑ_{k|k} given y_0 … y_k
-            from .estimation import kalman_filter_for
-
-            p = len(self.config.sensors)
-            if len(self._filters) != n:
-                self._filters = [kalman_filter_for(self.config, *self._kalman) for _ in range(n)]
-                starts = np.ones(n, dtype=bool)
-            for i in np.flatnonzero(starts):
-                self._filters[i].reset(self._prior_mean, n_rows=1)
-            states = np.stack([f.update(obs2[i, :p]) for i, f in enumerate(self._filters)])
-        else:
-            states = obs2[:, :6]
+        states = self.reader.estimate(obs2, starts)[:, :6]  # with an estimator: ẑ_{k|k} given y_0 … y_k
         u = np.empty(n)
         for i in range(n):
             k = int(self._k[i])
@@ -699,19 +663,22 @@ class MPCPolicy:
                 )
             u[i] = ctl._control_row(i, k, states[i])
         self._k += 1
-        a = u / self.action_limit
-        clipped = np.abs(a) > 1.0
-        self.n_predictions += n
-        self.n_clipped += int(clipped.sum())
-        a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
-        if self.estimator is not None:  # the time update with the input the env applies
-            for i, f in enumerate(self._filters):
-                f.predict(float(a[i, 0]) * self.action_limit)
-        return (a if batched else a[0]), None
+        return self.reader.act(u, batched), None
 
     @property
     def clip_fraction(self) -> float:
-        return self.n_clipped / self.n_predictions if self.n_predictions else 0.0
+        """Fraction of predicted actions that had to be clipped to [-1, 1]."""
+        return self.reader.clip_fraction
+
+    @property
+    def n_predictions(self) -> int:
+        """Actions predicted so far (one per sub-environment and call)."""
+        return self.reader.n_predictions
+
+    @property
+    def n_clipped(self) -> int:
+        """Of those, how many had to be clipped to [-1, 1]."""
+        return self.reader.n_clipped
 
     def __repr__(self) -> str:
         return f"MPCPolicy({self.controller!r})"

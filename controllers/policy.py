@@ -41,10 +41,10 @@ from ema_env.config import EnvConfig, env_config
 
 from .causal import DEFAULT_GAMMA, causal_gain
 from .dare import solve_dare
-from .env_access import episode_reference, observation_normalizer
-from .estimation import initial_state_prior, kalman_filter_for
+from .env_access import episode_reference
 from .exact import classical_design, lq_design, riccati_gains, steady_state_lq_design
 from .law import FeedbackLaw, LQDesign
+from .observation import ObservationReader
 from .paper import paper_design, paper_steady_state_design
 from .problem import augmented_lq
 
@@ -96,28 +96,15 @@ class LQTPolicy:
         self.horizon = horizon
         self.gamma = DEFAULT_GAMMA if gamma is None else float(gamma)
         cfg = env_config(env)
-        if estimator not in (None, "kalman"):
-            raise ValueError(f"estimator must be None or 'kalman', got {estimator!r}")
-        if cfg.observation == "output" and estimator is None:
-            raise ValueError("the env shows y = C z + v (observation='output'), not the state: pass "
-                             "estimator='kalman' (the LQG)")
-        if cfg.observation != "output" and estimator is not None:
-            raise ValueError("estimator='kalman' needs an env with observation='output'; this one shows the state")
+        self.reader = ObservationReader(cfg, env, estimator, kalman, kalman_structure, lqg_hint=" (the LQG)")
         self.estimator = estimator
-        self._kalman = (kalman, kalman_structure)
-        self._filters: list[Any] = []
-        if estimator is not None:
-            self._prior_mean, _ = initial_state_prior(cfg)
-            kalman_filter_for(cfg, *self._kalman)  # a filter the sensors cannot support is refused here
         self.config = cfg
         self._env = None if isinstance(env, EnvConfig) else env
-        self._vecnormalize = observation_normalizer(env)
         self.model = cfg.model
         self.weights = cfg.weights
         self.action_limit = cfg.action_limit
         self.observation_space = cfg.observation_space()
         self.action_space = cfg.action_space()
-        self._obs_dim = cfg.obs_dim
         self._window = cfg.preview_steps + 1
         self._lq = augmented_lq(self.model, self.weights)
         self._gains_cache: dict[int, tuple] = {}
@@ -136,8 +123,6 @@ class LQTPolicy:
         self._dare = None
         if method == "exact" and horizon == "infinite":  # solved (and checked) once, here
             self._dare = solve_dare(self._lq.A, self._lq.B, self._lq.Qz, self._lq.Ru, self._lq.Nzu)
-        self.n_predictions = 0
-        self.n_clipped = 0
 
     # ------------------------------------------------------------------ design
     def design(self, reference: np.ndarray) -> LQDesign | tuple[np.ndarray, np.ndarray]:
@@ -187,16 +172,7 @@ class LQTPolicy:
         observation (SB3 passes the previous step's dones); the first call counts as a start.
         The analytic policies are deterministic; ``deterministic`` is accepted and ignored.
         """
-        obs = np.asarray(observation)
-        batched = obs.ndim == 2
-        if obs.shape[-1] != self._obs_dim or obs.ndim not in (1, 2):
-            raise ValueError(
-                f"observation must have shape ({self._obs_dim},) or (n_envs, {self._obs_dim}), got {obs.shape}"
-            )
-        obs2 = obs.reshape(-1, self._obs_dim)
-        if self._vecnormalize is not None:
-            obs2 = self._vecnormalize.unnormalize_obs(obs2)
-        obs2 = obs2.astype(np.float64)
+        obs2, batched = self.reader.read(observation)
         n = obs2.shape[0]
         fresh = self._law is None or self._k.size != n
         if episode_start is None:
@@ -229,26 +205,10 @@ class LQTPolicy:
                 f"sub-environment {i} is at step {int(self._k[i])} but its design covers N = {self._law.N} "
                 "steps; pass episode_start at resets"
             )
-        if self.estimator is not None:  # the LQG: the law on [ẑ_{k|k}, reference window]
-            p = len(self.config.sensors)
-            if len(self._filters) != n:
-                self._filters = [kalman_filter_for(self.config, *self._kalman) for _ in range(n)]
-                starts = np.ones(n, dtype=bool)
-            for i in np.flatnonzero(starts):
-                self._filters[i].reset(self._prior_mean, n_rows=1)
-            zhat = np.stack([f.update(obs2[i, :p]) for i, f in enumerate(self._filters)])
-            obs2 = np.concatenate([zhat, obs2[:, p:]], axis=1)
+        obs2 = self.reader.estimate(obs2, starts)  # the LQG: the law on [ẑ_{k|k}, reference window]
         u = self._law.control(self._k, obs2)
         self._k += 1
-        a = u / self.action_limit
-        clipped = np.abs(a) > 1.0
-        self.n_predictions += n
-        self.n_clipped += int(clipped.sum())
-        a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
-        if self.estimator is not None:  # the time update with the input the env applies
-            for i, f in enumerate(self._filters):
-                f.predict(float(a[i, 0]) * self.action_limit)
-        return (a if batched else a[0]), None
+        return self.reader.act(u, batched), None
 
     @property
     def causal_gains(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -258,7 +218,17 @@ class LQTPolicy:
     @property
     def clip_fraction(self) -> float:
         """Fraction of predicted actions that had to be clipped to [-1, 1]."""
-        return self.n_clipped / self.n_predictions if self.n_predictions else 0.0
+        return self.reader.clip_fraction
+
+    @property
+    def n_predictions(self) -> int:
+        """Actions predicted so far (one per sub-environment and call)."""
+        return self.reader.n_predictions
+
+    @property
+    def n_clipped(self) -> int:
+        """Of those, how many had to be clipped to [-1, 1]."""
+        return self.reader.n_clipped
 
     def __repr__(self) -> str:
         return f"LQTPolicy(method={self.method!r}, horizon={self.horizon!r})"
