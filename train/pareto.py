@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from .evaluation.optimum import OptimumPool
 from .evaluation.policies import PolicyEntry
@@ -135,6 +136,11 @@ def plot_pareto(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
     for ax in (ax2, ax3):
         ax.set_xlabel("tracking RMSE (rad)")
         ax.set_xscale("log")
+        # about a decade of RMSE: label 1-2-5 ticks in plain numbers (matplotlib's minor labels overlap)
+        ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_minor_locator(LogLocator(base=10, subs=(3.0, 4.0, 6.0, 7.0, 8.0, 9.0)))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
     for ax in (ax1, ax2, ax3):
         ax.grid(True, which="both", alpha=0.3)
     ax1.legend(fontsize=7, loc="best")
