@@ -123,6 +123,28 @@ def test_zero_residual_is_the_base_controller_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].U, base["trajectories"]["s"]["causal"].U)
 
 
+def test_zero_init_residual_agent_starts_as_its_base_controller(tmp_path):
+    """With ``zero_init`` (the default) a residual agent before its first gradient step acts as
+    the causal LQT, bit for bit; with ``zero_init:False`` its actor's output layer is SB3's random
+    initialisation."""
+    from train.evaluation import Scenario, evaluate, make_policies
+    from train.evaluation.policies import PolicyEntry
+    from train.rl.agents import load_agent
+
+    hp = ("learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")  # no update in 64 steps
+    _train("residual", tmp_path / "zero", 64, *hp)
+    _train("residual", tmp_path / "rand", 64, *hp, "zero_init:False")
+    zero, rand = load_agent(tmp_path / "zero"), load_agent(tmp_path / "rand")
+    assert not rand.model.actor.mu.weight.detach().abs().sum() == 0
+    kw = dict(episode_steps=300, initial_state="random", reference="random_steps", terminal_cost=True)
+    scen = [Scenario("s", "t", kw, 11)]
+    base = evaluate(scen, make_policies(["causal"]), keep_trajectories=["s"], optimum=False)
+    res = evaluate(scen, [PolicyEntry("zero", "agent", zero), PolicyEntry("rand", "agent", rand)],
+                   keep_trajectories=["s"], optimum=False)
+    np.testing.assert_array_equal(res["trajectories"]["s"]["zero"].U, base["trajectories"]["s"]["causal"].U)
+    assert not np.array_equal(res["trajectories"]["s"]["rand"].U, base["trajectories"]["s"]["causal"].U)
+
+
 def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
     """An agent trained with q1_range runs a scenario with q1_range = (Q1, Q1) of the scenario: the
     evaluation's J is a single env's episode at that Q1 (observing log10 Q1), whose cost is the

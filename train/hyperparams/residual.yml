@@ -1,5 +1,6 @@
 # Residual SAC on top of the causal LQT (train/rl/residual.py): the env's action is
-# clip(a_base + residual_scale * a_residual); the base action is in the observation.
+# clip(a_base + residual_scale * a_residual); the base action is in the observation; zero_init:
+# the actor's output layer starts at zero (the untrained agent is the base controller).
 # `ema-degradation train --algo residual [--hyperparams base:mpc]`. SAC settings of sac.yml.
 EMADegradation-v0:
   n_envs: 1
@@ -8,6 +9,7 @@ EMADegradation-v0:
   normalize: true
   base: causal
   residual_scale: 0.2
+  zero_init: true
   env_kwargs:
     preview_steps: 20
     action_limit: 10.0

@@ -8,7 +8,7 @@ string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``n
 ``noise_std`` for TD3/SAC, ``frame_stack`` (SB3's ``VecFrameStack`` over the normalised
 observations, as the zoo), any keyword of the algorithm's constructor, and two extensions:
 ``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``), and for
-``--algo residual`` ``base`` and ``residual_scale`` (:mod:`train.rl.residual`).
+``--algo residual`` ``base``, ``residual_scale`` and ``zero_init`` (:mod:`train.rl.residual`).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
 ``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
@@ -45,7 +45,8 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
-            "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale")
+            "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale",
+            "zero_init")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
 _SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
@@ -108,7 +109,7 @@ def accepted_hyperparams(algo: str) -> list[str]:
     params = inspect.signature(algorithm_class(algo).__init__).parameters
     keys = [k for k in params if k not in _NOT_HYPERPARAMS]
     zoo = [k for k in ZOO_KEYS if (algo in OFF_POLICY or not k.startswith("noise_"))
-           and (algo == "residual" or k not in ("base", "residual_scale"))]
+           and (algo == "residual" or k not in ("base", "residual_scale", "zero_init"))]
     return sorted(set(keys) | set(zoo))
 
 
@@ -236,6 +237,14 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
 
             try:
                 residual_settings({key: value})
+            except ValueError as exc:
+                raise UsageError(f"{source}: {exc}") from None
+            continue
+        if key == "zero_init":
+            from .residual import zero_init_setting
+
+            try:
+                zero_init_setting({key: value})
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue

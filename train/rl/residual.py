@@ -8,8 +8,10 @@ for bit. Base controllers (the ``base`` hyperparameter): ``"causal"``, the causa
 (:class:`controllers.LQTPolicy` method ``causal``: it sees the same reference window as the agent,
 so a residual over it cannot cheat by knowing the future) and ``"mpc"`` (:class:`controllers.
 MPCController`, which reads the episode's reference ``H`` steps ahead). Hyperparameters:
-``base`` (default ``"causal"``) and ``residual_scale`` (default 0.2: the residual can move the
-action by 20 % of its range).
+``base`` (default ``"causal"``), ``residual_scale`` (default 0.2: the residual can move the
+action by 20 % of its range) and ``zero_init`` (default true: the actor's output layer starts at
+zero, so that the untrained agent's deterministic action is the base controller's, as in Silver
+et al.'s residual policy learning; exploration noise is unchanged).
 
 :class:`BaseController` computes ``a_base`` for rows of observations (training: the SB3 env's
 raw observations; evaluation: the rollout engine's), :class:`ResidualAction` is the training
@@ -27,7 +29,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 from ema_env.config import EnvConfig
 
-__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "residual_settings"]
+__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "residual_settings", "zero_init_setting",
+           "zero_residual_output"]
 
 BASES = ("causal", "mpc")
 DEFAULT_SCALE = 0.2
@@ -42,6 +45,24 @@ def residual_settings(hyperparams: dict[str, Any]) -> tuple[str, float]:
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 2:
         raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
     return base, float(scale)
+
+
+def zero_init_setting(hyperparams: dict[str, Any]) -> bool:
+    """``zero_init`` from the hyperparameters (default True)."""
+    value = hyperparams.get("zero_init", True)
+    if not isinstance(value, bool):
+        raise ValueError(f"zero_init must be true or false, got {value!r}")
+    return value
+
+
+def zero_residual_output(model: Any) -> None:
+    """Set the weights and bias of the SAC actor's mean layer (``actor.mu``) to zero: its
+    deterministic action is then ``tanh(0) = 0``, the zero residual, for every observation."""
+    import torch
+
+    with torch.no_grad():
+        model.actor.mu.weight.zero_()
+        model.actor.mu.bias.zero_()
 
 
 class BaseController:

@@ -51,7 +51,7 @@ from .agents import TrainedAgent, load_normalizer
 from .algorithms import OFF_POLICY, algorithm_class
 from .callbacks import BoundaryCallback
 from .hyperparams import algo_kwargs, reward_scaling
-from .residual import ResidualAction, residual_settings
+from .residual import ResidualAction, residual_settings, zero_init_setting, zero_residual_output
 from .run_config import dump_config, now, read_run_config
 from .wrappers import ScaledReward
 
@@ -206,6 +206,8 @@ class Trainer:
         except (TypeError, ValueError, AssertionError, KeyError) as exc:
             raise UsageError(f"invalid hyperparameters for {self.algo} ({self.cfg['hyperparams_file']} / "
                              f"--hyperparams): {exc}") from None
+        if self.algo == "residual" and zero_init_setting(self.cfg["hyperparams"]):
+            zero_residual_output(self.model)  # the untrained agent acts as the base controller
         self.segments = [{"start": 0, "resumed_from": None}]
 
     def build_resumed(self, manifest: dict[str, Any]) -> None:
