@@ -87,7 +87,7 @@ from ema_env.model import abs_quadrature
 from . import _qp
 from .exact import exact_design
 
-__all__ = ["OptimalControlError", "OptimalResult", "SolverStats", "solve_optimal", "simulate_inputs",
+__all__ = ["OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
            "resolve_source"]
 
 
@@ -289,6 +289,16 @@ def _clarabel(qp: _qp.QPData, settings: dict[str, Any]):
 
 _OK = ("Solved", "AlmostSolved")
 
+#: Clarabel settings tried in turn by :func:`solve_optimal`: the fast one first; the next when a
+#: solve fails (e.g. ``InsufficientProgress``) or its point leaves a gap the grouping cannot close.
+#: Each was needed by some held-out episode of the ``abs`` model at ``Q1 = 1e5``.
+SOLVER_LADDER: tuple[dict[str, Any], ...] = (
+    {"iterative_refinement_enable": False},
+    {"iterative_refinement_enable": True},
+    {"iterative_refinement_enable": False, "max_step_fraction": 0.9},
+    {"iterative_refinement_enable": True, "max_step_fraction": 0.9},
+)
+
 
 def _status_name(status: Any) -> str:
     s = str(status)
@@ -322,15 +332,18 @@ def solve_optimal(
             gap exceeds ``gap_tol``. Ignored by ``thermal_model="linear"``.
         gap_tol: required relative gap ``(UB − LB)/|LB|``, > 0.
         max_solves: at most this many QP solves (refinements + 1), ≥ 1.
-        solver_settings: extra Clarabel settings (e.g. ``{"tol_gap_rel": 1e-10}``).
+        solver_settings: extra Clarabel settings (e.g. ``{"tol_gap_rel": 1e-10}``), applied on
+            top of each of :data:`SOLVER_LADDER`'s settings (tried in turn when a solve fails or
+            leaves a gap the grouping cannot close).
 
     Returns:
         :class:`OptimalResult`.
 
     Raises:
         ValueError: an invalid argument (named).
-        OptimalControlError: the solver failed (status named), a verification failed, or the gap
-            is above ``gap_tol`` after ``max_solves`` solves or with nothing left to refine.
+        OptimalControlError: the solver failed with every setting of :data:`SOLVER_LADDER`
+            (status named), a verification failed, or the gap is above ``gap_tol`` after
+            ``max_solves`` solves or with nothing left to refine or to solve more carefully.
     """
     t_start = time.perf_counter()
     config, env = resolve_source(config_or_env)
@@ -380,9 +393,11 @@ def solve_optimal(
             )
             presplit = {"presplit_time": time.perf_counter() - t0, "presplit_groups": n_split,
                         "presplit_slack_estimate": est}
-    # Iterative refinement of the KKT solves off: 2-3x faster here, and the certificate does not
-    # depend on the solver's accuracy (a less accurate point only loosens the bound slightly).
-    settings = {"iterative_refinement_enable": False, **(solver_settings or {})}
+    # Solver settings, tried in order (SOLVER_LADDER): first iterative refinement of the KKT solves
+    # off (2-3x faster here; the certificate holds at any point, a less accurate one only loosens
+    # the bound), then more careful settings when a solve fails or leaves a gap that refining the
+    # grouping cannot close. The caller's solver_settings apply on top of every rung.
+    rung = 0
 
     history: list[dict[str, Any]] = []
     presplit: dict[str, Any] = {}
@@ -392,15 +407,20 @@ def solve_optimal(
         t0 = time.perf_counter()
         qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
         t_build = time.perf_counter() - t0
-        sol, info, t_setup, nnzL = _clarabel(qp, settings)
-        status = _status_name(sol.status)
-        if status not in _OK:
-            raise OptimalControlError(
-                f"Clarabel failed on the {model.thermal_model!r} QP (N = {N}, "
-                f"{qp.n_var} variables, {qp.n_eq + qp.n_in} constraints): status {status} after "
-                f"{info.iterations} iterations (primal residual {info.res_primal:.3g}, dual "
-                f"residual {info.res_dual:.3g})"
-            )
+        while True:
+            sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
+            status = _status_name(sol.status)
+            if status in _OK:
+                break
+            if rung + 1 == len(SOLVER_LADDER):
+                raise OptimalControlError(
+                    f"Clarabel failed on the {model.thermal_model!r} QP (N = {N}, "
+                    f"{qp.n_var} variables, {qp.n_eq + qp.n_in} constraints) with each of its "
+                    f"{len(SOLVER_LADDER)} settings (SOLVER_LADDER): last status {status} after "
+                    f"{info.iterations} iterations (primal residual {info.res_primal:.3g}, dual "
+                    f"residual {info.res_dual:.3g})"
+                )
+            rung += 1
         w = np.asarray(sol.x, dtype=np.float64)
         zd = np.asarray(sol.z, dtype=np.float64)
         f_here = _qp.objective(qp, w)
@@ -452,7 +472,7 @@ def solve_optimal(
         n_groups = grouping.n_groups if grouping is not None else 0
         per = int(grouping.per_sample().max()) if grouping is not None else 1
         rec = {
-            "solve": it, "n_groups": n_groups, "max_groups_per_sample": per, "lower_bound": lb,
+            "solve": it, "solver_rung": rung, "n_groups": n_groups, "max_groups_per_sample": per, "lower_bound": lb,
             "upper_bound": J_ub, "gap": gap, "qp_value": f_here * scale, "status": status,
             "iterations": int(info.iterations), "solve_time": float(info.solve_time),
             "setup_time": t_build + t_setup, "build_time": t_build, "simulate_time": t_sim,
@@ -476,10 +496,13 @@ def solve_optimal(
                 f"QP is the model itself (solver status {status}, duality gap {info.gap_rel:.3g}); "
                 "tighten solver_settings"
             )
-        # ---- refine the grouping
+        # ---- refine the grouping (or, with nothing left to refine, solve it more carefully)
         if P_uniform is not None:
             if P_uniform >= n_nodes:
-                break
+                if rung + 1 == len(SOLVER_LADDER):
+                    break
+                rung += 1
+                continue
             P_uniform = min(n_nodes, 2 * P_uniform)
             grouping = _qp.uniform_grouping(N, n_nodes, P_uniform)
         else:
@@ -493,7 +516,10 @@ def solve_optimal(
             history[-1]["slack_estimate"] = est
             history[-1]["groups_split"] = n_split
             if n_split == 0:
-                break
+                if rung + 1 == len(SOLVER_LADDER):
+                    break
+                rung += 1
+                continue
             grouping = new
     assert result is not None
     if abs_model:

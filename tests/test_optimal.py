@@ -164,6 +164,40 @@ def test_abs_lower_bound_nondecreasing_with_nested_groupings_and_exact_at_800():
     assert (ubs[-1] - lbs[-1]) / lbs[-1] < 1e-8
 
 
+@pytest.mark.parametrize("name", ["heldout_sine_00", "heldout_sine_01", "heldout_sine_03"])
+def test_held_out_sines_at_q1_1e5_are_certified_through_the_solver_ladder(name):
+    """Three held-out episodes of the abs model at Q1 = 1e5 on which the fast solver settings fail
+    (Clarabel InsufficientProgress on sine_01; a gap of 1.5e-3 and 2.0e-3 with nothing left to
+    refine on sine_00 and sine_03): with SOLVER_LADDER they are certified to gap_tol, the upper
+    bound is the env's own cost of the plan's inputs, and the lower bound is below the env's cost
+    of the exact LQT and of the MPC on the same episode."""
+    from controllers import MPCPolicy
+    from controllers.optimal import SOLVER_LADDER
+    from train.evaluation.optimum import episode_start
+    from train.evaluation.scenarios import select_scenarios
+
+    scen = {s.name: s for s in select_scenarios("heldout", None, None)}[name]
+    kw = {**scen.env_kwargs, "Q1": 1e5, "thermal_model": "abs", "observation_dtype": np.float64}
+    cfg = make_config(**kw)
+    r, z0 = episode_start(cfg, scen.seed)
+    res = solve_optimal(cfg, r, z0)
+    assert res.gap <= 1e-3
+    assert all(0 <= h["solver_rung"] < len(SOLVER_LADDER) for h in res.history)
+    env = gym.make("EMADegradation-v0", **kw)
+    actions = res.u / cfg.action_limit
+    assert _env_cost_of_actions(env, actions, scen.seed) == pytest.approx(res.upper_bound, rel=1e-9)
+    for pol in (LQTPolicy(env, "exact"), MPCPolicy(env)):
+        obs, _ = env.reset(seed=scen.seed)
+        J, done, start = 0.0, False, True
+        while not done:
+            a, _ = pol.predict(obs, episode_start=np.array([start]))
+            start = False
+            obs, rew, term, trunc, _ = env.step(a)
+            J -= rew
+            done = term or trunc
+        assert res.lower_bound <= J
+
+
 def test_uniform_panels_are_doubled_until_the_gap_is_met():
     N = 40
     r = _reference(N, 3)

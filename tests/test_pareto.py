@@ -124,3 +124,20 @@ def test_at_vanishing_q1_the_classical_lqt_is_the_optimum(abs_front):
     opt = next(p for p in pts if p["policy"] == OPTIMUM and p["Q1"] == 1e-3)
     assert classical["J"] == pytest.approx(opt["J_star"], rel=2e-3)
     assert classical["tracking_input"] == pytest.approx(opt["tracking_input"], rel=2e-3)
+
+
+def test_an_optimum_that_cannot_be_certified_is_listed_with_its_reason(abs_front):
+    """The front's points say which episodes have no optimum certified to the tolerance (here: a
+    gap tolerance no relaxation meets), with the reason; the lower bound reached is still a bound:
+    the exact LQT's J / J* is then at least its J over the plan's cost. Where every optimum is
+    certified the list is empty."""
+    _, pts = abs_front
+    assert all(p["not_certified"] == [] for p in pts if p["policy"] == OPTIMUM)
+    pols = make_policies(["exact"])
+    with OptimumPool(workers=0, cache_dir=None, gap_tol=1e-14) as pool:
+        strict = pareto_points(EPISODES[:1], pols, (1e8,), env_overrides={"thermal_model": "abs"}, optimum_pool=pool)
+    opt = next(p for p in strict if p["policy"] == OPTIMUM)
+    assert [m["scenario"] for m in opt["not_certified"]] == ["e0@q1=1e8"]
+    assert "gap" in opt["not_certified"][0]["reason"] and "above" in opt["not_certified"][0]["reason"]
+    exact = next(p for p in strict if p["policy"] == "exact")
+    assert exact["J_ratio"] >= exact["J"] / opt["J"] * (1 - 1e-12)

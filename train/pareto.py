@@ -80,7 +80,12 @@ def pareto_points(
     """One point per policy and ``Q1`` (module docstring), and the optimum's points (policy
     :data:`OPTIMUM`, from the optimal plans); each a dict of ``policy``, ``Q1`` and the fields
     ``tracking_input``, ``degradation``, ``J``, ``J_star``, ``J_ratio``, ``J_star_gap``, ``rmse``,
-    ``peak_temperature``, ``sum_dd2``, ``life_consumed`` (means over the episodes) and ``episodes``."""
+    ``peak_temperature``, ``sum_dd2``, ``life_consumed`` (means over the episodes) and ``episodes``;
+    the optimum's points also list the episodes whose optimum was not certified to the gap
+    tolerance (``not_certified``: scenario and reason). Where the solver failed there is no
+    plan and the policies' mean ``J / J*`` at that ``Q1`` is undefined; where only the gap was
+    missed the plan is on the front and ``J*`` is its (still valid) lower bound, so the policies'
+    ratios over-state their distance from the optimum by at most that gap."""
     scen = pareto_scenarios(episodes, q1_grid)
     res = evaluate(scen, policies, env_overrides=env_overrides, optimum=True, optimum_pool=optimum_pool,
                    progress=progress)
@@ -91,13 +96,17 @@ def pareto_points(
             rows = [r for r in res["rows"] if r["policy"] == p.name and q_of[r["scenario"]] == q]
             points.append({"policy": p.name, **_point(rows, float(q))})
     for q in q1_grid:
-        plans = []
+        plans, missing = [], []
         for s in scen:
+            if q_of[s.name] != q:
+                continue
             star = res["optima"].get(s.name)
-            if q_of[s.name] == q and star is not None and star.plan is not None:
+            if star is not None and star.plan is not None:
                 plans.append({**star.plan, "J_star": star.J_star, "J_ratio": star.upper_bound / star.J_star
                               if star.J_star else None, "J_star_gap": star.gap})
-        points.append({"policy": OPTIMUM, **_point(plans, float(q))})
+            if star is None or star.reason:
+                missing.append({"scenario": s.name, "reason": star.reason if star is not None else "not solved"})
+        points.append({"policy": OPTIMUM, **_point(plans, float(q)), "not_certified": missing})
     return points
 
 

@@ -96,6 +96,10 @@ def run(args: argparse.Namespace) -> int:
                                  f"{grid[0]:g} … {grid[-1]:g}"))
         final = stage.commit()
     _print(points)
+    for p in points:
+        for miss in p.get("not_certified", []):
+            print(f"pareto: no certified optimum for {miss['scenario']} ({miss['reason']}): J / J* undefined at "
+                  f"Q1 = {p['Q1']:g}")
     print("wrote " + ", ".join(str(final / p.name) for p in paths))
     print(f"pareto: {len(policies)} policies × {len(grid)} values of Q1 on {len(episodes)} episodes in "
           f"{time.perf_counter() - t0:.1f} s")

@@ -48,7 +48,9 @@ class Optimum:
     ``upper_bound`` (the cost of a feasible plan), ``gap``, ``source`` ("exact LQT" or
     "certified QP"), ``seconds`` to compute it, ``plan`` (the metrics of the optimal plan's
     episode, :func:`train.evaluation.metrics.episode_metrics`) and ``reason`` when it could not
-    be computed (then ``J_star`` is None)."""
+    be computed (then ``J_star`` is None) or its gap is above the tolerance (then ``J_star`` is
+    the lower bound reached, still a valid bound: ``J / J_star`` over-states a policy's distance
+    from the optimum by at most ``gap``)."""
 
     J_star: float | None
     upper_bound: float | None
