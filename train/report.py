@@ -128,17 +128,19 @@ def to_markdown(rep: dict[str, Any]) -> str:
         lines.append("|" + "---|" * (head.count("|") - 1))
         for name, d in block["analytic"].items():
             cells = [f"{d[s]['J_ratio']:.4g}" for s in scen_names]
-            lines.append(f"| {name} | – | " + " | ".join(cells) +
-                         f" | {d['heldout']['rmse']:.4g} | {d['heldout']['peak_temperature']:.4g} | – | – |")
+            held = d.get("heldout")
+            tail = f"{held['rmse']:.4g} | {held['peak_temperature']:.4g}" if held else "– | –"
+            lines.append(f"| {name} | – | " + " | ".join(cells) + f" | {tail} | – | – |")
         for algo, e in block["agents"].items():
             cells = []
             for s in scen_names:
                 m = e[s]["J_ratio"]
                 cells.append(f"{m['iqm']:.4g} [{m['iqm_ci95'][0]:.4g}, {m['iqm_ci95'][1]:.4g}] (best {m['best']:.4g})")
-            rm, pk = e["heldout"]["rmse"], e["heldout"]["peak_temperature"]
+            held = e.get("heldout")
+            tail = f"{held['rmse']['iqm']:.4g} | {held['peak_temperature']['iqm']:.4g}" if held else "– | –"
             steps = "/".join(str(t) for t in e["timesteps"])
             wall = "/".join(f"{w:.0f}" if w else "?" for w in e["wall_time_s"])
             lines.append(f"| {algo} (IQM [95 % CI]) | {e['seeds']} | " + " | ".join(cells) +
-                         f" | {rm['iqm']:.4g} | {pk['iqm']:.4g} | {steps} | {wall} |")
+                         f" | {tail} | {steps} | {wall} |")
         lines.append("")
     return "\n".join(lines)
