@@ -67,7 +67,7 @@ from . import _qp
 from ._qp import COO
 from .dare import solve_dare
 from .env_access import episode_reference
-from .observation import ObservationReader
+from .observation import ClipCounts, ObservationReader
 from .problem import augmented_lq
 
 __all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAULT_PANELS"]
@@ -593,7 +593,7 @@ class MPCController:
                 f"panels={self.panels}, terminal={self.terminal!r})")
 
 
-class MPCPolicy:
+class MPCPolicy(ClipCounts):
     """:class:`MPCController` as a Stable-Baselines3-style policy on ``EMADegradation-v0``.
 
     ``predict(observation, state=None, episode_start=None, deterministic=True) -> (action,
@@ -664,21 +664,6 @@ class MPCPolicy:
             u[i] = ctl._control_row(i, k, states[i])
         self._k += 1
         return self.reader.act(u, batched), None
-
-    @property
-    def clip_fraction(self) -> float:
-        """Fraction of predicted actions that had to be clipped to [-1, 1]."""
-        return self.reader.clip_fraction
-
-    @property
-    def n_predictions(self) -> int:
-        """Actions predicted so far (one per sub-environment and call)."""
-        return self.reader.n_predictions
-
-    @property
-    def n_clipped(self) -> int:
-        """Of those, how many had to be clipped to [-1, 1]."""
-        return self.reader.n_clipped
 
     def __repr__(self) -> str:
         return f"MPCPolicy({self.controller!r})"

@@ -25,7 +25,7 @@ from ema_env.config import EnvConfig
 from .env_access import observation_normalizer
 from .estimation import initial_state_prior, kalman_filter_for
 
-__all__ = ["ObservationReader"]
+__all__ = ["ObservationReader", "ClipCounts"]
 
 ESTIMATORS = (None, "kalman")
 
@@ -120,3 +120,25 @@ class ObservationReader:
     def clip_fraction(self) -> float:
         """Fraction of the actions so far that had to be clipped to [-1, 1]."""
         return self.n_clipped / self.n_predictions if self.n_predictions else 0.0
+
+
+class ClipCounts:
+    """The clip statistics of a policy that acts through an :class:`ObservationReader`
+    (``self.reader``): a mixin of :class:`controllers.LQTPolicy` and :class:`controllers.MPCPolicy`."""
+
+    reader: ObservationReader
+
+    @property
+    def clip_fraction(self) -> float:
+        """Fraction of predicted actions that had to be clipped to [-1, 1]."""
+        return self.reader.clip_fraction
+
+    @property
+    def n_predictions(self) -> int:
+        """Actions predicted so far (one per sub-environment and call)."""
+        return self.reader.n_predictions
+
+    @property
+    def n_clipped(self) -> int:
+        """Of those, how many had to be clipped to [-1, 1]."""
+        return self.reader.n_clipped

@@ -44,7 +44,7 @@ from .dare import solve_dare
 from .env_access import episode_reference
 from .exact import classical_design, lq_design, riccati_gains, steady_state_lq_design
 from .law import FeedbackLaw, LQDesign
-from .observation import ObservationReader
+from .observation import ClipCounts, ObservationReader
 from .paper import paper_design, paper_steady_state_design
 from .problem import augmented_lq
 
@@ -54,7 +54,7 @@ METHODS = ("exact", "paper", "causal", "classical")
 HORIZONS = ("finite", "infinite")
 
 
-class LQTPolicy:
+class LQTPolicy(ClipCounts):
     """An analytic LQT/LQR as an SB3-style policy on ``EMADegradation-v0`` (module docstring).
 
     Args:
@@ -214,21 +214,6 @@ class LQTPolicy:
     def causal_gains(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``(K_z, K_w)`` of the causal LQT (``u = −K_z z − K_w w``), ``None`` for other methods."""
         return self._causal
-
-    @property
-    def clip_fraction(self) -> float:
-        """Fraction of predicted actions that had to be clipped to [-1, 1]."""
-        return self.reader.clip_fraction
-
-    @property
-    def n_predictions(self) -> int:
-        """Actions predicted so far (one per sub-environment and call)."""
-        return self.reader.n_predictions
-
-    @property
-    def n_clipped(self) -> int:
-        """Of those, how many had to be clipped to [-1, 1]."""
-        return self.reader.n_clipped
 
     def __repr__(self) -> str:
         return f"LQTPolicy(method={self.method!r}, horizon={self.horizon!r})"
