@@ -83,6 +83,7 @@ import scipy.sparse as sp
 from ema_env.config import EnvConfig, env_config
 from ema_env.cost import stage_utility, terminal_cost
 from ema_env.model import abs_quadrature
+from ema_env.validate import reference_samples
 
 from . import _qp
 from .exact import exact_design
@@ -200,21 +201,7 @@ def _episode(config: EnvConfig, env: Any, reference: Any, z0: Any) -> tuple[np.n
                 f"reference is required with an EnvConfig and task='track': r_0 … r_N, "
                 f"N + 1 = {N + 1} samples"
             )
-        try:
-            r = np.array(reference, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"reference must be an array of numbers, got {type(reference).__name__}") from None
-        if r.ndim == 2 and r.shape[1] == 1:
-            r = r[:, 0]
-        if r.ndim != 1:
-            raise ValueError(f"reference must have shape (N + 1,) or (N + 1, 1), got {np.shape(reference)}")
-        if r.size < N + 1:
-            raise ValueError(
-                f"reference is too short: {r.size} samples, episode_steps + 1 = {N + 1} needed"
-            )
-        r = r[: N + 1]
-        if not np.all(np.isfinite(r)):
-            raise ValueError("reference must be finite (no NaN or inf)")
+        r = reference_samples("reference", reference, N + 1)[: N + 1]
     if z0 is None:
         raise ValueError("z0 is required with an EnvConfig: the initial state [i_m, θ_m, ω_m, θ_l, ω_l, d] (6,)")
     try:

@@ -24,7 +24,16 @@ from .model import EMAModel
 from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
 from .sensors import DEFAULT_SENSORS, SENSOR_NAMES, check_sensors, output_matrix, sensor_std
-from .validate import boolean, choice, integer, mapping, memory, non_negative_real, positive_real
+from .validate import (
+    boolean,
+    choice,
+    integer,
+    mapping,
+    memory,
+    non_negative_real,
+    positive_real,
+    reference_samples,
+)
 
 __all__ = [
     "EnvConfig",
@@ -313,24 +322,8 @@ def build_reference(
         return name, check_reference_kwargs(name, reference_kwargs, dt), None
     if reference_kwargs:
         raise ValueError("reference_kwargs applies to a named reference, not to an array")
-    if np.iscomplexobj(reference):
-        raise ValueError("reference array must be real, got complex values")
-    try:
-        arr = np.array(reference, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"reference must be one of {REFERENCE_NAMES} or an array of numbers, got {type(reference).__name__}"
-        ) from None
-    if arr.ndim == 2 and arr.shape[1] == 1:
-        arr = arr[:, 0]
-    if arr.ndim != 1:
-        raise ValueError(f"reference array must have shape (L,) or (L, 1), got {np.shape(reference)}")
-    if arr.size < episode_steps + 1:
-        raise ValueError(
-            f"reference array is too short: {arr.size} samples, episode_steps + 1 = {episode_steps + 1} needed"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("reference array must be finite (no NaN or inf)")
+    arr = reference_samples("reference array", reference, episode_steps + 1,
+                            f"one of {REFERENCE_NAMES} or an array of numbers")
     arr.setflags(write=False)
     return None, {}, arr
 

@@ -27,6 +27,7 @@ __all__ = [
     "mapping",
     "available_memory",
     "memory",
+    "reference_samples",
 ]
 
 #: Types accepted as a real number: Python and numpy floats and integers (not bool, not complex).
@@ -118,6 +119,27 @@ def mapping(name: str, value: Any, accepted: Sequence[str] | None = None) -> dic
         if unknown:
             raise ValueError(f"{name} {unknown} not accepted; accepted: {sorted(accepted)}")
     return dict(value)
+
+
+def reference_samples(name: str, value: Any, needed: int, accepted: str = "an array of numbers") -> np.ndarray:
+    """A user reference as float64 samples ``(L,)`` (a ``(L, 1)`` column accepted), real, finite,
+    with at least ``needed`` samples (``episode_steps + 1``); ``accepted`` names what else the
+    argument could have been, for the message of a value that is not numbers."""
+    if np.iscomplexobj(value):
+        raise ValueError(f"{name} must be real, got complex values")
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {accepted}, got {type(value).__name__}") from None
+    if arr.ndim == 2 and arr.shape[1] == 1:
+        arr = arr[:, 0]
+    if arr.ndim != 1:
+        raise ValueError(f"{name} must have shape (L,) or (L, 1), got {np.shape(value)}")
+    if arr.size < needed:
+        raise ValueError(f"{name} is too short: {arr.size} samples, episode_steps + 1 = {needed} needed")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    return arr
 
 
 def available_memory() -> int:

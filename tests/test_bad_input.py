@@ -70,7 +70,7 @@ BAD_KWARGS = [
     ({"reference": np.zeros((21, 2)), "episode_steps": 20}, ValueError, r"reference array must have shape"),
     ({"reference": np.zeros((3, 7, 1)), "episode_steps": 20}, ValueError, r"reference array must have shape"),
     ({"reference": np.full(21, 1e4), "episode_steps": 20}, ValueError, r"reference sample 0 .*envelope"),
-    ({"reference": ["a"] * 21, "episode_steps": 20}, ValueError, r"reference must be"),
+    ({"reference": ["a"] * 21, "episode_steps": 20}, ValueError, r"reference (array )?must be one of .* or an array of numbers"),
     ({"reference": np.zeros(21), "reference_kwargs": {"value": 1.0}, "episode_steps": 20}, ValueError, r"reference_kwargs"),
     ({"task": "regulate", "reference": "sine"}, ValueError, r"reference is not used"),
     ({"task": "regulate", "reference_kwargs": {"value": 1.0}}, ValueError, r"reference_kwargs is not used"),
