@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 from gymnasium.utils import seeding
+from rollout import episode_cost
 
 import ema_env  # noqa: F401
 from ema_env.config import make_config
@@ -66,19 +67,6 @@ def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = ()) ->
     assert p.returncode == 0, p.stdout + p.stderr
 
 
-def _single_env_cost(agent, seed: int, **kw) -> float:
-    env = gym.make(ENV_ID, **kw)
-    obs, _ = env.reset(seed=seed)
-    total, start, done = 0.0, True, False
-    while not done:
-        a, _ = agent.predict(obs, episode_start=np.array([start]))
-        start = False
-        obs, _, term, trunc, info = env.step(a)
-        total += info["utility"]
-        done = term or trunc
-    return total
-
-
 def test_ars_linear_policy_trains_and_loads(tmp_path):
     from train.rl.agents import load_agent
     from train.rl.fast_actor import numpy_actor
@@ -91,7 +79,7 @@ def test_ars_linear_policy_trains_and_loads(tmp_path):
     assert len(linear) == 1  # a static linear policy
     metrics = json.loads((out / "metrics.json").read_text())
     for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
-        assert _single_env_cost(agent, seed, episode_steps=40) == pytest.approx(J, rel=1e-5)
+        assert episode_cost(gym.make(ENV_ID, episode_steps=40), agent, seed) == pytest.approx(J, rel=1e-5)
     obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
     ref, _ = agent.predict(obs)
     np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)

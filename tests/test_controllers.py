@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rollout import episode_cost
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -325,15 +326,8 @@ def test_solve_dare_info_reports_its_residual_and_spectral_radius(Q1):
 
 # --------------------------------------------------------------------------------- LQTPolicy
 def run_episode(env, pol, seed):
-    obs, _ = env.reset(seed=seed)
-    ret, start, done = 0.0, True, False
-    while not done:
-        a, _ = pol.predict(obs, episode_start=np.array([start]))
-        start = False
-        obs, rew, term, trunc, _ = env.step(a)
-        ret += rew
-        done = term or trunc
-    return ret
+    """The episode's return, ``Σ reward = −J``."""
+    return -episode_cost(env, pol, seed)
 
 
 @pytest.mark.parametrize("method, horizon", [

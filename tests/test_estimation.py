@@ -328,18 +328,25 @@ def test_rows_are_independent_episodes(model):
 
 
 # ---------------------------------------------------------------------------- Monte Carlo
-def test_steady_filter_is_consistent(model):
-    """Stationary start (z_0 ~ N(0, P_∞), prior mean 0): NEES ~ χ²(6), NIS ~ χ²(3) averaged over
-    runs at each step, innovations white."""
-    kf = KalmanFilter(model)
-    n_runs, n_steps = 300, 300
-    Z, Zh, Pp, E, NIS, S = _simulate(model, kf, n_runs, n_steps, seed=10)
+def _assert_in_chi2_bands(Z, Zh, Pp, NIS, n_runs):
+    """NEES (averaged over runs) inside the χ²(6) band and NIS inside the χ²(3) band at ≥ 90 % of
+    the steps; returns both series."""
     nees = _nees(Z, Zh, Pp).mean(axis=1)
     nis = NIS.mean(axis=1)
     lo6, hi6 = _chi2_band(6, n_runs)
     lo3, hi3 = _chi2_band(3, n_runs)
     assert _fraction_inside(nees, lo6, hi6) >= 0.90
     assert _fraction_inside(nis, lo3, hi3) >= 0.90
+    return nees, nis
+
+
+def test_steady_filter_is_consistent(model):
+    """Stationary start (z_0 ~ N(0, P_∞), prior mean 0): NEES ~ χ²(6), NIS ~ χ²(3) averaged over
+    runs at each step, innovations white."""
+    kf = KalmanFilter(model)
+    n_runs, n_steps = 300, 300
+    Z, Zh, Pp, E, NIS, S = _simulate(model, kf, n_runs, n_steps, seed=10)
+    nees, nis = _assert_in_chi2_bands(Z, Zh, Pp, NIS, n_runs)
     assert abs(nees.mean() - 6) < 0.1 and abs(nis.mean() - 3) < 0.05
     exceed = _whiteness_exceedance(E[:, :40])
     assert exceed <= 0.08, exceed  # ~5 % expected (40 runs x 3 channels x 20 lags: 5 % ± 0.6 %)
@@ -350,12 +357,7 @@ def test_time_varying_filter_is_consistent_from_a_wide_prior(model):
     kf = KalmanFilter(model, kind="time_varying", P0=P0)
     n_runs, n_steps = 300, 200
     Z, Zh, Pp, E, NIS, S = _simulate(model, kf, n_runs, n_steps, seed=11, z0_mean=np.full(6, 0.1))
-    nees = _nees(Z, Zh, Pp).mean(axis=1)
-    nis = NIS.mean(axis=1)
-    lo6, hi6 = _chi2_band(6, n_runs)
-    lo3, hi3 = _chi2_band(3, n_runs)
-    assert _fraction_inside(nees, lo6, hi6) >= 0.90
-    assert _fraction_inside(nis, lo3, hi3) >= 0.90
+    _assert_in_chi2_bands(Z, Zh, Pp, NIS, n_runs)
     assert np.std(Z[-1, :, 5] - Zh[-1, :, 5]) < 0.05 * math.sqrt(P0[5, 5])  # d learnt from the sensor
 
 

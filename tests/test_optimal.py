@@ -12,6 +12,7 @@ import numpy as np
 import paper_model as pm
 import pytest
 import scipy.optimize
+from rollout import episode_cost
 from scipy.integrate import solve_ivp
 
 import ema_env  # noqa: F401
@@ -187,15 +188,7 @@ def test_held_out_sines_at_q1_1e5_are_certified_through_the_solver_ladder(name):
     actions = res.u / cfg.action_limit
     assert _env_cost_of_actions(env, actions, scen.seed) == pytest.approx(res.upper_bound, rel=1e-9)
     for pol in (LQTPolicy(env, "exact"), MPCPolicy(env)):
-        obs, _ = env.reset(seed=scen.seed)
-        J, done, start = 0.0, False, True
-        while not done:
-            a, _ = pol.predict(obs, episode_start=np.array([start]))
-            start = False
-            obs, rew, term, trunc, _ = env.step(a)
-            J -= rew
-            done = term or trunc
-        assert res.lower_bound <= J
+        assert res.lower_bound <= episode_cost(env, pol, scen.seed)
 
 
 def test_uniform_panels_are_doubled_until_the_gap_is_met():

@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from rollout import episode_cost
 
 import ema_env  # noqa: F401  (registers the id)
 
@@ -492,13 +493,4 @@ def test_frame_stacked_agent_on_noisy_outputs(tmp_path):
     np.testing.assert_array_equal(agent.observation_space.high, trained_on.observation_space.high)
     agent.check_env(trained_on)
     for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
-        env = gym.make(ENV_ID, **kw)
-        obs, _ = env.reset(seed=seed)
-        total, start, done = 0.0, True, False
-        while not done:
-            action, _ = agent.predict(obs, episode_start=np.array([start]))
-            start = False
-            obs, _, term, trunc, info = env.step(action)
-            total += info["utility"]
-            done = term or trunc
-        assert total == pytest.approx(J, rel=1e-5)
+        assert episode_cost(gym.make(ENV_ID, **kw), agent, seed) == pytest.approx(J, rel=1e-5)

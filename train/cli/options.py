@@ -13,26 +13,25 @@ __all__ = ["positive_int", "non_negative_int", "seed_int", "parse_value", "parse
            "add_evaluation_flags"]
 
 
-def positive_int(text: str) -> int:
-    """An integer ≥ 1 (``1e5`` is accepted as 100000)."""
+def _whole_number(text: str, minimum: int, accepted: str) -> int:
+    """``text`` as an integer ≥ ``minimum``; written as a float it must be whole (``1e5``)."""
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if not v.is_integer() or v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
+    if not v.is_integer() or v < minimum:
+        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}")
     return int(v)
+
+
+def positive_int(text: str) -> int:
+    """An integer ≥ 1 (``1e5`` is accepted as 100000)."""
+    return _whole_number(text, 1, "a positive integer")
 
 
 def non_negative_int(text: str) -> int:
     """An integer ≥ 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if not v.is_integer() or v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return int(v)
+    return _whole_number(text, 0, "an integer >= 0")
 
 
 def seed_int(text: str) -> int:
