@@ -12,7 +12,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
+from fast_training import fast_hyperparams_file
 from gymnasium.utils import seeding
 from rollout import episode_cost
 
@@ -20,7 +20,6 @@ import ema_env  # noqa: F401
 from ema_env.config import make_config
 
 ENV_ID = "EMADegradation-v0"
-HP = Path(__file__).resolve().parents[1] / "train" / "hyperparams"
 
 
 def test_q1_draw_is_seeded_and_observed():
@@ -49,18 +48,9 @@ def test_q1_draw_is_seeded_and_observed():
         gym.make(ENV_ID, q1_range=(1e5, 1e2))
 
 
-def _fast_file(algo: str, folder: Path) -> Path:
-    data = yaml.safe_load((HP / f"{algo}.yml").read_text())
-    for key in ("env_kwargs", "eval_env_kwargs"):
-        data[ENV_ID].pop(key, None)
-    path = folder / f"{algo}.yml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
 def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = ()) -> None:
     cmd = [sys.executable, "-m", "train", "train", "--algo", algo, "-n", str(n), "-o", str(out),
-           "--hyperparams-file", str(_fast_file(algo, out.parent)), "--env-kwargs", "episode_steps:40", *env,
+           "--hyperparams-file", str(fast_hyperparams_file(algo, out.parent)), "--env-kwargs", "episode_steps:40", *env,
            "--eval-freq", "0", "--eval-episodes", "2", "--test-episodes", "2", "--checkpoint-freq", "0",
            "--verbose", "0", "--hyperparams", *hp]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)

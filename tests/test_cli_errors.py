@@ -257,6 +257,15 @@ _VALUES = st.one_of(
 )
 
 
+def _assert_run_or_clean_refusal(code, err, out):
+    """A valid run (exit 0) or one line and exit 2, never a traceback; on exit 2 nothing at ``out``."""
+    assert code in (0, 2), err
+    assert "Traceback" not in err
+    if code == 2:
+        assert len(err.strip().splitlines()) == 1 and ": error: " in err
+        assert not out.exists()
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(key=_KEYS, value=_VALUES, sep=st.sampled_from([":", "="]))
 def test_malformed_env_kwargs_never_escape(key, value, sep, capsys, tmp_path_factory):
@@ -266,11 +275,7 @@ def test_malformed_env_kwargs_never_escape(key, value, sep, capsys, tmp_path_fac
     code = main(["evaluate", "--suite", "fig2", "--horizon", "3", "--policy", "exact", "zero", "--no-progress",
                  "--env-kwargs", f"{key}{sep}{value}", "-o", str(out)])
     _, err = capsys.readouterr()
-    assert code in (0, 2), err
-    assert "Traceback" not in err
-    if code == 2:
-        assert len(err.strip().splitlines()) == 1 and ": error: " in err
-        assert not out.exists()
+    _assert_run_or_clean_refusal(code, err, out)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -285,11 +290,7 @@ def test_malformed_hyperparams_never_escape(key, value, capsys, tmp_path_factory
                  "--env-kwargs", "episode_steps:16", "--eval-freq", "0", "--eval-episodes", "1", "--test-episodes", "0",
                  "--verbose", "0", "-o", str(out)])
     _, err = capsys.readouterr()
-    assert code in (0, 2), err
-    assert "Traceback" not in err
-    if code == 2:
-        assert len(err.strip().splitlines()) == 1 and ": error: " in err
-        assert not out.exists()
+    _assert_run_or_clean_refusal(code, err, out)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from fast_training import fast_hyperparams_file
 from rollout import episode_cost
 
 import ema_env  # noqa: F401  (registers the id)
@@ -40,22 +41,12 @@ FAST_HP = {
 FAST_N_ENVS = {"ppo": 2, "sac": 1, "td3": 2}
 
 
-def _fast_hyperparams_file(algo: str, folder: Path) -> Path:
-    """The shipped YAML entry without its env kwargs (the tests choose their own env), in ``folder``."""
-    data = yaml.safe_load((HYPERPARAMS / f"{algo}.yml").read_text())
-    for key in ("env_kwargs", "eval_env_kwargs"):
-        data[ENV_ID].pop(key, None)
-    path = folder / f"{algo}_fast.yml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
 def _train_cmd(algo: str, out: Path, n: int, *extra: str, env: list[str] | None = None,
                eval_freq: int = 160, ckpt_freq: int = 160) -> list[str]:
     out.parent.mkdir(parents=True, exist_ok=True)
     return [
         sys.executable, "-m", "train", "train", "--algo", algo, "-n", str(n), "-o", str(out),
-        "--hyperparams-file", str(_fast_hyperparams_file(algo, out.parent)),
+        "--hyperparams-file", str(fast_hyperparams_file(algo, out.parent)),
         "--n-envs", str(FAST_N_ENVS[algo]), "--env-kwargs", *FAST_ENV, *(env or []),
         "--hyperparams", *FAST_HP[algo], "--eval-freq", str(eval_freq), "--eval-episodes", "2",
         "--test-episodes", "2", "--checkpoint-freq", str(ckpt_freq), "--verbose", "0", *extra,
