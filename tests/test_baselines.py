@@ -48,10 +48,10 @@ def test_q1_draw_is_seeded_and_observed():
         gym.make(ENV_ID, q1_range=(1e5, 1e2))
 
 
-def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = ()) -> None:
+def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = (), eval_freq: int = 0) -> None:
     cmd = [sys.executable, "-m", "train", "train", "--algo", algo, "-n", str(n), "-o", str(out),
            "--hyperparams-file", str(fast_hyperparams_file(algo, out.parent)), "--env-kwargs", "episode_steps:40", *env,
-           "--eval-freq", "0", "--eval-episodes", "2", "--test-episodes", "2", "--checkpoint-freq", "0",
+           "--eval-freq", str(eval_freq), "--eval-episodes", "2", "--test-episodes", "2", "--checkpoint-freq", "0",
            "--verbose", "0", "--hyperparams", *hp]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -152,3 +152,58 @@ def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
         plain_total += pinfo["utility"]
         done = term or trunc
     assert row["J"] == pytest.approx(total, rel=1e-5) and total == pytest.approx(plain_total, rel=1e-12)
+
+
+def test_critic_burn_in_freezes_the_actor_only():
+    """``critic_burn_in`` (Silver et al.'s burn-in): before it every actor parameter is exactly
+    its initial value (the zero residual stays zero) while the critic and the entropy coefficient
+    learn; after it the actor learns too. Parameters compared with a copy taken before training."""
+    import torch
+
+    from ema_env.sb3 import make_sb3_vec_env
+    from train.rl.residual import ResidualAction, ResidualSAC, zero_residual_output
+
+    venv = make_sb3_vec_env(n_envs=1, seed=0, episode_steps=40, preview_steps=5)
+    env = ResidualAction(venv, venv.config, "causal", 0.2)
+    model = ResidualSAC("MlpPolicy", env, critic_burn_in=200, learning_starts=40, batch_size=16, train_freq=4,
+                        gradient_steps=4, policy_kwargs=dict(net_arch=[8]), seed=0, device="cpu")
+    zero_residual_output(model)
+
+    def snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+    actor0, critic0, alpha0 = snapshot(model.actor), snapshot(model.critic), model.log_ent_coef.item()
+    model.learn(160)
+    assert model.num_timesteps == 160 < model.critic_burn_in
+    for k, v in model.actor.state_dict().items():
+        assert torch.equal(v, actor0[k]), k
+    assert any(not torch.equal(v, critic0[k]) for k, v in model.critic.state_dict().items())
+    assert model.log_ent_coef.item() != alpha0
+    model.learn(120, reset_num_timesteps=False)
+    assert model.num_timesteps == 280
+    assert model.actor.mu.weight.abs().sum().item() > 0  # the residual left zero after the burn-in
+    with pytest.raises(ValueError, match="critic_burn_in"):
+        ResidualSAC("MlpPolicy", env, critic_burn_in=-1)
+
+
+def test_residual_is_validated_before_training_as_its_base_controller(tmp_path):
+    """A residual run's first validation is at 0 steps, and (zero_init) its costs are the causal
+    LQT's on the same validation episodes, each rolled out here on a single env."""
+    import yaml
+
+    from controllers import LQTPolicy
+
+    out = tmp_path / "res0"
+    _train("residual", out, 64, "learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])",
+           eval_freq=32)
+    ev = np.load(out / "evaluations.npz")
+    assert ev["timesteps"].tolist() == [0, 32, 64]
+    cfg = yaml.safe_load((out / "config.yml").read_text())
+    kw, seed0 = cfg["eval_env_kwargs"], cfg["eval"]["seed"]
+    J = []
+    for i in range(ev["results"].shape[1]):
+        env = gym.make(ENV_ID, **kw)
+        J.append(episode_cost(env, LQTPolicy(env, method="causal"), seed0 + i))
+    np.testing.assert_allclose(-ev["results"][0], J, rtol=1e-7)  # float32 actions in the single env
+    best = json.loads((out / "best" / "best.json").read_text())
+    assert best["J_mean"] <= -float(ev["results"][0].mean())  # the best model is never worse than the base

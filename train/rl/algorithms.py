@@ -6,7 +6,7 @@ from a name to a Stable-Baselines3 class).
   ``LinearPolicy`` a static linear policy: near-optimal on linear-quadratic problems.
 - ``residual``: SAC learning a residual on top of a model-based controller (Silver et al. 2018;
   Johannink et al. 2019): the env's action is ``clip(a_base + scale · a_residual)``, with the base
-  controller's action in the observation (:mod:`train.rl.residual`).
+  controller's action in the observation, and a critic burn-in (:mod:`train.rl.residual`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,11 @@ def algorithm_class(algo: str) -> type:
     """The Stable-Baselines3 class of ``algo`` (``ValueError`` listing :data:`ALGOS` otherwise)."""
     from stable_baselines3 import PPO, SAC, TD3
 
-    classes = {"ppo": PPO, "sac": SAC, "td3": TD3, "residual": SAC}
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    if algo == "residual":
+        from .residual import ResidualSAC
+
+        return ResidualSAC
     if algo == "ars":
         from sb3_contrib import ARS
 

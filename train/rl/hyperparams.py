@@ -74,6 +74,7 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
     "n_epochs": ("int", 1, None, True),
     "buffer_size": ("int", 1, None, True),
     "learning_starts": ("int", 0, None, True),
+    "critic_burn_in": ("int", 0, None, True),
     "policy_delay": ("int", 1, None, True),
     "target_update_interval": ("int", 1, None, True),
     "n_envs": ("int", 1, None, True),
@@ -104,9 +105,25 @@ def load_hyperparams(algo: str, path: str | Path | None = None, env_id: str = EN
     return dict(hp)
 
 
+def _constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:
+    """The named parameters of ``cls``'s constructor; a subclass that passes ``**kwargs`` on
+    (:class:`train.rl.residual.ResidualSAC`) has its own and its base classes' (first wins)."""
+    params: dict[str, inspect.Parameter] = {}
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        own = inspect.signature(klass.__init__).parameters
+        for name, p in own.items():
+            if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+                params.setdefault(name, p)
+        if not any(p.kind == p.VAR_KEYWORD for p in own.values()):
+            break
+    return params
+
+
 def accepted_hyperparams(algo: str) -> list[str]:
     """Keys accepted in the hyperparameters of ``algo``: its constructor's keywords and the zoo keys."""
-    params = inspect.signature(algorithm_class(algo).__init__).parameters
+    params = _constructor_parameters(algorithm_class(algo))
     keys = [k for k in params if k not in _NOT_HYPERPARAMS]
     zoo = [k for k in ZOO_KEYS if (algo in OFF_POLICY or not k.startswith("noise_"))
            and (algo == "residual" or k not in ("base", "residual_scale", "zero_init"))]
@@ -116,7 +133,7 @@ def accepted_hyperparams(algo: str) -> list[str]:
 def _algo_default(algo: str, key: str, fallback: Any = None) -> Any:
     """The algorithm constructor's default for ``key``; ``fallback`` when it has no such
     argument (ARS has no discount factor)."""
-    param = inspect.signature(algorithm_class(algo).__init__).parameters.get(key)
+    param = _constructor_parameters(algorithm_class(algo)).get(key)
     return fallback if param is None else param.default
 
 

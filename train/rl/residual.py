@@ -9,9 +9,14 @@ for bit. Base controllers (the ``base`` hyperparameter): ``"causal"``, the causa
 so a residual over it cannot cheat by knowing the future) and ``"mpc"`` (:class:`controllers.
 MPCController`, which reads the episode's reference ``H`` steps ahead). Hyperparameters:
 ``base`` (default ``"causal"``), ``residual_scale`` (default 0.2: the residual can move the
-action by 20 % of its range) and ``zero_init`` (default true: the actor's output layer starts at
+action by 20 % of its range), ``zero_init`` (default true: the actor's output layer starts at
 zero, so that the untrained agent's deterministic action is the base controller's, as in Silver
-et al.'s residual policy learning; exploration noise is unchanged).
+et al.'s residual policy learning; exploration noise is unchanged) and ``critic_burn_in``
+(default 0: timesteps during which only the critic and the entropy coefficient learn and the
+actor stays the zero residual — Silver et al.'s burn-in, which keeps an untrained critic's
+gradient from pulling a near-optimal base controller away before the critic can rank actions).
+
+:class:`ResidualSAC` is the algorithm (SB3's SAC with the burn-in).
 
 :class:`BaseController` computes ``a_base`` for rows of observations (training: the SB3 env's
 raw observations; evaluation: the rollout engine's), :class:`ResidualAction` is the training
@@ -24,13 +29,14 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from ema_env.config import EnvConfig
 
-__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "residual_settings", "zero_init_setting",
-           "zero_residual_output"]
+__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "residual_settings",
+           "zero_init_setting", "zero_residual_output"]
 
 BASES = ("causal", "mpc")
 DEFAULT_SCALE = 0.2
@@ -63,6 +69,26 @@ def zero_residual_output(model: Any) -> None:
     with torch.no_grad():
         model.actor.mu.weight.zero_()
         model.actor.mu.bias.zero_()
+
+
+class ResidualSAC(SAC):
+    """SAC (Haarnoja et al. 2018, SB3's :class:`~stable_baselines3.SAC`) with a critic burn-in:
+    while ``num_timesteps < critic_burn_in`` the actor's learning rate is 0 (its Adam step is then
+    exactly zero), so the critic and the entropy coefficient learn on the base controller's
+    (noisy) episodes and the deterministic action stays what it was (the base controller's, with
+    ``zero_init``). ``critic_burn_in = 0`` is SB3's SAC. All other arguments are SAC's."""
+
+    def __init__(self, *args: Any, critic_burn_in: int = 0, **kwargs: Any) -> None:
+        if isinstance(critic_burn_in, bool) or not isinstance(critic_burn_in, (int, np.integer)) or critic_burn_in < 0:
+            raise ValueError(f"critic_burn_in must be an integer >= 0 (timesteps), got {critic_burn_in!r}")
+        self.critic_burn_in = int(critic_burn_in)
+        super().__init__(*args, **kwargs)
+
+    def _update_learning_rate(self, optimizers: Any) -> None:
+        super()._update_learning_rate(optimizers)
+        if self.num_timesteps < self.critic_burn_in:
+            for group in self.actor.optimizer.param_groups:
+                group["lr"] = 0.0
 
 
 class BaseController:

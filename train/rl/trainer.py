@@ -6,7 +6,9 @@ Training env: the batched ``ema_env.sb3.make_sb3_vec_env(n_envs, seed, **env_kwa
 (observations; rewards too, with the algorithm's ``gamma``). Validation: the policy on raw
 observations through the frozen normalisation, one episode per seed of ``eval_env_kwargs``
 (seeds ``20000…``), every ``eval_freq`` steps, through the project's rollout engine
-(:func:`train.evaluation.simulate`, the same that ``compare`` uses); the best model is kept. At
+(:func:`train.evaluation.simulate`, the same that ``compare`` uses); the best model is kept. A
+residual agent is also validated before training (at 0 steps; with ``zero_init`` that is its base
+controller), so the best model is never worse than the base on the validation episodes. At
 the end the held-out seeds ``10000…`` for the final and the best model. ``J = −return`` is the
 paper's cost ``Σ U_k``.
 
@@ -397,6 +399,8 @@ class Trainer:
         if remaining <= 0:
             return
         log_interval = 1 if self.algo == "ppo" else 4
+        if self.model.num_timesteps == 0 and self.cfg["eval"]["freq"] > 0 and self.algo == "residual":
+            self.do_eval(0)  # the untrained residual (with zero_init: the base controller) is a candidate too
         self._learning = True
         try:
             self._learn(remaining, log_interval)
