@@ -157,7 +157,8 @@ def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
 def test_critic_burn_in_freezes_the_actor_only():
     """``critic_burn_in`` (Silver et al.'s burn-in): before it every actor parameter is exactly
     its initial value (the zero residual stays zero) while the critic and the entropy coefficient
-    learn; after it the actor learns too. Parameters compared with a copy taken before training."""
+    learn; after it the actor learns too, at ``actor_learning_rate``. Parameters compared with a
+    copy taken before training."""
     import torch
 
     from ema_env.sb3 import make_sb3_vec_env
@@ -165,7 +166,8 @@ def test_critic_burn_in_freezes_the_actor_only():
 
     venv = make_sb3_vec_env(n_envs=1, seed=0, episode_steps=40, preview_steps=5)
     env = ResidualAction(venv, venv.config, "causal", 0.2)
-    model = ResidualSAC("MlpPolicy", env, critic_burn_in=200, learning_starts=40, batch_size=16, train_freq=4,
+    model = ResidualSAC("MlpPolicy", env, critic_burn_in=200, actor_learning_rate=1e-5, learning_rate=3e-4,
+                        learning_starts=40, batch_size=16, train_freq=4,
                         gradient_steps=4, policy_kwargs=dict(net_arch=[8]), seed=0, device="cpu")
     zero_residual_output(model)
 
@@ -182,22 +184,32 @@ def test_critic_burn_in_freezes_the_actor_only():
     model.learn(120, reset_num_timesteps=False)
     assert model.num_timesteps == 280
     assert model.actor.mu.weight.abs().sum().item() > 0  # the residual left zero after the burn-in
+    assert [g["lr"] for g in model.actor.optimizer.param_groups] == [1e-5]
+    assert [g["lr"] for g in model.critic.optimizer.param_groups] == [3e-4]
     with pytest.raises(ValueError, match="critic_burn_in"):
         ResidualSAC("MlpPolicy", env, critic_burn_in=-1)
+    with pytest.raises(ValueError, match="actor_learning_rate"):
+        ResidualSAC("MlpPolicy", env, actor_learning_rate=0.0)
 
 
-def test_residual_is_validated_before_training_as_its_base_controller(tmp_path):
-    """A residual run's first validation is at 0 steps, and (zero_init) its costs are the causal
-    LQT's on the same validation episodes, each rolled out here on a single env."""
+@pytest.mark.parametrize("algo, hp", [
+    ("residual", ("learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")),
+    ("residual_ars", ("n_delta:1", "n_top:1")),
+])
+def test_residual_is_validated_before_training_as_its_base_controller(tmp_path, algo, hp):
+    """A residual run's first validation is at 0 steps, and (SAC's zero_init, ARS's zero policy)
+    its costs are the causal LQT's on the same validation episodes, each rolled out here on a
+    single env."""
     import yaml
 
     from controllers import LQTPolicy
+    from train.rl.agents import load_agent
 
     out = tmp_path / "res0"
-    _train("residual", out, 64, "learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])",
-           eval_freq=32)
+    _train(algo, out, 80, *hp, eval_freq=40)
+    assert load_agent(out).residual == ("causal", 0.2)
     ev = np.load(out / "evaluations.npz")
-    assert ev["timesteps"].tolist() == [0, 32, 64]
+    assert ev["timesteps"][0] == 0 and ev["timesteps"][-1] == 80
     cfg = yaml.safe_load((out / "config.yml").read_text())
     kw, seed0 = cfg["eval_env_kwargs"], cfg["eval"]["seed"]
     J = []
@@ -207,3 +219,99 @@ def test_residual_is_validated_before_training_as_its_base_controller(tmp_path):
     np.testing.assert_allclose(-ev["results"][0], J, rtol=1e-7)  # float32 actions in the single env
     best = json.loads((out / "best" / "best.json").read_text())
     assert best["J_mean"] <= -float(ev["results"][0].mean())  # the best model is never worse than the base
+
+
+def test_q1_cost_scale_is_the_optimum_cost_per_step():
+    """The scale at a grid point is the exact LQT's cost per step on the scale's episodes, here
+    the env's own accounting of the exact LQT's episodes (reset with the scale's seeds; an action
+    bound the exact LQT never reaches, terminal cost on)."""
+    from controllers import LQTPolicy
+    from train.rl.q1_scale import SCALE_SEED, q1_cost_scale
+
+    kw = dict(episode_steps=200, initial_state="random", action_limit=1e4, terminal_cost=True)
+    scale = q1_cost_scale(make_config(q1_range=(1e2, 1e9), **kw), episodes=2)
+    np.testing.assert_allclose(scale.log10_q1, np.arange(2.0, 9.5))
+    for q in (1e2, 1e8):
+        J = []
+        for e in range(2):
+            env = gym.make(ENV_ID, Q1=q, **kw)
+            J.append(episode_cost(env, LQTPolicy(env, method="exact"), SCALE_SEED + e))
+        assert scale(np.array([np.log10(q)]))[0] == pytest.approx(np.mean(J) / 200, rel=1e-6)
+    assert scale(np.array([8.5]))[0] == pytest.approx(np.sqrt(scale.cost_per_step[6] * scale.cost_per_step[7]))
+    with pytest.raises(ValueError, match="q1_range"):
+        q1_cost_scale(make_config(**kw))
+
+
+def test_q1_reward_scale_divides_each_episode_by_its_own_scale():
+    """Q1RewardScale's rewards = the raw env's rewards / c(Q1 of that episode), Q1 taken from the
+    raw env's reset infos (a second env with the same seed), across automatic resets."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from ema_env.sb3 import make_sb3_vec_env
+    from train.rl.q1_scale import Q1CostScale, Q1RewardScale
+
+    kw = dict(q1_range=(1e2, 1e10), episode_steps=30)
+    scale = Q1CostScale(np.array([2.0, 6.0, 10.0]), np.array([1.0, 10.0, 1000.0]))
+    raw = make_sb3_vec_env(n_envs=2, seed=5, **kw)
+    column = raw.config.observation_space().shape[0] - 1
+    wrapped = Q1RewardScale(VecMonitor(make_sb3_vec_env(n_envs=2, seed=5, **kw)), scale, column)
+    wrapped.reset()
+    raw.reset()
+    q1 = np.array([info["Q1"] for info in raw.reset_infos])
+    rng, resets = np.random.default_rng(0), 0
+    for _ in range(70):
+        a = rng.uniform(-1, 1, size=(2, 1)).astype(np.float32)
+        _, r_raw, d_raw, _ = raw.step(a)
+        _, r, d, _ = wrapped.step(a)
+        np.testing.assert_array_equal(d, d_raw)
+        np.testing.assert_allclose(r, r_raw / scale(np.log10(q1)), rtol=1e-5)
+        for i in np.flatnonzero(d_raw):
+            q1[i] = raw.reset_infos[i]["Q1"]
+            resets += 1
+    assert resets == 4  # two episode ends per env in 70 steps of 30-step episodes
+
+
+def test_q1_reward_scale_without_q1_range_is_refused(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "sac", "-n", "10", "-o", str(tmp_path / "r"),
+                        "--hyperparams", "q1_reward_scale:True"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "q1_reward_scale needs env_kwargs with q1_range" in p.stderr, p.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_common_episodes_give_every_ars_candidate_of_an_iteration_the_same_episode():
+    """ARS with common random numbers: the initial observations of every reset an iteration's
+    candidates make are those of one seeded single env (gymnasium's reset with the iteration's
+    seed), the same for all candidates, and new each iteration."""
+    from sb3_contrib import ARS
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
+
+    from ema_env.sb3 import make_sb3_vec_env
+    from train.rl.callbacks import COMMON_SEED_BASE, CommonEpisodesCallback
+    from train.rl.wrappers import CommonEpisodes
+
+    class Record(VecEnvWrapper):
+        def __init__(self, venv):
+            super().__init__(venv)
+            self.starts = []
+
+        def reset(self):
+            obs = self.venv.reset()
+            self.starts.append(obs[0].copy())
+            return obs
+
+        def step_wait(self):
+            return self.venv.step_wait()
+
+    kw = dict(episode_steps=20, initial_state="random")
+    record = Record(make_sb3_vec_env(n_envs=1, seed=3, **kw))
+    crn = CommonEpisodes(record)
+    model = ARS("LinearPolicy", VecMonitor(crn), n_delta=2, n_top=1, seed=0, device="cpu")
+    model.learn(2 * 4 * 20, callback=CommonEpisodesCallback(crn, seed=7))
+    starts = record.starts[1:]  # the first: SB3's reset before learning
+    assert len(starts) == 8
+    for it in range(2):
+        seed = COMMON_SEED_BASE * 8 + it * 4 * 20
+        obs0, _ = gym.make(ENV_ID, **kw).reset(seed=seed)
+        for s in starts[4 * it: 4 * it + 4]:
+            np.testing.assert_array_equal(s, obs0)
+    assert not np.array_equal(starts[0], starts[4])

@@ -37,7 +37,7 @@ from ema_env.config import EnvConfig, env_config, make_config
 
 from ..errors import UsageError
 from ..io import read_yaml
-from .algorithms import ALGOS, algorithm_class
+from .algorithms import ALGOS, RESIDUAL, algorithm_class
 
 __all__ = [
     "AGENT_FILES",
@@ -170,7 +170,7 @@ class TrainedAgent:
         self.frame_stack = int(hp.get("frame_stack", 1))
         #: ``(base, scale)`` of a residual agent (:mod:`train.rl.residual`), else None
         self.residual: tuple[str, float] | None = None
-        if self.algo == "residual":
+        if self.algo in RESIDUAL:
             from .residual import residual_settings
 
             self.residual = residual_settings(hp)
@@ -438,7 +438,7 @@ def load_agent(
                              f"({type(exc).__name__}: {exc})") from None
     normalizer = load_normalizer(folder / "vecnormalize.pkl")
     stack = int((config.get("hyperparams") or {}).get("frame_stack", 1))
-    obs_shape = ((trained.observation_space().shape[0] + (1 if config["algo"] == "residual" else 0)) * stack,)
+    obs_shape = ((trained.observation_space().shape[0] + (1 if config["algo"] in RESIDUAL else 0)) * stack,)
     if model.observation_space.shape != obs_shape:
         raise AgentLoadError(
             f"{folder}: model.zip takes observations of shape {model.observation_space.shape}, but config.yml's "

@@ -7,15 +7,19 @@ from a name to a Stable-Baselines3 class).
 - ``residual``: SAC learning a residual on top of a model-based controller (Silver et al. 2018;
   Johannink et al. 2019): the env's action is ``clip(a_base + scale · a_residual)``, with the base
   controller's action in the observation, and a critic burn-in (:mod:`train.rl.residual`).
+- ``residual_ars``: the same residual, learned by ARS with a linear policy (zero at the start:
+  the base controller), usually with ``common_episodes``.
 """
 
 from __future__ import annotations
 
-__all__ = ["ALGOS", "OFF_POLICY", "algorithm_class"]
+__all__ = ["ALGOS", "OFF_POLICY", "RESIDUAL", "algorithm_class"]
 
-ALGOS = ("ppo", "sac", "td3", "ars", "residual")
+ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars")
 #: Algorithms with a replay buffer (checkpointed with the model).
 OFF_POLICY = ("sac", "td3", "residual")
+#: Algorithms whose action is a residual on top of a base controller (:mod:`train.rl.residual`).
+RESIDUAL = ("residual", "residual_ars")
 
 
 def algorithm_class(algo: str) -> type:
@@ -27,7 +31,7 @@ def algorithm_class(algo: str) -> type:
         from .residual import ResidualSAC
 
         return ResidualSAC
-    if algo == "ars":
+    if algo in ("ars", "residual_ars"):
         from sb3_contrib import ARS
 
         return ARS

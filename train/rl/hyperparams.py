@@ -7,7 +7,10 @@ A file ``train/hyperparams/<algo>.yml`` maps an env id to a mapping of: ``n_envs
 string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``noise_type`` /
 ``noise_std`` for TD3/SAC, ``frame_stack`` (SB3's ``VecFrameStack`` over the normalised
 observations, as the zoo), any keyword of the algorithm's constructor, and two extensions:
-``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``), and for
+``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``),
+``q1_reward_scale`` (with ``q1_range``: rewards divided by the optimum's cost scale at the
+episode's ``Q1``, :mod:`train.rl.q1_scale`), for ``--algo ars`` ``common_episodes`` (all
+candidates of an iteration on the same episodes, :class:`train.rl.wrappers.CommonEpisodes`), and for
 ``--algo residual`` ``base``, ``residual_scale`` and ``zero_init`` (:mod:`train.rl.residual`).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
@@ -27,7 +30,7 @@ from ema_env import ENV_ID
 
 from ..errors import UsageError
 from ..io import read_yaml
-from .algorithms import OFF_POLICY, algorithm_class
+from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 
 __all__ = [
     "HYPERPARAMS_DIR",
@@ -46,7 +49,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
             "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale",
-            "zero_init")
+            "zero_init", "q1_reward_scale", "common_episodes")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
 _SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
@@ -58,6 +61,7 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
     "gae_lambda": ("real", 0.0, 1.0, True),
     "tau": ("real", 0.0, 1.0, False),
     "learning_rate": ("real", 0.0, None, False),
+    "actor_learning_rate": ("real", 0.0, None, False),
     "clip_range": ("real", 0.0, None, False),
     "clip_range_vf": ("real", 0.0, None, False),
     "ent_coef": ("real", 0.0, None, True),
@@ -126,7 +130,9 @@ def accepted_hyperparams(algo: str) -> list[str]:
     params = _constructor_parameters(algorithm_class(algo))
     keys = [k for k in params if k not in _NOT_HYPERPARAMS]
     zoo = [k for k in ZOO_KEYS if (algo in OFF_POLICY or not k.startswith("noise_"))
-           and (algo == "residual" or k not in ("base", "residual_scale", "zero_init"))]
+           and (algo in RESIDUAL or k not in ("base", "residual_scale"))
+           and (algo == "residual" or k != "zero_init")
+           and (algo in ("ars", "residual_ars") or k != "common_episodes")]
     return sorted(set(keys) | set(zoo))
 
 
@@ -256,6 +262,10 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
                 residual_settings({key: value})
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
+            continue
+        if key in ("q1_reward_scale", "common_episodes"):
+            if not isinstance(value, bool):
+                raise UsageError(f"{source}: {key} must be True or False, got {value!r}")
             continue
         if key == "zero_init":
             from .residual import zero_init_setting

@@ -14,7 +14,10 @@ zero, so that the untrained agent's deterministic action is the base controller'
 et al.'s residual policy learning; exploration noise is unchanged) and ``critic_burn_in``
 (default 0: timesteps during which only the critic and the entropy coefficient learn and the
 actor stays the zero residual — Silver et al.'s burn-in, which keeps an untrained critic's
-gradient from pulling a near-optimal base controller away before the critic can rank actions).
+gradient from pulling a near-optimal base controller away before the critic can rank actions) and
+``actor_learning_rate`` (default: SAC's ``learning_rate``; Adam moves every actor weight by about
+the learning rate per update whatever the size of the critic's gradient, so a residual over a
+near-optimal base needs a smaller one than the critic).
 
 :class:`ResidualSAC` is the algorithm (SB3's SAC with the burn-in).
 
@@ -72,23 +75,40 @@ def zero_residual_output(model: Any) -> None:
 
 
 class ResidualSAC(SAC):
-    """SAC (Haarnoja et al. 2018, SB3's :class:`~stable_baselines3.SAC`) with a critic burn-in:
-    while ``num_timesteps < critic_burn_in`` the actor's learning rate is 0 (its Adam step is then
-    exactly zero), so the critic and the entropy coefficient learn on the base controller's
-    (noisy) episodes and the deterministic action stays what it was (the base controller's, with
-    ``zero_init``). ``critic_burn_in = 0`` is SB3's SAC. All other arguments are SAC's."""
+    """SAC (Haarnoja et al. 2018, SB3's :class:`~stable_baselines3.SAC`) with a critic burn-in and
+    its own actor learning rate: while ``num_timesteps < critic_burn_in`` the actor's learning rate
+    is 0 (its Adam step is then exactly zero), so the critic and the entropy coefficient learn on
+    the base controller's (noisy) episodes and the deterministic action stays what it was (the base
+    controller's, with ``zero_init``); afterwards it is ``actor_learning_rate`` (a constant; None:
+    the schedule of ``learning_rate``, as SAC). ``critic_burn_in = 0`` and
+    ``actor_learning_rate = None`` is SB3's SAC. All other arguments are SAC's.
 
-    def __init__(self, *args: Any, critic_burn_in: int = 0, **kwargs: Any) -> None:
+    Raises:
+        ValueError: ``critic_burn_in`` not an integer ≥ 0, ``actor_learning_rate`` not a number > 0.
+    """
+
+    def __init__(self, *args: Any, critic_burn_in: int = 0, actor_learning_rate: float | None = None,
+                 **kwargs: Any) -> None:
         if isinstance(critic_burn_in, bool) or not isinstance(critic_burn_in, (int, np.integer)) or critic_burn_in < 0:
             raise ValueError(f"critic_burn_in must be an integer >= 0 (timesteps), got {critic_burn_in!r}")
+        if actor_learning_rate is not None and (isinstance(actor_learning_rate, bool)
+                                                or not isinstance(actor_learning_rate, (int, float))
+                                                or not actor_learning_rate > 0):
+            raise ValueError(f"actor_learning_rate must be a number > 0 or None, got {actor_learning_rate!r}")
         self.critic_burn_in = int(critic_burn_in)
+        self.actor_learning_rate = None if actor_learning_rate is None else float(actor_learning_rate)
         super().__init__(*args, **kwargs)
 
     def _update_learning_rate(self, optimizers: Any) -> None:
         super()._update_learning_rate(optimizers)
         if self.num_timesteps < self.critic_burn_in:
-            for group in self.actor.optimizer.param_groups:
-                group["lr"] = 0.0
+            lr = 0.0
+        elif self.actor_learning_rate is not None:
+            lr = self.actor_learning_rate
+        else:
+            return
+        for group in self.actor.optimizer.param_groups:
+            group["lr"] = lr
 
 
 class BaseController:

@@ -132,6 +132,9 @@ def resolve_config(
     norm = normalize_kwargs(algo, hp)
     algo_kwargs(algo, hp)  # validates schedules, policy_kwargs, noise
     reward_scaling(hp.get("reward_scale"), hp.get("reward_clip"))
+    if hp.get("q1_reward_scale") and train_config.q1_range is None:
+        raise UsageError(f"{yml_name} / --hyperparams: q1_reward_scale needs env_kwargs with q1_range "
+                         "(Q1 drawn per episode), e.g. --env-kwargs 'q1_range:(1e2,1e10)'")
     return {
         "algo": algo,
         "env_id": ENV_ID,

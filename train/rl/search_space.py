@@ -24,6 +24,12 @@ _OFF_POLICY: dict[str, tuple[str, Any]] = {
     "learning_starts": ("cat", [1000, 5000, 10000]),
     "policy_kwargs": ("cat", ["dict(net_arch=[64, 64])", "dict(net_arch=[256, 256])", "dict(net_arch=[400, 300])"]),
 }
+_ARS: dict[str, tuple[str, Any]] = {
+    "learning_rate": ("log", (1e-3, 1e-1)),
+    "n_delta": ("cat", [4, 8, 16, 32]),
+    "n_top_fraction": ("cat", [0.25, 0.5, 1.0]),
+    "delta_std": ("cat", [0.01, 0.02, 0.05, 0.1, 0.2]),
+}
 
 SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
     "ppo": {
@@ -44,12 +50,8 @@ SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
     "sac": dict(_OFF_POLICY),
     "td3": {**_OFF_POLICY, "noise_std": ("float", (0.01, 0.5))},
     "residual": {**_OFF_POLICY, "residual_scale": ("float", (0.05, 0.5))},
-    "ars": {
-        "learning_rate": ("log", (1e-3, 1e-1)),
-        "n_delta": ("cat", [4, 8, 16, 32]),
-        "n_top_fraction": ("cat", [0.25, 0.5, 1.0]),
-        "delta_std": ("cat", [0.01, 0.02, 0.05, 0.1, 0.2]),
-    },
+    "ars": _ARS,
+    "residual_ars": {**_ARS, "residual_scale": ("float", (0.05, 0.5))},
 }
 
 

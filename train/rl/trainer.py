@@ -2,7 +2,8 @@
 from its latest checkpoint after a kill, in the conventions of rl-baselines3-zoo.
 
 Training env: the batched ``ema_env.sb3.make_sb3_vec_env(n_envs, seed, **env_kwargs)`` in
-``VecMonitor`` (and :class:`~train.rl.wrappers.ScaledReward` if configured) and ``VecNormalize``
+``VecMonitor`` (and :class:`~train.rl.q1_scale.Q1RewardScale`, :class:`~train.rl.wrappers.ScaledReward`
+if configured) and ``VecNormalize``
 (observations; rewards too, with the algorithm's ``gamma``). Validation: the policy on raw
 observations through the frozen normalisation, one episode per seed of ``eval_env_kwargs``
 (seeds ``20000…``), every ``eval_freq`` steps, through the project's rollout engine
@@ -50,12 +51,13 @@ from ..evaluation.rollout import simulate
 from ..io import RunLock, atomic_save, atomic_write_text, write_json
 from ..provenance import command_line, versions
 from .agents import TrainedAgent, load_normalizer
-from .algorithms import OFF_POLICY, algorithm_class
-from .callbacks import BoundaryCallback
+from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
+from .callbacks import BoundaryCallback, CommonEpisodesCallback
 from .hyperparams import algo_kwargs, reward_scaling
 from .residual import ResidualAction, residual_settings, zero_init_setting, zero_residual_output
 from .run_config import dump_config, now, read_run_config
-from .wrappers import ScaledReward
+from .q1_scale import Q1RewardScale, q1_cost_scale
+from .wrappers import CommonEpisodes, ScaledReward
 
 __all__ = ["Trainer", "start_run", "resume_run", "configure_torch", "read_manifest", "read_metrics"]
 
@@ -160,6 +162,7 @@ class Trainer:
         self.off_policy = self.algo in OFF_POLICY
         self.model: Any = None
         self.train_env: Any = None  # what the model learns on (VecNormalize, or VecFrameStack over it)
+        self.common_episodes: CommonEpisodes | None = None  # ARS's common random numbers
         self.normalizer: Any = None  # the VecNormalize (its statistics are saved with the model)
         self.evaluations: dict[str, list] = {"timesteps": [], "results": [], "ep_lengths": []}
         self.best: dict[str, Any] | None = None
@@ -180,10 +183,16 @@ class Trainer:
 
         hp = self.cfg["hyperparams"]
         venv = make_sb3_vec_env(n_envs=self.cfg["n_envs"], seed=seed, **self.cfg["env_kwargs"])
-        if self.algo == "residual":  # the agent's action is added to a base controller's
+        config = venv.config
+        self.common_episodes = CommonEpisodes(venv) if hp.get("common_episodes") else None
+        if self.common_episodes is not None:  # ARS with common random numbers
+            venv = self.common_episodes
+        if self.algo in RESIDUAL:  # the agent's action is added to a base controller's
             base, scale = residual_settings(hp)
-            venv = ResidualAction(venv, venv.config, base, scale)
+            venv = ResidualAction(venv, config, base, scale)
         venv = VecMonitor(venv)
+        if hp.get("q1_reward_scale"):  # rewards in units of the optimum's cost at the episode's Q1
+            venv = Q1RewardScale(venv, q1_cost_scale(config), column=config.observation_space().shape[0] - 1)
         if hp.get("reward_scale") is not None or hp.get("reward_clip") is not None:
             venv = ScaledReward(venv, *reward_scaling(hp.get("reward_scale"), hp.get("reward_clip")))
         stack = int(hp.get("frame_stack", 1))
@@ -399,7 +408,7 @@ class Trainer:
         if remaining <= 0:
             return
         log_interval = 1 if self.algo == "ppo" else 4
-        if self.model.num_timesteps == 0 and self.cfg["eval"]["freq"] > 0 and self.algo == "residual":
+        if self.model.num_timesteps == 0 and self.cfg["eval"]["freq"] > 0 and self.algo in RESIDUAL:
             self.do_eval(0)  # the untrained residual (with zero_init: the base controller) is a candidate too
         self._learning = True
         try:
@@ -409,10 +418,18 @@ class Trainer:
         finally:
             self._learning = False
 
+    def _callbacks(self) -> Any:
+        from stable_baselines3.common.callbacks import CallbackList
+
+        boundary = BoundaryCallback(self.on_boundary)
+        if self.common_episodes is None:
+            return boundary
+        return CallbackList([boundary, CommonEpisodesCallback(self.common_episodes, self.cfg["seed"])])
+
     def _learn(self, remaining: int, log_interval: int) -> None:
         self.model.learn(
             total_timesteps=remaining,
-            callback=BoundaryCallback(self.on_boundary),
+            callback=self._callbacks(),
             log_interval=log_interval,
             tb_log_name=self.run_dir.name,
             reset_num_timesteps=self.model.num_timesteps == 0,

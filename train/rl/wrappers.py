@@ -6,7 +6,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-__all__ = ["ScaledReward"]
+__all__ = ["CommonEpisodes", "ScaledReward"]
 
 
 class ScaledReward(VecEnvWrapper):
@@ -29,3 +29,29 @@ class ScaledReward(VecEnvWrapper):
         if self.clip is not None:
             rew = np.clip(rew, -self.clip, self.clip)
         return obs, rew, dones, infos
+
+
+class CommonEpisodes(VecEnvWrapper):
+    """Common random numbers for random search: every explicit ``reset()`` reseeds the env with the
+    seed last given to :meth:`use_seed` (env ``i`` of the vector: ``seed + i``), so every candidate
+    of an ARS iteration (sb3-contrib's ``evaluate_policy`` resets once per candidate) runs the same
+    episodes, and ``J(θ + νδ) − J(θ − νδ)`` measures the perturbation rather than the episodes'
+    differences. Episodes after an automatic reset follow from the seed too (the env draws
+    nothing during an episode). Placed directly over the raw env. The seeds are set by
+    :class:`~train.rl.callbacks.CommonEpisodesCallback` at every iteration's start."""
+
+    def __init__(self, venv: VecEnv) -> None:
+        super().__init__(venv)
+        self.seed_value: int | None = None
+
+    def use_seed(self, seed: int) -> None:
+        """Episodes of the following explicit resets: those of ``seed``."""
+        self.seed_value = int(seed)
+
+    def reset(self) -> VecEnvObs:
+        if self.seed_value is not None:
+            self.venv.seed(self.seed_value)
+        return self.venv.reset()
+
+    def step_wait(self) -> VecEnvStepReturn:
+        return self.venv.step_wait()
