@@ -54,9 +54,9 @@ from .agents import TrainedAgent, load_normalizer
 from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 from .callbacks import BoundaryCallback, CommonEpisodesCallback
 from .hyperparams import algo_kwargs, reward_scaling
+from .q1_scale import Q1RewardScale, q1_cost_scale
 from .residual import ResidualAction, residual_settings, zero_init_setting, zero_residual_output
 from .run_config import dump_config, now, read_run_config
-from .q1_scale import Q1RewardScale, q1_cost_scale
 from .wrappers import CommonEpisodes, ScaledReward
 
 __all__ = ["Trainer", "start_run", "resume_run", "configure_torch", "read_manifest", "read_metrics"]
