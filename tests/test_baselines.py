@@ -131,27 +131,39 @@ def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
     from train.evaluation.policies import PolicyEntry
     from train.rl.agents import load_agent
 
+    import torch
+
     out = tmp_path / "ars_q1"
     _train("ars", out, 160, "n_delta:2", "n_top:1", env=("q1_range:(1e2,1e10)",))
     agent = load_agent(out)
-    kw = dict(episode_steps=40, Q1=1e5, initial_state="random", reference="random_steps")
-    res = evaluate([Scenario("s", "t", kw, 3)], [PolicyEntry("ars_q1", "agent", agent)],
-                   keep_trajectories=["s"], optimum=False)
-    row = next(r for r in res["rows"] if r["policy"] == "ars_q1")
-    env = gym.make(ENV_ID, q1_range=(1e5, 1e5), **kw)
-    plain = gym.make(ENV_ID, **kw)
-    obs, _ = env.reset(seed=3)
-    plain.reset(seed=3)
-    assert obs[-1] == pytest.approx(5.0)
-    total, plain_total, done = 0.0, 0.0, False
-    while not done:
-        a, _ = agent.predict(obs)
-        obs, _, term, trunc, info = env.step(a)
-        *_, pinfo = plain.step(a)
-        total += info["utility"]
-        plain_total += pinfo["utility"]
-        done = term or trunc
-    assert row["J"] == pytest.approx(total, rel=1e-5) and total == pytest.approx(plain_total, rel=1e-12)
+    with torch.no_grad():  # make the policy depend on log10 Q1 (the last input) for sure
+        [lin] = [m for m in agent.model.policy.modules() if isinstance(m, torch.nn.Linear)]
+        lin.weight[0, -1] = 0.5
+    kw = dict(episode_steps=40, initial_state="random", reference="random_steps")
+    # the same episode at two Q1: one batched group of the evaluation, two different episodes of the agent
+    scen = [Scenario(f"s{q:g}", "t", {**kw, "Q1": q}, 3) for q in (1e5, 1e9)]
+    res = evaluate(scen, [PolicyEntry("ars_q1", "agent", agent)], keep_trajectories=[s.name for s in scen],
+                   optimum=False)
+    actions = []
+    for sc, q in zip(scen, (1e5, 1e9)):
+        row = next(r for r in res["rows"] if r["policy"] == "ars_q1" and r["scenario"] == sc.name)
+        env = gym.make(ENV_ID, q1_range=(q, q), **kw)
+        plain = gym.make(ENV_ID, Q1=q, **kw)
+        obs, _ = env.reset(seed=3)
+        plain.reset(seed=3)
+        assert obs[-1] == pytest.approx(np.log10(q))
+        total, plain_total, done, U = 0.0, 0.0, False, []
+        while not done:
+            a, _ = agent.predict(obs)
+            U.append(float(a[0]))
+            obs, _, term, trunc, info = env.step(a)
+            *_, pinfo = plain.step(a)
+            total += info["utility"]
+            plain_total += pinfo["utility"]
+            done = term or trunc
+        assert row["J"] == pytest.approx(total, rel=1e-5) and total == pytest.approx(plain_total, rel=1e-12)
+        actions.append(U)
+    assert not np.allclose(actions[0], actions[1])  # the agent acted on each scenario's Q1
 
 
 def test_critic_burn_in_freezes_the_actor_only():

@@ -155,9 +155,12 @@ def evaluate(
                 _run_model_based(scenarios, configs, members, model_based, episodes, unavailable, bar.update)
             for p in agents:
                 first = None
-                for i in members:  # the agent ignores the weights: simulate once, cost per scenario
+                # an agent ignores the weights (simulated once, costed per scenario) unless it is
+                # conditioned on Q1: then it observes each scenario's and acts on it
+                conditioned = p.spec.env_kwargs.get("q1_range") is not None
+                for i in members:
                     aconfig = agent_configs[p.name, scenarios[i].name]
-                    if first is None:
+                    if first is None or conditioned:
                         first = simulate(aconfig, scenarios[i].seed, [AgentRows(p.spec, 1, aconfig)],
                                          progress=bar.update)[0]
                         episodes[i][p.name] = first
