@@ -127,11 +127,11 @@ def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
     """An agent trained with q1_range runs a scenario with q1_range = (Q1, Q1) of the scenario: the
     evaluation's J is a single env's episode at that Q1 (observing log10 Q1), whose cost is the
     scenario's cost of the same actions (recomputed here from the plain env)."""
+    import torch
+
     from train.evaluation import Scenario, evaluate
     from train.evaluation.policies import PolicyEntry
     from train.rl.agents import load_agent
-
-    import torch
 
     out = tmp_path / "ars_q1"
     _train("ars", out, 160, "n_delta:2", "n_top:1", env=("q1_range:(1e2,1e10)",))
