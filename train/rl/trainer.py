@@ -1,10 +1,11 @@
 """Training a Stable-Baselines3 agent on ``EMADegradation-v0`` in a run folder: fresh, or resumed
 from its latest checkpoint after a kill, in the conventions of rl-baselines3-zoo.
 
-Training env: the batched ``ema_env.sb3.make_sb3_vec_env(n_envs, seed, **env_kwargs)`` in
-``VecMonitor`` (and :class:`~train.rl.q1_scale.Q1RewardScale`, :class:`~train.rl.wrappers.ScaledReward`
-if configured) and ``VecNormalize``
-(observations; rewards too, with the algorithm's ``gamma``). Validation: the policy on raw
+Training env: the batched ``ema_env.sb3.make_sb3_vec_env(n_envs, seed, **env_kwargs)`` (under
+:class:`~train.rl.wrappers.CommonEpisodes` with ``common_episodes``, under
+:class:`~train.rl.residual.ResidualAction` for a residual algorithm) in ``VecMonitor`` (and
+:class:`~train.rl.q1_scale.Q1RewardScale`, :class:`~train.rl.wrappers.ScaledReward` if configured)
+and ``VecNormalize`` (observations; rewards too, with the algorithm's ``gamma``). Validation: the policy on raw
 observations through the frozen normalisation, one episode per seed of ``eval_env_kwargs``
 (seeds ``20000…``), every ``eval_freq`` steps, through the project's rollout engine
 (:func:`train.evaluation.simulate`, the same that ``compare`` uses); the best model is kept. A
