@@ -9,9 +9,10 @@ string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``n
 observations, as the zoo), any keyword of the algorithm's constructor, and two extensions:
 ``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``),
 ``q1_reward_scale`` (with ``q1_range``: rewards divided by the optimum's cost scale at the
-episode's ``Q1``, :mod:`train.rl.q1_scale`), for ``--algo ars`` ``common_episodes`` (all
-candidates of an iteration on the same episodes, :class:`train.rl.wrappers.CommonEpisodes`), and for
-``--algo residual`` ``base``, ``residual_scale`` and ``zero_init`` (:mod:`train.rl.residual`).
+episode's ``Q1``, :mod:`train.rl.q1_scale`), for ``--algo ars|residual_ars`` ``common_episodes``
+(all candidates of an iteration on the same episodes, :class:`train.rl.wrappers.CommonEpisodes`),
+for ``--algo residual|residual_ars`` ``base`` and ``residual_scale``, and for ``--algo residual``
+``zero_init`` (:mod:`train.rl.residual`).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
 ``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
@@ -27,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ema_env import ENV_ID
+from ema_env.validate import boolean
 
 from ..errors import UsageError
 from ..io import read_yaml
@@ -263,15 +265,9 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue
-        if key in ("q1_reward_scale", "common_episodes"):
-            if not isinstance(value, bool):
-                raise UsageError(f"{source}: {key} must be True or False, got {value!r}")
-            continue
-        if key == "zero_init":
-            from .residual import zero_init_setting
-
+        if key in ("zero_init", "q1_reward_scale", "common_episodes"):
             try:
-                zero_init_setting({key: value})
+                boolean(key, value)
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue

@@ -2,8 +2,8 @@
 on the trade-off with the env option ``q1_range``).
 
 With ``Q1`` log-uniform over many decades the returns of high-``Q1`` episodes dwarf the others
-(the optimum's cost per step grows from 6.3 at ``Q1 = 1e2`` to 355 at ``1e10`` on the default
-task), so a critic learns those episodes only. Dividing each episode's rewards by a cost scale
+(the optimum's cost per step grows from 6.3 at ``Q1 = 1e2`` to 355 at ``1e10`` on the episodes
+of ``sac.yml``'s env kwargs), so a critic learns those episodes only. Dividing each episode's rewards by a cost scale
 ``c(Q1)`` that depends on that episode's ``Q1`` alone weighs every ``Q1`` alike and leaves the task
 unchanged: for each ``Q1`` the objective is the same return times a positive constant, and the
 agent observes ``Q1`` (``log10 Q1``, the raw observation's last entry), so the optimal

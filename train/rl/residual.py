@@ -37,6 +37,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from ema_env.config import EnvConfig
+from ema_env.validate import boolean, integer, positive_real
 
 __all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "residual_settings",
            "zero_init_setting", "zero_residual_output"]
@@ -58,10 +59,7 @@ def residual_settings(hyperparams: dict[str, Any]) -> tuple[str, float]:
 
 def zero_init_setting(hyperparams: dict[str, Any]) -> bool:
     """``zero_init`` from the hyperparameters (default True)."""
-    value = hyperparams.get("zero_init", True)
-    if not isinstance(value, bool):
-        raise ValueError(f"zero_init must be true or false, got {value!r}")
-    return value
+    return boolean("zero_init", hyperparams.get("zero_init", True))
 
 
 def zero_residual_output(model: Any) -> None:
@@ -89,14 +87,9 @@ class ResidualSAC(SAC):
 
     def __init__(self, *args: Any, critic_burn_in: int = 0, actor_learning_rate: float | None = None,
                  **kwargs: Any) -> None:
-        if isinstance(critic_burn_in, bool) or not isinstance(critic_burn_in, (int, np.integer)) or critic_burn_in < 0:
-            raise ValueError(f"critic_burn_in must be an integer >= 0 (timesteps), got {critic_burn_in!r}")
-        if actor_learning_rate is not None and (isinstance(actor_learning_rate, bool)
-                                                or not isinstance(actor_learning_rate, (int, float))
-                                                or not actor_learning_rate > 0):
-            raise ValueError(f"actor_learning_rate must be a number > 0 or None, got {actor_learning_rate!r}")
-        self.critic_burn_in = int(critic_burn_in)
-        self.actor_learning_rate = None if actor_learning_rate is None else float(actor_learning_rate)
+        self.critic_burn_in = integer("critic_burn_in", critic_burn_in, minimum=0)
+        self.actor_learning_rate = (None if actor_learning_rate is None
+                                    else positive_real("actor_learning_rate", actor_learning_rate))
         super().__init__(*args, **kwargs)
 
     def _update_learning_rate(self, optimizers: Any) -> None:
