@@ -67,6 +67,21 @@ class EMADegradationSB3VecEnv(VecEnv):
         self._reset_once = True
         return self._core.observe()
 
+    def seed_rows(self, seeds: Sequence[int | None]) -> None:
+        """Seeds of the next ``reset``, one per sub-environment (``seed(s)`` gives ``s + i``):
+        ``seed_rows([s] * n_envs)`` makes every sub-environment start the same episode.
+
+        Raises:
+            ValueError: not ``num_envs`` seeds, or a seed that is not a non-negative integer.
+        """
+        seeds = list(seeds)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seeds must hold num_envs = {self.num_envs} seeds, got {len(seeds)}")
+        for s in seeds:
+            if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0):
+                raise ValueError(f"seeds must be non-negative integers or None, got {s!r}")
+        self._seeds = [None if s is None else int(s) for s in seeds]
+
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions
 

@@ -58,13 +58,15 @@ def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = (), ev
 
 
 def test_ars_linear_policy_trains_and_loads(tmp_path):
+    from sb3_contrib import ARS
+
     from train.rl.agents import load_agent
     from train.rl.fast_actor import numpy_actor
 
     out = tmp_path / "ars"
-    _train("ars", out, 480, "n_delta:2", "n_top:1")
+    _train("ars", out, 480, "n_delta:2", "n_top:1", "n_envs:4")
     agent = load_agent(out)
-    assert agent.algo == "ars" and type(agent.model).__name__ == "ARS"
+    assert agent.algo == "ars" and isinstance(agent.model, ARS)
     linear = [m for m in agent.model.policy.modules() if m.__class__.__name__ == "Linear"]
     assert len(linear) == 1  # a static linear policy
     metrics = json.loads((out / "metrics.json").read_text())
@@ -134,7 +136,7 @@ def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
     from train.rl.agents import load_agent
 
     out = tmp_path / "ars_q1"
-    _train("ars", out, 160, "n_delta:2", "n_top:1", env=("q1_range:(1e2,1e10)",))
+    _train("ars", out, 160, "n_delta:2", "n_top:1", "n_envs:4", env=("q1_range:(1e2,1e10)",))
     agent = load_agent(out)
     with torch.no_grad():  # make the policy depend on log10 Q1 (the last input) for sure
         [lin] = [m for m in agent.model.policy.modules() if isinstance(m, torch.nn.Linear)]
@@ -206,7 +208,7 @@ def test_critic_burn_in_freezes_the_actor_only():
 
 @pytest.mark.parametrize("algo, hp", [
     ("residual", ("learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")),
-    ("residual_ars", ("n_delta:1", "n_top:1")),
+    ("residual_ars", ("n_delta:1", "n_top:1", "n_envs:2")),
 ])
 def test_residual_is_validated_before_training_as_its_base_controller(tmp_path, algo, hp):
     """A residual run's first validation is at 0 steps, and (SAC's zero_init, ARS's zero policy)
@@ -327,3 +329,137 @@ def test_common_episodes_give_every_ars_candidate_of_an_iteration_the_same_episo
         for s in starts[4 * it: 4 * it + 4]:
             np.testing.assert_array_equal(s, obs0)
     assert not np.array_equal(starts[0], starts[4])
+
+
+def _ars_candidate_returns(cls, n_envs: int, weights, n_eval_episodes: int, **kw):
+    """Returns and timesteps of one ``evaluate_candidates`` call of ``cls`` on common episodes
+    (iteration seed 4242), normalisation frozen so that both orders of evaluation see it alike."""
+    from collections import deque
+
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
+
+    from ema_env.sb3 import make_sb3_vec_env
+    from train.rl.wrappers import CommonEpisodes
+
+    class Nothing(BaseCallback):
+        def _on_step(self):
+            return True
+
+    class EndFar(VecEnvWrapper):  # an episode also ends where |θ_l| > 1 rad: early ends, policy-dependent
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, rew, dones, infos = self.venv.step_wait()
+            return obs, rew, dones | (np.abs(obs[:, 3]) > 1.0), infos
+
+    crn = CommonEpisodes(make_sb3_vec_env(n_envs=n_envs, seed=0, **kw), shared_rows=n_envs > 1)
+    env = VecNormalize(VecMonitor(EndFar(crn)), norm_obs=True, norm_reward=False, training=False)
+    env.obs_rms.var[:] = 4.0  # a normalisation that is not the identity
+    model = cls("LinearPolicy", env, n_delta=len(weights) // 2, n_top=1, seed=0, device="cpu",
+                n_eval_episodes=n_eval_episodes, policy_kwargs=dict(with_bias=True))
+    model.ep_success_buffer = deque(maxlen=100)  # as ARS.learn's setup
+    callback = Nothing()
+    callback.init_callback(model)
+    crn.use_seed(4242)
+    returns = model.evaluate_candidates(weights, callback, None)
+    return returns.numpy(), model.num_timesteps, [e["l"] for e in model.ep_info_buffer]
+
+
+def test_batched_ars_candidates_in_rows_are_sb3_contribs_sequential_candidates():
+    """BatchedARS (one candidate per row of a 6-row env) against sb3-contrib's ARS (candidates one
+    after the other on one env), the same candidate weights on the same common episodes, two
+    episodes per candidate, some ending early (a wrapper ends them where |θ_l| > 1): the same returns (float32),
+    episode lengths and timesteps."""
+    import torch
+    from sb3_contrib import ARS
+
+    from train.rl.batched_ars import BatchedARS
+
+    kw = dict(episode_steps=60, initial_state="random", init_kwargs={"d": 15.0}, action_limit=10.0)
+    n_params = 7 + 1  # LinearPolicy with bias on the 7 observations (preview_steps 0)
+    weights = torch.randn(6, n_params, generator=torch.Generator().manual_seed(1))
+    weights[:2] *= 40.0  # aggressive candidates: they leave |θ_l| ≤ 1 rad, their episodes end early
+    seq, t_seq, len_seq = _ars_candidate_returns(ARS, 1, weights, 2, **kw)
+    rows, t_rows, len_rows = _ars_candidate_returns(BatchedARS, 6, weights, 2, **kw)
+    assert min(len_seq) < 60  # some episodes did end early
+    assert len_rows == len_seq and t_rows == t_seq == sum(len_seq)
+    np.testing.assert_allclose(rows, seq, rtol=2e-6)
+    with pytest.raises(ValueError, match="n_envs must be 1"):
+        _ars_candidate_returns(BatchedARS, 4, weights, 1, **kw)
+
+
+def test_ars_n_envs_must_match_its_candidates(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "ars", "-n", "10", "-o", str(tmp_path / "r"),
+                        "--n-envs", "6", "--hyperparams", "n_delta:4"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "n_envs must be 1" in p.stderr and "2 × n_delta = 8" in p.stderr, p.stderr
+    assert not (tmp_path / "r").exists()
+
+
+class _LinearQuadratic(gym.Env):
+    """``x' = A x + B a``, reward ``−(xᵀQx + aᵀRa)``, ``x_0 ~ N(0, I)``, 50 steps: a discounted
+    LQR whose answer scipy's DARE gives."""
+
+    A = np.array([[1.0, 0.1], [-0.2, 0.95]])
+    B = np.array([[0.0], [0.1]])
+    Q = np.diag([1.0, 0.5])
+    R = np.array([[0.1]])
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.action_space = gym.spaces.Box(-1e3, 1e3, (1,), np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.k = self.np_random.normal(size=2), 0
+        return self.x.copy(), {}
+
+    def step(self, a):
+        a = np.asarray(a, dtype=np.float64)
+        cost = self.x @ self.Q @ self.x + a @ self.R @ a
+        self.x, self.k = self.A @ self.x + self.B @ a, self.k + 1
+        return self.x.copy(), -float(cost), False, self.k >= 50, {}
+
+
+def test_lspi_is_policy_iteration_to_the_discounted_lqr_gain():
+    """On a linear plant with quadratic cost, LSTD-Q policy iteration from a = 0 reaches the
+    discounted LQR gain of scipy's DARE (Hewer's algorithm with a learnt Q-function)."""
+    from scipy.linalg import solve_discrete_are
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from train.rl.lspi import LSPI
+
+    g = 0.95
+    lq = _LinearQuadratic
+    P = solve_discrete_are(np.sqrt(g) * lq.A, np.sqrt(g) * lq.B, lq.Q, lq.R)
+    K = np.linalg.solve(lq.R + g * lq.B.T @ P @ lq.B, g * lq.B.T @ P @ lq.A)
+    env = DummyVecEnv([_LinearQuadratic] * 4)
+    model = LSPI("LinearPolicy", env, gamma=g, n_steps=50, exploration_std=0.5, ridge=0.0, seed=0)
+    model.learn(8 * 4 * 50)
+    lin = model.policy.action_net[0]
+    W, b = lin.weight.detach().numpy().astype(float), lin.bias.detach().numpy().astype(float)
+    np.testing.assert_allclose(W, -K, rtol=1e-6)  # 2e-8 here: quadratic convergence, float32 weights
+    assert abs(b[0]) < 1e-6 * np.abs(K).max()
+    with pytest.raises(ValueError, match="gamma must be a number in"):
+        LSPI("LinearPolicy", env, gamma=1.0)
+
+
+def test_lspi_trains_and_loads(tmp_path):
+    """``--algo lspi`` through the trainer: an affine policy; load_agent's held-out costs are
+    those of single-env rollouts of the loaded agent; the numpy actor is the agent."""
+    from train.rl.agents import load_agent
+    from train.rl.fast_actor import numpy_actor
+
+    out = tmp_path / "lspi"
+    _train("lspi", out, 4 * 3 * 40, "n_envs:4", "n_steps:40", "buffer_size:1000", eval_freq=160)
+    agent = load_agent(out)
+    assert agent.algo == "lspi"
+    lin = agent.model.policy.action_net[0]
+    assert lin.bias is not None and tuple(lin.weight.shape) == (1, 7)
+    metrics = json.loads((out / "metrics.json").read_text())
+    for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
+        assert episode_cost(gym.make(ENV_ID, episode_steps=40), agent, seed) == pytest.approx(J, rel=1e-5)
+    obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
+    ref, _ = agent.predict(obs)
+    np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)

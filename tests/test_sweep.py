@@ -148,7 +148,7 @@ def test_pruned_trial_stops_training_at_the_evaluation(tmp_path):
     from train.rl.run_config import resolve_config
     from train.rl.trainer import start_run
 
-    for algo, hp in (("ppo", {"n_steps": 64, "batch_size": 64}), ("ars", {"n_delta": 2, "n_top": 1})):
+    for algo, hp in (("ppo", {"n_steps": 64, "batch_size": 64}), ("ars", {"n_delta": 2, "n_top": 1, "n_envs": 4})):
         cfg = resolve_config(algo, hyperparams=hp, env_kwargs={"episode_steps": 40},
                              eval_env_kwargs={"episode_steps": 40}, timesteps=20000, eval_freq=500,
                              eval_episodes=2, test_episodes=0, checkpoint_freq=0)

@@ -20,6 +20,10 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
 - ``bench sweep``: a grid of 8 tiny training runs (PPO, 4096 steps each) through ``ema-degradation
   sweep`` on a local Ray with 2 CPUs, Ray's start included, against the same 8 ``train`` commands
   run two at a time by hand (a pool of 2 subprocesses); goal ≤ 1.3× the by-hand wall time.
+- ``bench ars``: one ARS iteration's candidate evaluation (16 candidates, ``ars.yml``'s env,
+  common episodes) by :class:`train.rl.batched_ars.BatchedARS` (one candidate per row of a
+  16-row env) against sb3-contrib's ``ARS`` (candidates one after the other on one env), the
+  same candidates and episodes; goal ≥ 5×, and the same returns (float32).
 - ``bench all``: every benchmark (``sweep`` too).
 """
 
@@ -39,7 +43,8 @@ import ema_env  # noqa: F401  (registers the id)
 from controllers.bench import bench_lqt_design
 from ema_env.config import make_config
 
-__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "bench_optimal", "bench_mpc", "bench_sweep", "print_report",
+__all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "bench_optimal", "bench_mpc", "bench_ars", "bench_sweep",
+           "print_report",
            "run_benchmarks"]
 
 
@@ -166,7 +171,7 @@ def print_report(title: str, res: dict[str, Any]) -> None:
         print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
-BENCHMARKS = ("env", "lqt", "optimal", "mpc", "sweep", "all")
+BENCHMARKS = ("env", "lqt", "optimal", "mpc", "ars", "sweep", "all")
 
 
 def _optimal_cases(cases: list[tuple[str, dict[str, Any], int]], gap_tol: float = 1e-3) -> list[dict[str, Any]]:
@@ -356,6 +361,66 @@ def bench_sweep(quick: bool = False) -> dict[str, Any]:
             "goals": {"sweep_over_by_hand": 1.3}, "lower_is_better": ("sweep_over_by_hand",)}
 
 
+def _ars_candidates(cls: type, n_envs: int, weights: Any, env_kwargs: dict[str, Any]) -> Callable[[], Any]:
+    """A call evaluating ``weights`` (one row per candidate) with ``cls`` on an ``n_envs`` env, on
+    the common episodes of one seed, normalisation frozen (both algorithms see the same)."""
+    from collections import deque
+
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from ema_env.sb3 import make_sb3_vec_env
+
+    from .rl.wrappers import CommonEpisodes
+
+    class _Nothing(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+    crn = CommonEpisodes(make_sb3_vec_env(n_envs=n_envs, seed=0, **env_kwargs), shared_rows=n_envs > 1)
+    env = VecNormalize(VecMonitor(crn), norm_obs=True, norm_reward=False, training=False)
+    model = cls("LinearPolicy", env, n_delta=len(weights) // 2, seed=0, device="cpu",
+                policy_kwargs={"with_bias": True})
+    model.ep_success_buffer = deque(maxlen=100)  # what ARS.learn sets up before evaluating
+    callback = _Nothing()
+    callback.init_callback(model)
+
+    def run() -> Any:
+        crn.use_seed(1_000_000_000)
+        return model.evaluate_candidates(weights, callback, None).numpy()
+
+    return run
+
+
+def bench_ars(quick: bool = False) -> dict[str, Any]:
+    """Candidate evaluation of one ARS iteration, in rows against one after the other (module docstring)."""
+    import torch as th
+    from sb3_contrib import ARS
+
+    from .rl.batched_ars import BatchedARS
+    from .rl.hyperparams import load_hyperparams
+
+    env_kwargs = {**load_hyperparams("ars")["env_kwargs"], **({"episode_steps": 200} if quick else {})}
+    n_params = make_config(**env_kwargs).observation_space().shape[0] + 1
+    weights = 0.05 * th.randn(16, n_params, generator=th.Generator().manual_seed(0))
+    runs = {"sequential": _ars_candidates(ARS, 1, weights, env_kwargs),
+            "rows": _ars_candidates(BatchedARS, 16, weights, env_kwargs)}
+    steps = 16 * env_kwargs["episode_steps"]
+    best = {name: 0.0 for name in runs}
+    returns: dict[str, Any] = {}
+    for _ in range(1 if quick else 3):
+        for name, fn in runs.items():
+            t0 = time.perf_counter()
+            returns[name] = fn()
+            best[name] = max(best[name], steps / (time.perf_counter() - t0))
+    rel = float(np.max(np.abs(returns["rows"] - returns["sequential"]) / np.abs(returns["sequential"])))
+    return {"candidates": 16, "episode_steps": env_kwargs["episode_steps"],
+            "sequential_candidate_steps_per_s": best["sequential"], "rows_candidate_steps_per_s": best["rows"],
+            "returns_max_rel_difference": rel,
+            "ratios": {"rows_vs_sequential": best["rows"] / best["sequential"]},
+            "goals": {"rows_vs_sequential": 5.0}}
+
+
 def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
     """Run the benchmark(s) ``which`` (:data:`BENCHMARKS`), printing each report; returns them all
     with the machine they ran on."""
@@ -383,6 +448,9 @@ def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
         for row in report["mpc"]["horizon_study"]:
             print(f"  H = {row['H']:3d}: J/J* mean {row['J_over_optimum_mean']:.4f} max {row['J_over_optimum_max']:.4f}"
                   f", step median {row['step_ms_median']:.2f} ms, p99 {row['step_ms_p99']:.2f} ms")
+    if which in ("ars", "all"):
+        report["ars"] = bench_ars(quick=quick)
+        print_report("ARS candidates in rows against one after the other (candidate steps/s)", report["ars"])
     if which in ("sweep", "all"):
         report["sweep"] = bench_sweep(quick=quick)
         print_report("sweep on a local Ray against two runs at a time by hand (s)", report["sweep"])

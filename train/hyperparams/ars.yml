@@ -3,10 +3,16 @@
 # common_episodes: every candidate of an iteration runs the same episodes (common random numbers;
 # best validation cost in the first 1M steps 178k-201k over 3 seeds, against 267k-469k without;
 # docs/results.md). `--hyperparams common_episodes:False` gives sb3-contrib's ARS as it is.
+# n_envs = 2 n_delta: the 16 candidates of an iteration run as the rows of one env
+# (train/rl/batched_ars.py; 17-23x faster than one after the other, `ema-degradation bench ars`),
+# hence 2e7 steps. A bias (the observation is normalised, so an affine map is needed to express a
+# linear policy of the raw observation) and step and exploration decaying linearly to 0: with
+# constant ones the validation cost stalled at 156k-162k over 13M steps; decaying, 132k at 18M.
 EMADegradation-v0:
-  n_envs: 1
-  n_timesteps: !!float 2e6
+  n_envs: 16
+  n_timesteps: !!float 2e7
   policy: 'LinearPolicy'
+  policy_kwargs: "dict(with_bias=True)"
   common_episodes: true
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_kwargs:
@@ -18,8 +24,8 @@ EMADegradation-v0:
     episode_steps: 1000
   eval_env_kwargs:
     episode_steps: 3000
-  learning_rate: !!float 0.02
+  learning_rate: lin_0.02
   n_delta: 8
   n_top: 4
-  delta_std: 0.05
+  delta_std: lin_0.05
   zero_policy: true

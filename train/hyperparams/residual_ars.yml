@@ -3,9 +3,10 @@
 # the base controller's; common_episodes: every candidate of an iteration runs the same episodes
 # (common random numbers), so the finite differences measure the perturbation, not the episodes.
 # `ema-degradation train --algo residual_ars [--hyperparams base:mpc]`. ARS settings of ars.yml
-# with a smaller exploration (delta_std) and step, as the base is already near the optimum.
+# with a smaller exploration (delta_std) and step, as the base is already near the optimum;
+# n_envs = 2 n_delta: one candidate per row (train/rl/batched_ars.py).
 EMADegradation-v0:
-  n_envs: 1
+  n_envs: 16
   n_timesteps: !!float 2e6
   policy: 'LinearPolicy'
   normalize: "dict(norm_obs=True, norm_reward=False)"

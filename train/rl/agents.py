@@ -381,7 +381,7 @@ def load_normalizer(path: str | Path) -> Any:
         raise AgentLoadError(f"{path} is not VecNormalize statistics ({type(exc).__name__}: {exc})") from None
     if not isinstance(norm, VecNormalize):
         raise AgentLoadError(f"{path} does not hold VecNormalize statistics (got {type(norm).__name__})")
-    rms = getattr(norm, "obs_rms", None)
+    rms = vars(norm).get("obs_rms")  # absent with norm_obs=False (getattr would recurse: no venv attached)
     if norm.norm_obs and (rms is None or not np.all(np.isfinite(rms.mean)) or not np.all(np.isfinite(rms.var))
                           or np.any(np.asarray(rms.var) < 0)):
         raise AgentLoadError(f"{path}: the observation statistics are not finite (NaN/inf mean or variance)")

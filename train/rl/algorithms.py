@@ -3,19 +3,24 @@ from a name to a Stable-Baselines3 class).
 
 - ``ppo``, ``sac``, ``td3``: Stable-Baselines3.
 - ``ars``: Augmented Random Search (Mania, Guy & Recht 2018; ``sb3_contrib.ARS``), with its
-  ``LinearPolicy`` a static linear policy: near-optimal on linear-quadratic problems.
+  ``LinearPolicy`` a static linear policy: near-optimal on linear-quadratic problems. The class is
+  :class:`~train.rl.batched_ars.BatchedARS`: with ``n_envs = 2 · n_delta`` the candidates of an
+  iteration run as the rows of one vectorised env; with ``n_envs = 1`` sb3-contrib's ARS as it is.
 - ``residual``: SAC learning a residual on top of a model-based controller (Silver et al. 2018;
   Johannink et al. 2019): the env's action is ``clip(a_base + scale · a_residual)``, with the base
   controller's action in the observation, and a critic burn-in (:mod:`train.rl.residual`).
 - ``residual_ars``: the same residual, learned by ARS with a linear policy (zero at the start:
   the base controller), usually with ``common_episodes``.
+- ``lspi``: least-squares policy iteration with a quadratic Q-function and an affine policy
+  (Bradtke, Ydstie & Barto 1994; Lagoudakis & Parr 2003; Kiumarsi et al. 2014 for tracking):
+  model-free LQR/LQT from transitions (:mod:`train.rl.lspi`).
 """
 
 from __future__ import annotations
 
 __all__ = ["ALGOS", "OFF_POLICY", "RESIDUAL", "algorithm_class"]
 
-ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars")
+ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars", "lspi")
 #: Algorithms with a replay buffer (checkpointed with the model).
 OFF_POLICY = ("sac", "td3", "residual")
 #: Algorithms whose action is a residual on top of a base controller (:mod:`train.rl.residual`).
@@ -32,9 +37,13 @@ def algorithm_class(algo: str) -> type:
 
         return ResidualSAC
     if algo in ("ars", "residual_ars"):
-        from sb3_contrib import ARS
+        from .batched_ars import BatchedARS
 
-        return ARS
+        return BatchedARS
+    if algo == "lspi":
+        from .lspi import LSPI
+
+        return LSPI
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     return classes[algo]

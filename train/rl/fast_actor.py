@@ -10,8 +10,8 @@ falls back to ``agent.predict``.
 - SAC: ``tanh(mu(latent_pi(x)))`` (``squash_output``: actions already in [-1, 1]).
 - TD3: ``mu(x)`` (its last layer is a ``Tanh``).
 - PPO: ``action_net(mlp_extractor.policy_net(x))``, clipped to the action bounds.
-- ARS: ``action_net(x)`` (its ``LinearPolicy``: one ``Linear``, then ``Tanh`` when squashed;
-  otherwise clipped).
+- ARS and LSPI: ``action_net(x)`` (sb3-contrib's ``LinearPolicy``: one ``Linear``, then ``Tanh``
+  when squashed; otherwise clipped).
 """
 
 from __future__ import annotations
@@ -80,7 +80,9 @@ def _actor_layers(model: Any) -> tuple[list[tuple[str, Any]], str] | None:
             return None
         a = _layers(actor.mu)
         return None if a is None else (a, "none")
-    if type(model).__name__ == "ARS":  # sb3_contrib, imported only when used
+    from sb3_contrib.ars.policies import ARSPolicy
+
+    if isinstance(pol, ARSPolicy):  # ARS, BatchedARS, LSPI (its LinearPolicy)
         a = _layers(pol.action_net)
         return None if a is None else (a, "none" if pol.squash_output else "clip")
     if isinstance(model, PPO):

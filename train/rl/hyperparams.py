@@ -41,6 +41,7 @@ __all__ = [
     "load_hyperparams",
     "accepted_hyperparams",
     "check_hyperparams",
+    "check_candidate_rows",
     "normalize_kwargs",
     "algo_kwargs",
     "reward_scaling",
@@ -53,7 +54,7 @@ ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_
             "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale",
             "zero_init", "q1_reward_scale", "common_episodes")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
-_SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
+_SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")  # delta_std: ARS
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
 
 #: Documented ranges (Stable-Baselines3's docstrings and the algorithms' papers):
@@ -73,6 +74,8 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
     "target_policy_noise": ("real", 0.0, None, True),
     "target_noise_clip": ("real", 0.0, None, True),
     "noise_std": ("real", 0.0, None, False),
+    "exploration_std": ("real", 0.0, None, False),
+    "ridge": ("real", 0.0, None, True),
     "reward_scale": ("real", 0.0, None, False),
     "reward_clip": ("real", 0.0, None, False),
     "batch_size": ("int", 1, None, True),
@@ -278,6 +281,22 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
         n_envs = hp.get("n_envs", 1)
         if isinstance(n_steps, int) and isinstance(batch, int) and isinstance(n_envs, int) and batch > n_steps * n_envs:
             raise UsageError(f"{source}: batch_size ({batch}) must be <= n_steps × n_envs ({n_steps} × {n_envs})")
+
+
+def check_candidate_rows(algo: str, n_envs: int, hp: dict[str, Any], source: str) -> None:
+    """For ``ars``/``residual_ars`` (:class:`~train.rl.batched_ars.BatchedARS`): ``n_envs`` must be 1
+    (candidates one after the other) or ``2 · n_delta`` (one row per candidate); ``hp`` is the
+    merged hyperparameters of a run. Other algorithms: nothing to check.
+
+    Raises:
+        UsageError: naming ``source``, ``n_envs`` and ``n_delta``.
+    """
+    if algo not in ("ars", "residual_ars"):
+        return
+    n_delta = hp.get("n_delta", _algo_default(algo, "n_delta", 8))
+    if n_envs not in (1, 2 * n_delta):
+        raise UsageError(f"{source}: n_envs must be 1 (candidates one after the other) or 2 × n_delta = "
+                         f"{2 * n_delta} (one row per candidate) for {algo}, got {n_envs}")
 
 
 def normalize_kwargs(algo: str, hp: dict[str, Any]) -> dict[str, Any]:

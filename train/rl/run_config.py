@@ -29,6 +29,7 @@ from .algorithms import ALGOS
 from .hyperparams import (
     HYPERPARAMS_DIR,
     algo_kwargs,
+    check_candidate_rows,
     check_hyperparams,
     load_hyperparams,
     normalize_kwargs,
@@ -127,6 +128,7 @@ def resolve_config(
     with user_input(f"--n-envs or {yml_name}"):
         check_num_envs(train_config, envs, "n_envs")
     check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml_name} / --hyperparams")
+    check_candidate_rows(algo, envs, hp, f"--n-envs or {yml_name} / --hyperparams")
     hp.setdefault("policy", "MlpPolicy")
     hp = to_jsonable(hp)
     norm = normalize_kwargs(algo, hp)

@@ -58,7 +58,8 @@ SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
 def sample(trial: Any, algo: str, fixed: dict[str, Any] | None = None) -> dict[str, Any]:
     """One draw of ``algo``'s search space from the Optuna ``trial`` (keys in ``fixed`` skipped).
 
-    ``ars``'s ``n_top`` is drawn as a fraction of ``n_delta`` (so it never exceeds it); off-policy
+    ``ars``'s ``n_top`` is drawn as a fraction of ``n_delta`` (so it never exceeds it) and its
+    ``n_envs`` is ``2 · n_delta`` (one row per candidate, :mod:`train.rl.batched_ars`); off-policy
     algorithms take as many gradient steps as env steps per update (``gradient_steps =
     train_freq``, as the zoo), unless ``gradient_steps`` is fixed.
     """
@@ -78,6 +79,8 @@ def sample(trial: Any, algo: str, fixed: dict[str, Any] | None = None) -> dict[s
     if "n_top_fraction" in out:
         n_delta = out.get("n_delta", fixed.get("n_delta", 8))
         out["n_top"] = max(1, int(round(out.pop("n_top_fraction") * n_delta)))
+        if "n_envs" not in fixed:  # BatchedARS: one row per candidate
+            out["n_envs"] = 2 * n_delta
     if "train_freq" in out and "gradient_steps" not in fixed:
         out["gradient_steps"] = out["train_freq"]  # the zoo's choice: one gradient step per env step
     return out

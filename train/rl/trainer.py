@@ -185,7 +185,9 @@ class Trainer:
         hp = self.cfg["hyperparams"]
         venv = make_sb3_vec_env(n_envs=self.cfg["n_envs"], seed=seed, **self.cfg["env_kwargs"])
         config = venv.config
-        self.common_episodes = CommonEpisodes(venv) if hp.get("common_episodes") else None
+        # ARS with one candidate per row (BatchedARS): every row the same episodes
+        shared = self.cfg["n_envs"] > 1
+        self.common_episodes = CommonEpisodes(venv, shared_rows=shared) if hp.get("common_episodes") else None
         if self.common_episodes is not None:  # ARS with common random numbers
             venv = self.common_episodes
         if self.algo in RESIDUAL:  # the agent's action is added to a base controller's

@@ -38,11 +38,16 @@ class CommonEpisodes(VecEnvWrapper):
     episodes, and ``J(θ + νδ) − J(θ − νδ)`` measures the perturbation rather than the episodes'
     differences. Episodes after an automatic reset follow from the seed too (the env draws
     nothing during an episode). Placed directly over the raw env. The seeds are set by
-    :class:`~train.rl.callbacks.CommonEpisodesCallback` at every iteration's start."""
+    :class:`~train.rl.callbacks.CommonEpisodesCallback` at every iteration's start.
 
-    def __init__(self, venv: VecEnv) -> None:
+    ``shared_rows=True`` (for :class:`~train.rl.batched_ars.BatchedARS`, one candidate per row):
+    every row gets ``seed`` itself, so all rows run the same episodes (the raw env must be an
+    :class:`ema_env.sb3.EMADegradationSB3VecEnv`, for its ``seed_rows``)."""
+
+    def __init__(self, venv: VecEnv, shared_rows: bool = False) -> None:
         super().__init__(venv)
         self.seed_value: int | None = None
+        self.shared_rows = bool(shared_rows)
 
     def use_seed(self, seed: int) -> None:
         """Episodes of the following explicit resets: those of ``seed``."""
@@ -50,7 +55,10 @@ class CommonEpisodes(VecEnvWrapper):
 
     def reset(self) -> VecEnvObs:
         if self.seed_value is not None:
-            self.venv.seed(self.seed_value)
+            if self.shared_rows:
+                self.venv.seed_rows([self.seed_value] * self.num_envs)
+            else:
+                self.venv.seed(self.seed_value)
         return self.venv.reset()
 
     def step_wait(self) -> VecEnvStepReturn:
