@@ -52,6 +52,11 @@ SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
     "residual": {**_OFF_POLICY, "residual_scale": ("float", (0.05, 0.5))},
     "ars": _ARS,
     "residual_ars": {**_ARS, "residual_scale": ("float", (0.05, 0.5))},
+    "lspi": {
+        "gamma": ("cat", [0.95, 0.98, 0.99, 0.995]),
+        "exploration_std": ("log", (0.02, 1.0)),
+        "n_steps": ("cat", [250, 500, 1000]),
+    },
 }
 
 
