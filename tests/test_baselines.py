@@ -57,11 +57,22 @@ def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = (), ev
     assert p.returncode == 0, p.stdout + p.stderr
 
 
+def _held_out_costs_and_numpy_actor_are_the_agents(out: Path, agent) -> None:
+    """The run's held-out costs are single-env rollouts of the loaded agent; its numpy actor is it."""
+    from train.rl.fast_actor import numpy_actor
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
+        assert episode_cost(gym.make(ENV_ID, episode_steps=40), agent, seed) == pytest.approx(J, rel=1e-5)
+    obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
+    ref, _ = agent.predict(obs)
+    np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)
+
+
 def test_ars_linear_policy_trains_and_loads(tmp_path):
     from sb3_contrib import ARS
 
     from train.rl.agents import load_agent
-    from train.rl.fast_actor import numpy_actor
 
     out = tmp_path / "ars"
     _train("ars", out, 480, "n_delta:2", "n_top:1", "n_envs:4")
@@ -69,12 +80,7 @@ def test_ars_linear_policy_trains_and_loads(tmp_path):
     assert agent.algo == "ars" and isinstance(agent.model, ARS)
     linear = [m for m in agent.model.policy.modules() if m.__class__.__name__ == "Linear"]
     assert len(linear) == 1  # a static linear policy
-    metrics = json.loads((out / "metrics.json").read_text())
-    for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
-        assert episode_cost(gym.make(ENV_ID, episode_steps=40), agent, seed) == pytest.approx(J, rel=1e-5)
-    obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
-    ref, _ = agent.predict(obs)
-    np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)
+    _held_out_costs_and_numpy_actor_are_the_agents(out, agent)
 
 
 def test_zero_residual_is_the_base_controller_bit_for_bit(tmp_path):
@@ -449,7 +455,6 @@ def test_lspi_trains_and_loads(tmp_path):
     """``--algo lspi`` through the trainer: an affine policy; load_agent's held-out costs are
     those of single-env rollouts of the loaded agent; the numpy actor is the agent."""
     from train.rl.agents import load_agent
-    from train.rl.fast_actor import numpy_actor
 
     out = tmp_path / "lspi"
     _train("lspi", out, 4 * 3 * 40, "n_envs:4", "n_steps:40", "buffer_size:1000", eval_freq=160)
@@ -457,9 +462,4 @@ def test_lspi_trains_and_loads(tmp_path):
     assert agent.algo == "lspi"
     lin = agent.model.policy.action_net[0]
     assert lin.bias is not None and tuple(lin.weight.shape) == (1, 7)
-    metrics = json.loads((out / "metrics.json").read_text())
-    for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
-        assert episode_cost(gym.make(ENV_ID, episode_steps=40), agent, seed) == pytest.approx(J, rel=1e-5)
-    obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
-    ref, _ = agent.predict(obs)
-    np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)
+    _held_out_costs_and_numpy_actor_are_the_agents(out, agent)

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "train" / "pretrained"
 RECORDS = {"linear": ROOT / "docs" / "results" / "compare_linear" / "results.json",
            "abs": ROOT / "docs" / "results" / "compare_abs" / "results.json"}
-ALGOS = ("ppo", "sac", "td3")
+ALGOS = ("ppo", "sac", "td3", "lspi")
 
 
 def _shipped(thermal: str) -> list[Path]:
