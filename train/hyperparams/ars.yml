@@ -7,7 +7,7 @@
 # (train/rl/batched_ars.py; 17-23x faster than one after the other, `ema-degradation bench ars`),
 # hence 2e7 steps. A bias (the observation is normalised, so an affine map is needed to express a
 # linear policy of the raw observation) and step and exploration decaying linearly to 0: with
-# constant ones the validation cost stalled at 156k-162k over 13M steps; decaying, 132k at 18M.
+# constant ones the best validation cost was 156k in 13M steps; decaying, 131k at 20M (docs/results.md).
 EMADegradation-v0:
   n_envs: 16
   n_timesteps: !!float 2e7
