@@ -349,6 +349,21 @@ def test_sb3_reset_without_seed_continues_generators():
     np.testing.assert_array_equal(venv.reset(), first)
 
 
+def test_sb3_seed_rows_gives_each_row_its_seed():
+    """``seed_rows([s, s, t])``: rows 0 and 1 start the episode of gymnasium's ``reset(seed=s)``,
+    row 2 that of ``t``; bad seeds are refused, naming the argument."""
+    kwargs = {"episode_steps": 5, "initial_state": "random"}
+    venv = EMADegradationSB3VecEnv(n_envs=3, seed=0, **kwargs)
+    venv.seed_rows([11, 11, 12])
+    obs = venv.reset()
+    for row, seed in zip(obs, (11, 11, 12)):
+        np.testing.assert_array_equal(row, gym.make(ENV_ID, **kwargs).reset(seed=seed)[0])
+    with pytest.raises(ValueError, match="seeds must hold num_envs = 3"):
+        venv.seed_rows([1, 2])
+    with pytest.raises(ValueError, match="non-negative integers"):
+        venv.seed_rows([1, -2, 3])
+
+
 def test_sb3_ppo_smoke_and_evaluate_policy():
     import stable_baselines3
     from stable_baselines3.common.evaluation import evaluate_policy
