@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from .batched import BatchedEMA, parse_batch_actions
 from .config import make_config
+from .validate import integer
 
 __all__ = ["EMADegradationSB3VecEnv", "make_sb3_vec_env"]
 
@@ -72,15 +73,12 @@ class EMADegradationSB3VecEnv(VecEnv):
         ``seed_rows([s] * n_envs)`` makes every sub-environment start the same episode.
 
         Raises:
-            ValueError: not ``num_envs`` seeds, or a seed that is not a non-negative integer.
+            ValueError: not ``num_envs`` seeds, or a seed that is not an integer >= 0 (or None).
         """
         seeds = list(seeds)
         if len(seeds) != self.num_envs:
             raise ValueError(f"seeds must hold num_envs = {self.num_envs} seeds, got {len(seeds)}")
-        for s in seeds:
-            if s is not None and (isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0):
-                raise ValueError(f"seeds must be non-negative integers or None, got {s!r}")
-        self._seeds = [None if s is None else int(s) for s in seeds]
+        self._seeds = [None if s is None else integer(f"seeds[{i}]", s, minimum=0) for i, s in enumerate(seeds)]
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = actions

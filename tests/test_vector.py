@@ -360,7 +360,7 @@ def test_sb3_seed_rows_gives_each_row_its_seed():
         np.testing.assert_array_equal(row, gym.make(ENV_ID, **kwargs).reset(seed=seed)[0])
     with pytest.raises(ValueError, match="seeds must hold num_envs = 3"):
         venv.seed_rows([1, 2])
-    with pytest.raises(ValueError, match="non-negative integers"):
+    with pytest.raises(ValueError, match=r"seeds\[1\] must be an integer >= 0"):
         venv.seed_rows([1, -2, 3])
 
 

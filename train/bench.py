@@ -44,8 +44,7 @@ from controllers.bench import bench_lqt_design
 from ema_env.config import make_config
 
 __all__ = ["BENCHMARKS", "bench_env", "bench_lqt", "bench_optimal", "bench_mpc", "bench_ars", "bench_sweep",
-           "print_report",
-           "run_benchmarks"]
+           "print_report", "run_benchmarks"]
 
 
 def _interleaved_best(runs: dict[str, Callable[[], int]], repeats: int) -> dict[str, float]:

@@ -73,7 +73,7 @@ class BatchedARS(ARS):
         params = {nm: c.reshape(len(candidate_weights), *sh) for nm, c, sh in zip(names, chunks, shapes)}
         policy = self.policy
         layers = list(policy.action_net)
-        if (len(layers) == 1 and isinstance(layers[0], th.nn.Linear) and len(names) in (1, 2)
+        if (isinstance(self.action_space, spaces.Box) and len(layers) == 1 and isinstance(layers[0], th.nn.Linear)
                 and isinstance(policy.features_extractor, FlattenExtractor)
                 and len(self.observation_space.shape) == 1):  # LinearPolicy: W obs (+ b), as one einsum
             W = params["action_net.0.weight"]

@@ -42,6 +42,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from ema_env.validate import integer, non_negative_real, positive_real, real
+
 __all__ = ["LSPI", "quadratic_features"]
 
 
@@ -101,19 +103,13 @@ class LSPI(BaseAlgorithm):
         super().__init__(policy, env, learning_rate=0.0, tensorboard_log=tensorboard_log, verbose=verbose,
                          device=device, support_multi_env=True, seed=seed,
                          supported_action_spaces=(spaces.Box,))
-        values = {"gamma": gamma, "n_steps": n_steps, "exploration_std": exploration_std,
-                  "buffer_size": buffer_size, "ridge": ridge}
-        ok = {"gamma": (0.0 < gamma < 1.0, "a number in (0, 1)"), "n_steps": (n_steps >= 1, "an integer >= 1"),
-              "exploration_std": (exploration_std > 0.0, "a number > 0"),
-              "buffer_size": (buffer_size >= 1, "an integer >= 1"), "ridge": (ridge >= 0.0, "a number >= 0")}
-        for name, (good, what) in ok.items():
-            if not good:
-                raise ValueError(f"{name} must be {what}, got {values[name]!r}")
-        self.gamma = float(gamma)
-        self.n_steps = int(n_steps)
-        self.exploration_std = float(exploration_std)
-        self.buffer_size = int(buffer_size)
-        self.ridge = float(ridge)
+        self.gamma = real("gamma", gamma, "a number in (0, 1)")
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma must be a number in (0, 1), got {gamma!r}")
+        self.n_steps = integer("n_steps", n_steps, minimum=1)
+        self.exploration_std = positive_real("exploration_std", exploration_std)
+        self.buffer_size = integer("buffer_size", buffer_size, minimum=1)
+        self.ridge = non_negative_real("ridge", ridge)
         self.obs_scale: np.ndarray | None = None
         self.exploration_rng = np.random.default_rng(seed)
         self.buffer: tuple[np.ndarray, ...] | None = None  # (X, A, C, X', terminated), the latest transitions
