@@ -26,7 +26,7 @@ from .validate import integer
 __all__ = ["EMADegradationSB3VecEnv", "make_sb3_vec_env"]
 
 #: Per-step entries copied into each SB3 info dict (with ``TimeLimit.truncated``).
-INFO_KEYS = ("utility", "tracking_cost", "input_cost", "degradation_cost", "u", "action_clipped")
+INFO_KEYS = ("utility", "tracking_cost", "input_cost", "degradation_cost", "delta_d", "u", "action_clipped")
 
 
 class EMADegradationSB3VecEnv(VecEnv):

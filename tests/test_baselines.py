@@ -57,14 +57,16 @@ def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = (), ev
     assert p.returncode == 0, p.stdout + p.stderr
 
 
-def _held_out_costs_and_numpy_actor_are_the_agents(out: Path, agent) -> None:
-    """The run's held-out costs are single-env rollouts of the loaded agent; its numpy actor is it."""
+def _held_out_costs_and_numpy_actor_are_the_agents(out: Path, agent, **env_kwargs) -> None:
+    """The run's held-out costs are single-env rollouts of the loaded agent (on the env of
+    ``episode_steps=40`` and ``env_kwargs``); its numpy actor is it."""
     from train.rl.fast_actor import numpy_actor
 
     metrics = json.loads((out / "metrics.json").read_text())
+    env = gym.make(ENV_ID, episode_steps=40, **env_kwargs)
     for seed, J in zip(metrics["test"]["seeds"], metrics["test"]["final"]["J"]):
-        assert episode_cost(gym.make(ENV_ID, episode_steps=40), agent, seed) == pytest.approx(J, rel=1e-5)
-    obs = np.random.default_rng(0).normal(size=(8, 7)).astype(np.float32)
+        assert episode_cost(env, agent, seed) == pytest.approx(J, rel=1e-5)
+    obs = np.random.default_rng(0).normal(size=(8, env.observation_space.shape[0])).astype(np.float32)
     ref, _ = agent.predict(obs)
     np.testing.assert_allclose(numpy_actor(agent)(obs), ref, atol=1e-5)
 

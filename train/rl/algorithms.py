@@ -14,13 +14,16 @@ from a name to a Stable-Baselines3 class).
 - ``lspi``: least-squares policy iteration with a quadratic Q-function and an affine policy
   (Bradtke, Ydstie & Barto 1994; Lagoudakis & Parr 2003; Kiumarsi et al. 2014 for tracking):
   model-free LQR/LQT from transitions (:mod:`train.rl.lspi`).
+- ``lspi_q1``: the same, conditioned on the trade-off (env option ``q1_range``): one affine
+  policy per ``Q1`` node from every transition with its cost relabelled to that node,
+  interpolated in ``log10 Q1`` (:mod:`train.rl.scheduled_lspi`).
 """
 
 from __future__ import annotations
 
 __all__ = ["ALGOS", "OFF_POLICY", "RESIDUAL", "algorithm_class"]
 
-ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars", "lspi")
+ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars", "lspi", "lspi_q1")
 #: Algorithms with a replay buffer (checkpointed with the model).
 OFF_POLICY = ("sac", "td3", "residual")
 #: Algorithms whose action is a residual on top of a base controller (:mod:`train.rl.residual`).
@@ -44,6 +47,10 @@ def algorithm_class(algo: str) -> type:
         from .lspi import LSPI
 
         return LSPI
+    if algo == "lspi_q1":
+        from .scheduled_lspi import ScheduledLSPI
+
+        return ScheduledLSPI
     if algo not in classes:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     return classes[algo]

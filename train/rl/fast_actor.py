@@ -12,6 +12,7 @@ falls back to ``agent.predict``.
 - PPO: ``action_net(mlp_extractor.policy_net(x))``, clipped to the action bounds.
 - ARS and LSPI: ``action_net(x)`` (sb3-contrib's ``LinearPolicy``: one ``Linear``, then ``Tanh``
   when squashed; otherwise clipped).
+- LSPI conditioned on ``Q1`` (``lspi_q1``): :func:`~train.rl.gain_schedule.scheduled_action`.
 """
 
 from __future__ import annotations
@@ -107,13 +108,25 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
         a = agent.act_stacked(obs, deterministic=True)
         return np.asarray(a, dtype=np.float64).reshape(obs.shape[0], -1)
 
-    try:
-        found = _actor_layers(agent.model)
-    except Exception:  # noqa: BLE001 - any surprise: use the exact path
-        found = None
-    if found is None:
-        return slow
-    layers, post = found
+    from .gain_schedule import ScheduledLinearPolicy, scheduled_action
+
+    if isinstance(agent.model.policy, ScheduledLinearPolicy):  # LSPI conditioned on Q1
+        nodes, W, b = agent.model.policy.gains()
+
+        def core(x: np.ndarray) -> np.ndarray:
+            return scheduled_action(x, nodes, W, b)
+    else:
+        try:
+            found = _actor_layers(agent.model)
+        except Exception:  # noqa: BLE001 - any surprise: use the exact path
+            found = None
+        if found is None:
+            return slow
+        layers, post = found
+
+        def core(x: np.ndarray) -> np.ndarray:
+            y = _run(layers, x)
+            return np.clip(y, low, high) if post == "clip" else y
     norm = agent.normalizer
     if norm is not None and getattr(norm, "norm_obs", False):  # statistics of the stacked observation
         mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
@@ -128,10 +141,7 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
         x = np.asarray(obs, dtype=np.float32).astype(np.float64)  # SB3 feeds float32
         if mean is not None:
             x = np.clip((x - mean) / std, -clip, clip)
-        y = _run(layers, x)
-        if post == "clip":
-            y = np.clip(y, low, high)
-        return y
+        return core(x)
 
     rng = np.random.default_rng(seed)
     d = int(np.prod(agent.model.observation_space.shape))  # what the network takes (stacked, augmented)
@@ -139,6 +149,8 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
         probe = mean + 3.0 * std * rng.uniform(-1, 1, size=(check_samples, d))
     else:
         probe = rng.uniform(-1, 1, size=(check_samples, d))
+    if isinstance(agent.model.policy, ScheduledLinearPolicy):  # log10 Q1 over and beyond the nodes
+        probe[:, -1] = rng.uniform(nodes[0] - 1.0, nodes[-1] + 1.0, size=check_samples)
     probe = probe.astype(np.float32)
     if not np.allclose(fast(probe), slow(probe), rtol=0, atol=tol):
         return slow

@@ -268,6 +268,14 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue
+        if key == "q1_nodes":
+            from .gain_schedule import check_nodes
+
+            try:
+                check_nodes(value)
+            except ValueError as exc:
+                raise UsageError(f"{source}: {exc}") from None
+            continue
         if key in ("zero_init", "q1_reward_scale", "common_episodes"):
             try:
                 boolean(key, value)

@@ -44,7 +44,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ema_env.validate import integer, non_negative_real, positive_real, real
 
-__all__ = ["LSPI", "quadratic_features"]
+__all__ = ["LSPI", "quadratic_features", "symmetric_matrix"]
 
 
 class LSPILinearPolicy(ARSLinearPolicy):
@@ -61,7 +61,8 @@ def quadratic_features(Z: np.ndarray) -> np.ndarray:
     return Z[:, i] * Z[:, j] * np.where(i == j, 1.0, 2.0)
 
 
-def _symmetric(theta: np.ndarray, n: int) -> np.ndarray:
+def symmetric_matrix(theta: np.ndarray, n: int) -> np.ndarray:
+    """The symmetric ``H`` (n, n) whose upper triangle (row-major, :func:`quadratic_features`' order) is ``θ``."""
     H = np.zeros((n, n))
     H[np.triu_indices(n)] = theta
     return H + np.triu(H, 1).T
@@ -142,18 +143,27 @@ class LSPI(BaseAlgorithm):
     def _act(self, X: np.ndarray, W: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.clip(X @ W.T + b, self.action_space.low, self.action_space.high)
 
+    def _behaviour(self) -> Any:
+        """``x (n, d) -> π(x) (n, m)``, the current policy (clipped) the data are collected around."""
+        W, b = self._gain()
+        return lambda x: self._act(x, W, b)
+
+    def _costs(self, rewards: np.ndarray, infos: list[dict[str, Any]]) -> np.ndarray:
+        """What the buffer keeps as the stage cost of a step: ``c = −r`` (n,)."""
+        return -np.asarray(rewards, dtype=np.float64)
+
     # ------------------------------------------------------------------ learning
     def _collect(self, callback: BaseCallback) -> None:
         """``n_steps`` exploring steps of every sub-environment into the buffer."""
         env = self.env
-        W, b = self._gain()
+        act = self._behaviour()
         n, m = env.num_envs, self.action_space.shape[0]
         X, A, C, Xn, T = [], [], [], [], []
         callback.on_rollout_start()
         obs = self._last_obs
         for _ in range(self.n_steps):
             x = np.asarray(obs, dtype=np.float64).reshape(n, -1)
-            a = self._act(x, W, b) + self.exploration_std * self.exploration_rng.standard_normal((n, m))
+            a = act(x) + self.exploration_std * self.exploration_rng.standard_normal((n, m))
             a = np.clip(a, self.action_space.low, self.action_space.high)
             obs, rewards, dones, infos = env.step(a.astype(np.float32))
             nxt = np.asarray(obs, dtype=np.float64).reshape(n, -1).copy()
@@ -163,7 +173,7 @@ class LSPI(BaseAlgorithm):
                 term[i] = not infos[i].get("TimeLimit.truncated", False)
             X.append(x)
             A.append(a)
-            C.append(-np.asarray(rewards, dtype=np.float64))
+            C.append(self._costs(rewards, infos))
             Xn.append(nxt)
             T.append(term)
             self.num_timesteps += n
@@ -198,7 +208,7 @@ class LSPI(BaseAlgorithm):
         # least squares, minimum norm: monomials that never vary (an observation entry that is
         # always 0, e.g. the reference of task="regulate") get a zero coefficient
         theta = np.linalg.lstsq(M + lam * np.eye(p), v, rcond=None)[0]
-        return _symmetric(theta, dim)
+        return symmetric_matrix(theta, dim)
 
     def _improve(self) -> bool:
         """One evaluation + improvement; False (policy kept) if ``H_aa`` is not positive definite."""

@@ -137,6 +137,10 @@ def resolve_config(
     if hp.get("q1_reward_scale") and train_config.q1_range is None:
         raise UsageError(f"{yml_name} / --hyperparams: q1_reward_scale needs env_kwargs with q1_range "
                          "(Q1 drawn per episode), e.g. --env-kwargs 'q1_range:(1e2,1e10)'")
+    if algo == "lspi_q1" and (train_config.q1_range is None or train_config.terminal_cost):
+        raise UsageError(f"--env-kwargs or env_kwargs ({yml_name}): lspi_q1 needs q1_range (Q1 drawn per "
+                         "episode, e.g. 'q1_range:(1e2,1e10)') and terminal_cost false (its costs are "
+                         "relabelled per Q1 node)")
     return {
         "algo": algo,
         "env_id": ENV_ID,

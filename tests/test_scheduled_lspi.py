@@ -1,0 +1,153 @@
+"""The Q1-conditioned LSPI agent (``--algo lspi_q1``): its gain schedule against hand-computed
+interpolation weights, each node's policy against scipy's discounted DARE for that node's cost,
+and the trained agent through the trainer and ``load_agent``."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from test_baselines import _held_out_costs_and_numpy_actor_are_the_agents, _train
+
+from train.rl.gain_schedule import ScheduledLinearPolicy, check_nodes, schedule_weights, scheduled_action
+
+
+def test_schedule_weights_are_hat_functions():
+    nodes = np.array([2.0, 3.0, 5.0])
+    w = schedule_weights(np.array([1.0, 2.0, 2.5, 3.0, 4.5, 5.0, 7.0]), nodes)
+    expected = [[1, 0, 0], [1, 0, 0], [0.5, 0.5, 0], [0, 1, 0], [0, 0.25, 0.75], [0, 0, 1], [0, 0, 1]]
+    np.testing.assert_allclose(w, expected, atol=1e-15)
+    np.testing.assert_array_equal(schedule_weights(np.array([-3.0, 9.0]), np.array([4.0])), [[1.0], [1.0]])
+    for bad in ([], [3.0, 3.0], [5.0, 2.0], "2,3", [2.0, float("nan")]):
+        with pytest.raises(ValueError, match="q1_nodes"):
+            check_nodes(bad)
+
+
+def test_scheduled_policy_is_each_nodes_affine_law_and_interpolates_between():
+    """At ``q = q_i`` the action is ``W_i x + b_i``; half-way between two nodes their mean; held
+    outside the nodes; clipped to [-1, 1]; torch and numpy paths agree; saved gains reload."""
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (4,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    pol = ScheduledLinearPolicy(obs_space, act_space, q1_nodes=[2.0, 8.0])
+    W = np.array([[[0.1, -0.2, 0.05]], [[-0.3, 0.1, 0.2]]])
+    b = np.array([[0.01], [-0.02]])
+    pol.set_gains(W, b)
+    x = np.array([[0.5, -1.0, 2.0], [1.0, 0.3, -0.4]])
+    for q, expect in ((2.0, x @ W[0].T + b[0]), (8.0, x @ W[1].T + b[1]), (1.0, x @ W[0].T + b[0]),
+                      (12.0, x @ W[1].T + b[1]), (5.0, 0.5 * (x @ W[0].T + b[0] + x @ W[1].T + b[1])),
+                      (3.5, 0.75 * (x @ W[0].T + b[0]) + 0.25 * (x @ W[1].T + b[1]))):
+        obs = np.hstack([x, np.full((2, 1), q)])
+        with th.no_grad():
+            got = pol(th.as_tensor(obs)).numpy()
+        np.testing.assert_allclose(got, expect, rtol=1e-12)
+        np.testing.assert_allclose(scheduled_action(obs, np.array([2.0, 8.0]), W, b), expect, rtol=1e-12)
+    big = np.array([[100.0, 0.0, 0.0, 2.0], [-100.0, 0.0, 0.0, 2.0]])
+    np.testing.assert_array_equal(scheduled_action(big, np.array([2.0, 8.0]), W, b), [[1.0], [-1.0]])
+    clone = ScheduledLinearPolicy(**pol._get_constructor_parameters())
+    clone.load_state_dict(pol.state_dict())
+    np.testing.assert_array_equal(clone.gains()[1], W)
+    with pytest.raises(ValueError, match="log10 Q1"):
+        ScheduledLinearPolicy(gym.spaces.Box(-1, 1, (1,)), act_space, q1_nodes=[2.0])
+
+
+class _LinearQuadraticQ1(gym.Env):
+    """``x' = A x + B a`` with a ``Q1`` drawn per episode (log-uniform in [1, 100]) shown as the last
+    observation entry ``log10 Q1``; stage cost ``xᵀQx + aᵀRa + Q1 (cᵀx)²`` reported in the env's
+    terms (``tracking_cost``, ``input_cost``, ``delta_d = cᵀx``): at each ``Q1`` a discounted LQR
+    with state weight ``Q + Q1 c cᵀ``."""
+
+    A = np.array([[1.0, 0.1], [-0.2, 0.95]])
+    B = np.array([[0.0], [0.1]])
+    Q = np.diag([1.0, 0.5])
+    R = np.array([[0.1]])
+    c = np.array([0.3, -0.2])
+    keys = ("tracking_cost", "input_cost", "delta_d")
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float64)
+        self.action_space = gym.spaces.Box(-1e3, 1e3, (1,), np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.k = self.np_random.normal(size=2), 0
+        self.q = self.np_random.uniform(0.0, 2.0)
+        return np.append(self.x, self.q), {}
+
+    def step(self, a):
+        a = np.asarray(a, dtype=np.float64)
+        info = {"tracking_cost": float(self.x @ self.Q @ self.x), "input_cost": float(a @ self.R @ a),
+                "delta_d": float(self.c @ self.x)}
+        cost = info["tracking_cost"] + info["input_cost"] + 10.0 ** self.q * info["delta_d"] ** 2
+        info = {k: v for k, v in info.items() if k in self.keys}
+        self.x, self.k = self.A @ self.x + self.B @ a, self.k + 1
+        return np.append(self.x, self.q), -cost, False, self.k >= 50, info
+
+
+def test_each_node_reaches_the_discounted_lqr_gain_of_its_q1():
+    """With every transition's cost relabelled to each node, node ``i`` converges to scipy's
+    discounted LQR gain for the state weight ``Q + Q1_i c cᵀ`` — though the data were collected at
+    other ``Q1`` (drawn per episode) by the scheduled policy."""
+    from scipy.linalg import solve_discrete_are
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from train.rl.scheduled_lspi import ScheduledLSPI
+
+    g, lq, nodes = 0.95, _LinearQuadraticQ1, [0.0, 1.0, 2.0]
+    env = DummyVecEnv([_LinearQuadraticQ1] * 4)
+    model = ScheduledLSPI("ScheduledLinearPolicy", env, q1_nodes=nodes, gamma=g, n_steps=50,
+                          exploration_std=0.5, ridge=0.0, seed=0)
+    model.learn(8 * 4 * 50)
+    _, W, b = model.policy.gains()
+    for i, q in enumerate(nodes):
+        Qi = lq.Q + 10.0 ** q * np.outer(lq.c, lq.c)
+        P = solve_discrete_are(np.sqrt(g) * lq.A, np.sqrt(g) * lq.B, Qi, lq.R)
+        K = np.linalg.solve(lq.R + g * lq.B.T @ P @ lq.B, g * lq.B.T @ P @ lq.A)
+        np.testing.assert_allclose(W[i], -K, rtol=1e-6)
+        assert abs(b[i, 0]) < 1e-6 * np.abs(K).max()
+    assert not np.allclose(W[0], W[2], rtol=0.05)  # the nodes did learn different laws
+
+
+def test_an_env_without_the_cost_terms_is_refused():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from train.rl.scheduled_lspi import ScheduledLSPI
+
+    class NoDelta(_LinearQuadraticQ1):
+        keys = ("tracking_cost", "input_cost")
+
+    model = ScheduledLSPI("ScheduledLinearPolicy", DummyVecEnv([NoDelta]), q1_nodes=[0.0, 2.0], n_steps=5)
+    with pytest.raises(ValueError, match="'delta_d'"):
+        model.learn(5)
+
+
+def test_lspi_q1_trains_and_loads(tmp_path):
+    """``--algo lspi_q1`` through the trainer: load_agent's held-out costs (each episode at its
+    own drawn Q1) are single-env rollouts of the loaded agent; the numpy actor is the agent."""
+    from train.rl.agents import load_agent
+
+    out = tmp_path / "lspi_q1"
+    _train("lspi_q1", out, 4 * 3 * 40, "n_envs:4", "n_steps:40", "buffer_size:1000", "q1_nodes:[2.0,8.0]",
+           env=("q1_range:(1e2,1e10)",), eval_freq=160)
+    agent = load_agent(out)
+    assert agent.algo == "lspi_q1" and agent.model.policy.q1_nodes == [2.0, 8.0]
+    _held_out_costs_and_numpy_actor_are_the_agents(out, agent, q1_range=(1e2, 1e10))
+    from train.rl.fast_actor import numpy_actor
+
+    assert numpy_actor(agent).__name__ == "fast"  # the numpy schedule, not agent.predict
+
+
+def test_lspi_q1_needs_q1_range(tmp_path):
+    for env in ("q1_range:None", "terminal_cost:True"):
+        p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "lspi_q1", "-n", "10", "-o",
+                            str(tmp_path / "r"), "--env-kwargs", *env.split()], capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2 and "lspi_q1 needs q1_range" in p.stderr, p.stderr
+    p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "lspi_q1", "-n", "10", "-o",
+                        str(tmp_path / "r"), "--hyperparams", "q1_nodes:[3.0,2.0]"], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and "q1_nodes must be strictly increasing" in p.stderr, p.stderr
+    assert not (tmp_path / "r").exists()

@@ -1,0 +1,32 @@
+# Gain-scheduled least-squares policy iteration (train/rl/scheduled_lspi.py): one affine policy per
+# Q1 node (log10 Q1 = 2 ... 10), every transition's cost relabelled to each node, the policies
+# interpolated in log10 Q1 (the observation's last entry with q1_range).
+# `ema-degradation train --algo lspi_q1`. Settings that differ from lspi.yml, and why
+# (docs/results.md, "A Q1-conditioned agent"):
+# - preview_steps 60: with 20 samples of the reference even the causal LQT, re-designed at
+#   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.01x.
+# - action_limit 60 rad: at Q1 = 1e2 the optimum commands up to ~49 rad; clipped at 10 rad LSPI
+#   reached 1.94x there, at 60 rad 1.025x. exploration_std 0.04 keeps sigma at ~2.4 rad.
+# - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; 64k
+#   transitions per fit keep an iteration under a minute on one core.
+EMADegradation-v0:
+  n_envs: 16
+  n_timesteps: !!float 1.6e5
+  policy: 'ScheduledLinearPolicy'
+  normalize: false
+  env_kwargs:
+    q1_range: [100.0, 10000000000.0]
+    preview_steps: 60
+    action_limit: 60.0
+    initial_state: random
+    init_kwargs:
+      d: 15.0
+    episode_steps: 1000
+  eval_env_kwargs:
+    episode_steps: 3000
+  q1_nodes: [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]
+  gamma: 0.99
+  n_steps: 1000
+  exploration_std: 0.04
+  buffer_size: 64000
+  ridge: !!float 1e-8
