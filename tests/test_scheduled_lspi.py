@@ -151,3 +151,30 @@ def test_lspi_q1_needs_q1_range(tmp_path):
                        timeout=120)
     assert p.returncode == 2 and "q1_nodes must be strictly increasing" in p.stderr, p.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_zero_lspi_residual_over_the_degradation_blind_base_is_that_tracker(tmp_path):
+    """``--algo residual_lspi --hyperparams base:classical`` with a zero residual: its episode is,
+    bit for bit, the causal LQT's on a scenario whose cost has ``Q1 = 0`` (the design the
+    evaluation makes for that scenario), and not the degradation-aware causal LQT's."""
+    from train.evaluation import Scenario, evaluate, make_policies
+    from train.evaluation.policies import PolicyEntry
+    from train.rl.agents import load_agent
+
+    out = tmp_path / "rl"
+    _train("residual_lspi", out, 2 * 40, "n_envs:2", "n_steps:40", "base:classical", env=("preview_steps:5",))
+    agent = load_agent(out)
+    assert agent.residual == ("classical", 1.0)
+    with th.no_grad():
+        for p in agent.model.policy.parameters():
+            p.zero_()
+    kw = dict(episode_steps=300, initial_state="random", reference="random_steps", preview_steps=5)
+    res = evaluate([Scenario("s", "t", kw, 7)], [PolicyEntry("residual", "agent", agent)],
+                   keep_trajectories=["s"], optimum=False)["trajectories"]["s"]["residual"]
+    blind = evaluate([Scenario("s", "t", {**kw, "Q1": 0.0}, 7)], make_policies(["causal"]),
+                     keep_trajectories=["s"], optimum=False)["trajectories"]["s"]["causal"]
+    aware = evaluate([Scenario("s", "t", kw, 7)], make_policies(["causal"]),
+                     keep_trajectories=["s"], optimum=False)["trajectories"]["s"]["causal"]
+    np.testing.assert_array_equal(res.U, blind.U)
+    np.testing.assert_array_equal(res.Z, blind.Z)
+    assert np.abs(res.U - aware.U).max() > 1e-3  # the degradation-aware tracker acts otherwise

@@ -14,6 +14,7 @@ from a name to a Stable-Baselines3 class).
 - ``lspi``: least-squares policy iteration with a quadratic Q-function and an affine policy
   (Bradtke, Ydstie & Barto 1994; Lagoudakis & Parr 2003; Kiumarsi et al. 2014 for tracking):
   model-free LQR/LQT from transitions (:mod:`train.rl.lspi`).
+- ``residual_lspi``: the same residual, learned by LSPI (zero at the start: the base controller).
 - ``lspi_q1``: the same, conditioned on the trade-off (env option ``q1_range``): one affine
   policy per ``Q1`` node from every transition with its cost relabelled to that node,
   interpolated in ``log10 Q1`` (:mod:`train.rl.scheduled_lspi`).
@@ -23,11 +24,11 @@ from __future__ import annotations
 
 __all__ = ["ALGOS", "OFF_POLICY", "RESIDUAL", "algorithm_class"]
 
-ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars", "lspi", "lspi_q1")
+ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars", "lspi", "lspi_q1", "residual_lspi")
 #: Algorithms with a replay buffer (checkpointed with the model).
 OFF_POLICY = ("sac", "td3", "residual")
 #: Algorithms whose action is a residual on top of a base controller (:mod:`train.rl.residual`).
-RESIDUAL = ("residual", "residual_ars")
+RESIDUAL = ("residual", "residual_ars", "residual_lspi")
 
 
 def algorithm_class(algo: str) -> type:
@@ -43,7 +44,7 @@ def algorithm_class(algo: str) -> type:
         from .batched_ars import BatchedARS
 
         return BatchedARS
-    if algo == "lspi":
+    if algo in ("lspi", "residual_lspi"):
         from .lspi import LSPI
 
         return LSPI

@@ -6,8 +6,10 @@ base controller's action for the current observation, ``a_residual ∈ [−1, 1]
 agent observes ``[obs, a_base]``; with a zero residual the episode is the base controller's, bit
 for bit. Base controllers (the ``base`` hyperparameter): ``"causal"``, the causal LQT
 (:class:`controllers.LQTPolicy` method ``causal``: it sees the same reference window as the agent,
-so a residual over it cannot cheat by knowing the future) and ``"mpc"`` (:class:`controllers.
-MPCController`, which reads the episode's reference ``H`` steps ahead). Hyperparameters:
+so a residual over it cannot cheat by knowing the future), ``"classical"``, the same causal LQT
+designed with ``Q1 = 0`` (degradation-blind: the tracker a designer who ignores the winding
+would use, with the same window) and ``"mpc"`` (:class:`controllers.MPCController`, which reads
+the episode's reference ``H`` steps ahead). Hyperparameters:
 ``base`` (default ``"causal"``), ``residual_scale`` (default 0.2: the residual can move the
 action by 20 % of its range), ``zero_init`` (default true: the actor's output layer starts at
 zero, so that the untrained agent's deterministic action is the base controller's, as in Silver
@@ -36,13 +38,13 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from ema_env.config import EnvConfig
+from ema_env.config import EnvConfig, make_config
 from ema_env.validate import boolean, integer, positive_real
 
 __all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "residual_settings",
            "zero_init_setting", "zero_residual_output"]
 
-BASES = ("causal", "mpc")
+BASES = ("causal", "classical", "mpc")
 DEFAULT_SCALE = 0.2
 
 
@@ -115,10 +117,11 @@ class BaseController:
         self.base = base
         self.rows = rows
         self._k = np.zeros(rows, dtype=np.int64)
-        if base == "causal":
+        if base in ("causal", "classical"):
             from controllers import FeedbackLaw, LQTPolicy
 
-            gains = LQTPolicy(config, method="causal").causal_gains
+            design = config if base == "causal" else make_config(**{**config.kwargs, "Q1": 0.0})
+            gains = LQTPolicy(design, method="causal").causal_gains
             self._law = FeedbackLaw.from_designs([gains] * rows, N=1, window=config.preview_steps + 1)
             self._mpc = None
         else:
@@ -153,7 +156,7 @@ class ResidualAction(VecEnvWrapper):
     """Training wrapper (module docstring) over the raw SB3 ``VecEnv`` of ``EMADegradation-v0``:
     observations ``[obs, a_base]``, actions residuals. ``infos`` carry ``base_action`` and
     ``residual``; a finished episode's ``terminal_observation`` is augmented with the base action
-    of that observation (the causal base is stateless; the MPC's is its last action)."""
+    of that observation (the causal bases are stateless; the MPC's is its last action)."""
 
     def __init__(self, venv: VecEnv, config: EnvConfig, base: str = "causal", scale: float = DEFAULT_SCALE) -> None:
         low = np.append(venv.observation_space.low, -1.0).astype(np.float32)
@@ -192,7 +195,7 @@ class ResidualAction(VecEnvWrapper):
             if "terminal_observation" in info:
                 t_obs = np.asarray(info["terminal_observation"], dtype=np.float64)[None]
                 a_t = (self.controller.act(np.repeat(t_obs, self.num_envs, axis=0), advance=False)[i]
-                       if self.controller.base == "causal" else self._a_base[i])
+                       if self.controller.base != "mpc" else self._a_base[i])
                 info["terminal_observation"] = np.append(info["terminal_observation"], np.float32(a_t))
         ended = np.flatnonzero(dones)
         if ended.size:
