@@ -178,3 +178,22 @@ def test_zero_lspi_residual_over_the_degradation_blind_base_is_that_tracker(tmp_
     np.testing.assert_array_equal(res.U, blind.U)
     np.testing.assert_array_equal(res.Z, blind.Z)
     assert np.abs(res.U - aware.U).max() > 1e-3  # the degradation-aware tracker acts otherwise
+
+
+def test_report_shows_a_residual_agents_base_controller(tmp_path):
+    """``report`` puts a residual agent's base beside it (the agent with its residual zeroed):
+    over the causal LQT that row is the causal LQT with the agent's window, evaluated apart, on
+    the scenarios at the training ``Q1`` (1e8); at the other ``Q1`` of Fig. 2 the base stays the
+    one the agent was trained with (designed at 1e8), where ``causal_preview5`` is re-designed."""
+    from train.report import report
+
+    out = tmp_path / "rl"
+    _train("residual_lspi", out, 2 * 40, "n_envs:2", "n_steps:40", env=("preview_steps:5",))
+    rep = report([out], suite_name="quick", horizon=60, progress=False)["by_thermal_model"]["linear"]
+    base, causal = rep["analytic"]["base_causal_preview5"], rep["analytic"]["causal_preview5"]
+    assert set(base) == set(causal) >= {"heldout", "fig2_q1=1e8", "fig2_q1=1e2"}
+    for scenario in ("heldout", "fig2_q1=1e8"):
+        assert base[scenario]["J"] == pytest.approx(causal[scenario]["J"], rel=1e-12)
+    assert base["fig2_q1=1e2"]["J"] > 1.5 * causal["fig2_q1=1e2"]["J"]  # a design for 1e8, run at 1e2
+    agent = rep["agents"]["residual_lspi"]
+    assert any(agent[s]["J_ratio"]["values"][0] != base[s]["J_ratio"] for s in base)  # it did learn something

@@ -10,7 +10,10 @@ interval of the IQM (``scipy.stats.bootstrap``, percentile method, 2000 resample
 agent's ``J / J*`` (``J*`` the optimum of the simulated model: the exact LQT on the linear model, the
 certified optimum on ``abs``; mean over the held-out episodes, and per paper scenario), its tracking
 RMSE and peak temperature (held-out means), and the training steps and wall time from the run's
-``metrics.json``. Writes ``report.json`` and ``report.md`` atomically.
+``metrics.json``. Beside the analytic policies: the causal LQT with each agent's preview window
+(``causal_preview<H>``, the same information) and, for residual agents, their base controller
+(``base_<base>_preview<H>``: a run's agent with its residual zeroed, which acts as its base bit
+for bit). Writes ``report.json`` and ``report.md`` atomically.
 """
 
 from __future__ import annotations
@@ -92,6 +95,30 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             for row in extra:
                 if row["policy"] == "causal":
                     rows.append({**row, "policy": f"causal_preview{H}"})
+        # a residual agent's base controller: the agent with its residual zeroed (bit for bit the
+        # base's episodes), once per (base, interface) among the runs
+        from .evaluation.policies import AGENT_INTERFACE_KEYS
+        from .rl.algorithms import RESIDUAL
+        from .rl.residual import residual_settings, zero_residual
+
+        bases: dict[str, Path] = {}
+        seen: dict[tuple, str] = {}
+        for r in mine:
+            cfg = read_agent_config(r)
+            if cfg["algo"] not in RESIDUAL:
+                continue
+            base = residual_settings(cfg.get("hyperparams") or {})[0]
+            env = infos[str(r)]["env_kwargs"]
+            key = (base, *(repr(env.get(k)) for k in AGENT_INTERFACE_KEYS))
+            if key not in seen:
+                name = f"base_{base}_preview{int(env.get('preview_steps', 0))}"
+                seen[key] = name if name not in bases else f"{name}_{len(bases)}"
+                bases[seen[key]] = r
+        for name, r in bases.items():
+            entry = make_policies([], [str(r)])[0]
+            zero_residual(entry.spec.model)
+            entry.name = name
+            rows += evaluate(scen, [entry], env_overrides={"thermal_model": tm}, progress=progress)["rows"]
         summ = summarise(rows)
         per_policy: dict[str, dict[str, Any]] = {}
         for s in summ:
@@ -113,7 +140,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             entry["timesteps"] = [infos[str(r)]["timesteps"] for r, _ in items]
             entry["wall_time_s"] = [infos[str(r)]["wall_time_s"] for r, _ in items]
             agg[algo] = entry
-        analytic = {p: per_policy[p] for p in (*ANALYTIC_IN_REPORT, *[f"causal_preview{H}" for H in previews])}
+        analytic = {p: per_policy[p] for p in (*ANALYTIC_IN_REPORT, *[f"causal_preview{H}" for H in previews], *bases)}
         out["by_thermal_model"][tm] = {"agents": agg, "analytic": analytic}
     return out
 

@@ -215,12 +215,14 @@ class AgentRows:
         self._stack: np.ndarray | None = None
         self._residual = getattr(agent, "residual", None)
         self._base = None
-        if self._residual is not None:  # the base controller, designed for the configuration run
+        if self._residual is not None:  # the base controller: part of the policy the agent was trained
+            from dataclasses import replace  # as, so designed for its training weights (Q1), as its predict()
+
             from ..rl.residual import BaseController
 
             if config is None:
                 raise ValueError("a residual agent needs the configuration it runs on")
-            self._base = BaseController(config, self._residual[0], rows)
+            self._base = BaseController(replace(config, weights=agent.trained_config.weights), self._residual[0], rows)
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         self._stack = None

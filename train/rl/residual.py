@@ -42,7 +42,7 @@ from ema_env.config import EnvConfig, make_config
 from ema_env.validate import boolean, integer, positive_real
 
 __all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "residual_settings",
-           "zero_init_setting", "zero_residual_output"]
+           "zero_init_setting", "zero_residual", "zero_residual_output"]
 
 BASES = ("causal", "classical", "mpc")
 DEFAULT_SCALE = 0.2
@@ -72,6 +72,28 @@ def zero_residual_output(model: Any) -> None:
     with torch.no_grad():
         model.actor.mu.weight.zero_()
         model.actor.mu.bias.zero_()
+
+
+def zero_residual(model: Any) -> None:
+    """Make a residual agent's deterministic residual exactly zero, so that it acts as its base
+    controller: SAC's mean layer (:func:`zero_residual_output`); a linear policy (``residual_ars``,
+    ``residual_lspi``: sb3-contrib's ``LinearPolicy``, no squashing or ``tanh(0) = 0``) every
+    parameter.
+
+    Raises:
+        TypeError: a model whose residual this does not know how to zero.
+    """
+    import torch
+    from sb3_contrib.ars.policies import ARSPolicy
+
+    if isinstance(model, SAC):
+        zero_residual_output(model)
+    elif isinstance(model.policy, ARSPolicy):
+        with torch.no_grad():
+            for p in model.policy.parameters():
+                p.zero_()
+    else:
+        raise TypeError(f"cannot zero the residual of a {type(model).__name__}")
 
 
 class ResidualSAC(SAC):
