@@ -29,6 +29,16 @@ def test_suite_is_fixed_and_named():
     assert suite("default") == s  # deterministic construction
     with pytest.raises(ValueError, match="suite must be one of"):
         suite("nope")
+    at_q1 = suite("heldout_q1")  # the same 20 episodes, each at the paper's three Q1
+    assert len(at_q1) == 60 and {x.group for x in at_q1} == {"heldout_q1=1e2", "heldout_q1=1e8", "heldout_q1=1e9"}
+    for x in at_q1:
+        twin = next(h for h in held if x.name.startswith(h.name + "_q1="))
+        assert x.seed == twin.seed and x.env_kwargs == {**twin.env_kwargs, "Q1": x.env_kwargs["Q1"]}
+        assert x.group == f"heldout_q1={x.name.rsplit('=', 1)[1]}"
+    rows = [{"policy": "p", "scenario": x.name, "group": x.group, "J": float(i), "available": True}
+            for i, x in enumerate(at_q1)]
+    means = {r["scenario"]: r["J"] for r in summarise(rows)}
+    assert means == {"heldout_q1=1e2": 9.5, "heldout_q1=1e8": 29.5, "heldout_q1=1e9": 49.5}
 
 
 def _env_rollout(kwargs, seed, method):

@@ -86,8 +86,8 @@ def ratio(num: float | None, den: float | None) -> float | None:
 
 def summary_group(row: dict[str, Any]) -> str:
     """The column a row is summarised in: its scenario, except that the held-out episodes are one
-    group."""
-    return row["group"] if row["group"] == "heldout" else row["scenario"]
+    group (one per ``Q1`` in the ``heldout_q1`` suite)."""
+    return row["group"] if row["group"].startswith("heldout") else row["scenario"]
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

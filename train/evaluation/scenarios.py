@@ -27,6 +27,7 @@ __all__ = [
     "HELDOUT_SEED",
     "paper_scenarios",
     "heldout_scenarios",
+    "heldout_at_paper_q1",
     "suite",
     "select_scenarios",
     "cap_horizon",
@@ -37,7 +38,7 @@ __all__ = [
 Q1_VALUES = (1e2, 1e8, 1e9)
 #: First seed of the held-out episodes (never used to train or tune).
 HELDOUT_SEED = 900_000
-SUITES = ("default", "paper", "fig2", "fig3", "heldout", "quick")
+SUITES = ("default", "paper", "fig2", "fig3", "heldout", "heldout_q1", "quick")
 
 
 @dataclass(frozen=True)
@@ -96,10 +97,19 @@ def heldout_scenarios(n_random: int = 10, n_square: int = 5, n_sine: int = 5) ->
     return out
 
 
+def heldout_at_paper_q1() -> list[Scenario]:
+    """The held-out episodes at each of the paper's ``Q1`` (:data:`Q1_VALUES`), one group per
+    ``Q1`` (``heldout_q1=1e2`` …): the same episodes, the cost weighted by that ``Q1``."""
+    return [replace(s, name=f"{s.name}_q1={q1_name(q1)}", group=f"heldout_q1={q1_name(q1)}",
+                    env_kwargs={**s.env_kwargs, "Q1": q1})
+            for q1 in Q1_VALUES for s in heldout_scenarios()]
+
+
 def suite(name: str = "default") -> list[Scenario]:
     """The named scenario suite: ``default`` (Fig. 2 + Fig. 3 + held-out), ``paper`` (Fig. 2 +
-    Fig. 3), ``heldout``, ``fig2``, ``fig3``, or ``quick`` (Fig. 2 and 5 held-out episodes:
-    2 random_steps, 2 square, 1 sine; for smoke runs)."""
+    Fig. 3), ``heldout``, ``fig2``, ``fig3``, ``heldout_q1`` (the held-out episodes at each of
+    the paper's three ``Q1``: for agents conditioned on ``Q1``), or ``quick`` (Fig. 2 and 5
+    held-out episodes: 2 random_steps, 2 square, 1 sine; for smoke runs)."""
     if name == "default":
         return paper_scenarios(2) + paper_scenarios(3) + heldout_scenarios()
     if name == "paper":
@@ -110,6 +120,8 @@ def suite(name: str = "default") -> list[Scenario]:
         return paper_scenarios(3)
     if name == "heldout":
         return heldout_scenarios()
+    if name == "heldout_q1":
+        return heldout_at_paper_q1()
     if name == "quick":
         held = heldout_scenarios()
         return paper_scenarios(2) + [held[0], held[1], held[10], held[11], held[15]]

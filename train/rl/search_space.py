@@ -57,6 +57,16 @@ SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
         "exploration_std": ("log", (0.02, 1.0)),
         "n_steps": ("cat", [250, 500, 1000]),
     },
+    "lspi_q1": {
+        "gamma": ("cat", [0.98, 0.99, 0.995]),
+        "exploration_std": ("log", (0.01, 0.2)),  # on the normalised action of a ±60 rad bound
+        "n_steps": ("cat", [500, 1000]),
+    },
+    "residual_lspi": {
+        "gamma": ("cat", [0.99, 0.995, 0.998]),
+        "exploration_std": ("log", (0.02, 1.0)),
+        "n_steps": ("cat", [250, 500, 1000]),
+    },
 }
 
 
