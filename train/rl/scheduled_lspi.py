@@ -56,8 +56,8 @@ class ScheduledLSPI(LSPI):
         gamma, n_steps, exploration_std, buffer_size, ridge: as :class:`~train.rl.lspi.LSPI`.
 
     Raises:
-        ValueError: an argument outside its range, or (at the first step) an env whose infos do
-            not carry the cost terms or that adds a terminal cost.
+        ValueError: an argument outside its range, or an env whose infos do not carry the cost
+            terms (at the first step) or that adds a terminal cost (at the first episode end).
     """
 
     policy_aliases = {"ScheduledLinearPolicy": ScheduledLinearPolicy}  # noqa: RUF012 - SB3's class attribute
