@@ -1,5 +1,5 @@
 # Gain-scheduled least-squares policy iteration (train/rl/scheduled_lspi.py): one affine policy per
-# Q1 node (log10 Q1 = 2 ... 10), every transition's cost relabelled to each node, the policies
+# Q1 node (log10 Q1 = 2 ... 9), every transition's cost relabelled to each node, the policies
 # interpolated in log10 Q1 (the observation's last entry with q1_range).
 # `ema-degradation train --algo lspi_q1`. Settings that differ from lspi.yml, and why
 # (docs/results.md, "A Q1-conditioned agent"):
@@ -7,6 +7,9 @@
 #   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.01x.
 # - action_limit 60 rad: at Q1 = 1e2 the optimum commands up to ~49 rad; clipped at 10 rad LSPI
 #   reached 1.94x there, at 60 rad 1.025x. exploration_std 0.04 keeps sigma at ~2.4 rad.
+# - q1_range up to 1e9, not 1e10: at 1e10 the gamma = 0.99 fit gave a policy whose position loop
+#   grew (spectral radius 1.0056, within discounting's 1/sqrt(gamma) = 1.005 allowance), its
+#   episodes flooded the shared data and two of five nodes diverged after 96k steps (seed 1).
 # - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; 64k
 #   transitions per fit keep an iteration under a minute on one core.
 EMADegradation-v0:
@@ -15,7 +18,7 @@ EMADegradation-v0:
   policy: 'ScheduledLinearPolicy'
   normalize: false
   env_kwargs:
-    q1_range: [100.0, 10000000000.0]
+    q1_range: [100.0, 1000000000.0]
     preview_steps: 60
     action_limit: 60.0
     initial_state: random
@@ -24,7 +27,7 @@ EMADegradation-v0:
     episode_steps: 1000
   eval_env_kwargs:
     episode_steps: 3000
-  q1_nodes: [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]
+  q1_nodes: [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]
   gamma: 0.99
   n_steps: 1000
   exploration_std: 0.04

@@ -40,8 +40,8 @@ from .lspi import LSPI, quadratic_features, symmetric_matrix
 
 __all__ = ["DEFAULT_NODES", "ScheduledLSPI"]
 
-#: One node per decade of the Pareto grid (``log10 Q1`` = 2 … 10).
-DEFAULT_NODES = tuple(float(q) for q in range(2, 11))
+#: One node per decade of the paper's range (``log10 Q1`` = 2 … 9).
+DEFAULT_NODES = tuple(float(q) for q in range(2, 10))
 
 
 class ScheduledLSPI(LSPI):
