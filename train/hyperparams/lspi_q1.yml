@@ -7,9 +7,10 @@
 #   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.01x.
 # - action_limit 60 rad: at Q1 = 1e2 the optimum commands up to ~49 rad; clipped at 10 rad LSPI
 #   reached 1.94x there, at 60 rad 1.025x. exploration_std 0.04 keeps sigma at ~2.4 rad.
-# - q1_range up to 1e9, not 1e10: at 1e10 the gamma = 0.99 fit gave a policy whose position loop
-#   grew (spectral radius 1.0056, within discounting's 1/sqrt(gamma) = 1.005 allowance), its
-#   episodes flooded the shared data and two of five nodes diverged after 96k steps (seed 1).
+# - q1_range up to 1e9, not 1e10: with nodes up to 1e10 (seed 1) the 1e10 node's policy became
+#   unstable (closed-loop spectral radius 1.0056 at 96k steps, 1.29 at 128k; a gamma = 0.99 fit
+#   only has to keep sqrt(gamma) x that below 1), its episodes flooded the shared data and the
+#   1e8 node diverged next; validation cost 4e9.
 # - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; 64k
 #   transitions per fit keep an iteration under a minute on one core.
 EMADegradation-v0:
