@@ -12,9 +12,14 @@ node (as hindsight relabelling does across goals; Andrychowicz et al. 2017). Per
 
 1. **Data**: ``n_steps`` steps of every sub-environment with ``a = clip(π(x, q) + σ ε)`` (the
    scheduled policy at the episode's own ``Q1``), into the buffer of :class:`~train.rl.lspi.LSPI`.
-2. **Evaluation, per node** (LSTD-Q): ``H_i`` of ``Q^{π_i}`` with ``π_i(x) = clip(W_i x + b_i)``
+2. **Evaluation, per node** (LSTD-Q): ``H_i`` of ``Q^{π_i}`` with ``π_i(x) = W_i x + b_i``
    from ``(Σ φ (φ − γ φ'_i)ᵀ + λ_i I) θ_i = Σ φ c_i``, ``φ`` the monomials of ``z = [x / s; a; 1]``
-   (``q`` left out: it is constant at a node). ``Σ φ φᵀ`` and the part of ``Σ φ φ'ᵀ`` that does not
+   (``q`` left out: it is constant at a node). The next action ``a'_i = π_i(x')`` is *not*
+   clipped to the action bound: the Q-function of an affine policy on a linear plant with
+   quadratic cost is exactly quadratic, that of a clipped one is not, and the transitions where
+   the clip would act are those of far-off states (an episode run by a poor policy of another
+   node), whose biased targets had made low-``Q1`` nodes unstable and then non-convex for good
+   (seed 1 with the clipped targets). The data's own actions are what was applied (clipped). ``Σ φ φᵀ`` and the part of ``Σ φ φ'ᵀ`` that does not
    involve the next action are shared by the nodes; only the monomials of ``a'_i = π_i(x')``
    are computed per node.
 3. **Improvement, per node**: ``π_i(x) = argmin_a x̃ᵀ H_i x̃`` (kept when ``H_i,aa`` is not
@@ -118,7 +123,6 @@ class ScheduledLSPI(LSPI):
         p = dim * (dim + 1) // 2
         iu, ju = np.triu_indices(dim)
         has_a = ((iu >= d) & (iu < d + m)) | ((ju >= d) & (ju < d + m))  # monomials with the action
-        low, high = self.action_space.low, self.action_space.high
         n = len(self.q1_nodes)
         q1 = 10.0 ** np.array(self.q1_nodes)
         G = np.zeros((p, p))  # Σ φ φᵀ
@@ -135,7 +139,7 @@ class ScheduledLSPI(LSPI):
             zn = np.hstack([Xn[:, :-1] / s, np.zeros((len(C), m)), one])
             S += phi.T @ (quadratic_features(zn)[:, ~has_a] * live)
             for i in range(n):
-                zn[:, d:d + m] = np.clip(Xn[:, :-1] @ W[i].T + b[i], low, high)
+                zn[:, d:d + m] = Xn[:, :-1] @ W[i].T + b[i]  # unclipped: the affine policy's own Q
                 R[i] += phi.T @ (quadratic_features(zn)[:, has_a] * live)
         out = []
         for i in range(n):
