@@ -195,5 +195,5 @@ def test_report_shows_a_residual_agents_base_controller(tmp_path):
     for scenario in ("heldout", "fig2_q1=1e8"):
         assert base[scenario]["J"] == pytest.approx(causal[scenario]["J"], rel=1e-12)
     assert base["fig2_q1=1e2"]["J"] > 1.5 * causal["fig2_q1=1e2"]["J"]  # a design for 1e8, run at 1e2
-    agent = rep["agents"]["residual_lspi"]
+    agent = rep["agents"]["residual_lspi[base=causal]"]
     assert any(agent[s]["J_ratio"]["values"][0] != base[s]["J_ratio"] for s in base)  # it did learn something

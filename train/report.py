@@ -4,10 +4,11 @@
 
 Every run folder (``ema-degradation train`` output, or a ``train/pretrained/<name>/`` folder) is
 evaluated on the suite (:mod:`train.evaluation`) with the thermal model it was trained on, next to
-the analytic policies on the same episodes. Per algorithm and thermal model it reports, over the
-seeds: the mean, standard deviation, interquartile mean (IQM) and a 95 % bootstrap confidence
-interval of the IQM (``scipy.stats.bootstrap``, percentile method, 2000 resamples, seed 0) of each
-agent's ``J / J*`` (``J*`` the optimum of the simulated model: the exact LQT on the linear model, the
+the analytic policies on the same episodes. Per algorithm (residual agents: per algorithm and
+base controller, ``residual_lspi[base=causal]``) and thermal model it reports, over the seeds:
+the mean, standard deviation, interquartile mean (IQM) and a 95 % bootstrap confidence interval
+of the IQM (``scipy.stats.bootstrap``, percentile method, 2000 resamples, seed 0) of each agent's
+``J / J*`` (``J*`` the optimum of the simulated model: the exact LQT on the linear model, the
 certified optimum on ``abs``; mean over the held-out episodes, and per paper scenario), its tracking
 RMSE and peak temperature (held-out means), and the training steps and wall time from the run's
 ``metrics.json``. Beside the analytic policies: the causal LQT with each agent's preview window
@@ -57,13 +58,18 @@ def iqm_ci(x: np.ndarray, confidence: float = 0.95, seed: int = 0) -> tuple[floa
 def run_info(folder: Path) -> dict[str, Any]:
     """What the report needs of a run or agent folder: algorithm, seed, thermal model, training
     steps and wall time (from its ``metrics.json`` or its run's), env kwargs."""
+    from .rl.algorithms import RESIDUAL
+    from .rl.residual import residual_settings
     from .rl.trainer import read_metrics  # (imports Stable-Baselines3)
 
     cfg = read_agent_config(folder)
     metrics = read_metrics(folder) or read_metrics(folder.parent) or {}
     env_kwargs = dict(cfg.get("env_kwargs") or {})
+    base = residual_settings(cfg.get("hyperparams") or {})[0] if cfg["algo"] in RESIDUAL else None
     return {
         "algo": cfg["algo"],
+        "base": base,  # a residual agent's base controller, else None
+        "label": cfg["algo"] if base is None else f"{cfg['algo']}[base={base}]",  # the rows of the report
         "seed": cfg.get("seed"),
         "thermal_model": agent_thermal_model(folder),
         "timesteps": metrics.get("timesteps"),
@@ -98,16 +104,14 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
         # a residual agent's base controller: the agent with its residual zeroed (bit for bit the
         # base's episodes), once per (base, interface) among the runs
         from .evaluation.policies import AGENT_INTERFACE_KEYS
-        from .rl.algorithms import RESIDUAL
-        from .rl.residual import residual_settings, zero_residual
+        from .rl.residual import zero_residual
 
         bases: dict[str, Path] = {}
         seen: dict[tuple, str] = {}
         for r in mine:
-            cfg = read_agent_config(r)
-            if cfg["algo"] not in RESIDUAL:
+            base = infos[str(r)]["base"]
+            if base is None:  # not a residual agent
                 continue
-            base = residual_settings(cfg.get("hyperparams") or {})[0]
             env = infos[str(r)]["env_kwargs"]
             key = (base, *(repr(env.get(k)) for k in AGENT_INTERFACE_KEYS))
             if key not in seen:
@@ -125,7 +129,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             per_policy.setdefault(s["policy"], {})[s["scenario"]] = s
         algos: dict[str, Any] = {}
         for r in mine:
-            algos.setdefault(infos[str(r)]["algo"], []).append((r, per_policy[names[str(r)]]))
+            algos.setdefault(infos[str(r)]["label"], []).append((r, per_policy[names[str(r)]]))
         agg: dict[str, Any] = {}
         for algo, items in algos.items():
             entry: dict[str, Any] = {"seeds": len(items), "runs": [portable_path(r) for r, _ in items]}
