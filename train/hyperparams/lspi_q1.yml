@@ -5,8 +5,10 @@
 # (docs/results.md, "A Q1-conditioned agent"):
 # - preview_steps 60: with 20 samples of the reference even the causal LQT, re-designed at
 #   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.01x.
-# - action_limit 60 rad: at Q1 = 1e2 the optimum commands up to ~49 rad; clipped at 10 rad LSPI
-#   reached 1.94x there, at 60 rad 1.025x. exploration_std 0.04 keeps sigma at ~2.4 rad.
+# - action_limit 50 rad, the env's default and the bound J* is computed with: at Q1 = 1e2 the
+#   optimum commands up to ~49 rad; clipped at 10 rad LSPI reached 1.94x there (at 60 rad, a
+#   pilot: 1.025x; a bound above J*'s would let an agent "beat" the optimum, J/J* < 1).
+#   exploration_std 0.04 keeps sigma at 2 rad (lspi.yml: 0.2 x 10 rad).
 # - q1_range up to 1e9, not 1e10: with nodes up to 1e10 (seed 1) the 1e10 node's policy became
 #   unstable (closed-loop spectral radius 1.0056 at 96k steps, 1.29 at 128k; a gamma = 0.99 fit
 #   only has to keep sqrt(gamma) x that below 1), its episodes flooded the shared data and the
@@ -21,7 +23,7 @@ EMADegradation-v0:
   env_kwargs:
     q1_range: [100.0, 1000000000.0]
     preview_steps: 60
-    action_limit: 60.0
+    action_limit: 50.0
     initial_state: random
     init_kwargs:
       d: 15.0

@@ -59,7 +59,7 @@ SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
     },
     "lspi_q1": {
         "gamma": ("cat", [0.98, 0.99, 0.995]),
-        "exploration_std": ("log", (0.01, 0.2)),  # on the normalised action of a ±60 rad bound
+        "exploration_std": ("log", (0.01, 0.2)),  # on the normalised action of a ±50 rad bound
         "n_steps": ("cat", [500, 1000]),
     },
     "residual_lspi": {
