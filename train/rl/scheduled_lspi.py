@@ -22,8 +22,9 @@ node (as hindsight relabelling does across goals; Andrychowicz et al. 2017). Per
    (seed 1 with the clipped targets). The data's own actions are what was applied (clipped). ``Σ φ φᵀ`` and the part of ``Σ φ φ'ᵀ`` that does not
    involve the next action are shared by the nodes; only the monomials of ``a'_i = π_i(x')``
    are computed per node.
-3. **Improvement, per node**: ``π_i(x) = argmin_a x̃ᵀ H_i x̃`` (kept when ``H_i,aa`` is not
-   positive definite).
+3. **Improvement, per node**: ``π_i(x) = argmin_a x̃ᵀ H_i x̃``; a node whose ``H_i,aa`` is not
+   positive definite (its policy's discounted cost diverged, seed 1 of the first runs) restarts
+   from the new policy of its nearest convex neighbour.
 
 With one node and ``Q1`` fixed this is :class:`~train.rl.lspi.LSPI` on relabelled costs. The
 nodes share the discount, the exploration and the action bound (the env's ``action_limit``:
@@ -156,22 +157,33 @@ class ScheduledLSPI(LSPI):
         return out
 
     def _improve(self) -> bool:
-        """One evaluation + improvement per node; True if every node's ``H_aa`` was positive definite."""
+        """One evaluation + improvement per node; True if every node's ``H_aa`` was positive definite.
+
+        A node whose fit is not convex in the action takes the new policy of the nearest node
+        (in ``log10 Q1``) whose fit is: a non-convex fit is the mark of a policy whose discounted
+        cost diverges (an unstable one), which LSTD-Q cannot evaluate, so keeping it would leave
+        the node stuck there; its neighbour's is a stabilising policy of a nearby task to restart
+        from. With no convex node every policy is kept."""
         _, W, b = self.policy.gains()
         d, m = len(self.obs_scale) - 1, self.action_space.shape[0]
-        convex = 0
+        convex = []
         for i, H in enumerate(self._lstdq_nodes(W, b)):
             Haa = H[d:d + m, d:d + m]
             try:
                 np.linalg.cholesky(Haa)
             except np.linalg.LinAlgError:
-                continue  # node i keeps its policy
+                continue
             W[i] = -np.linalg.solve(Haa, H[d:d + m, :d]) / self.obs_scale[:-1]
             b[i] = -np.linalg.solve(Haa, H[d:d + m, d + m])
-            convex += 1
+            convex.append(i)
+        if convex:
+            nodes = np.array(self.q1_nodes)
+            for i in sorted(set(range(len(nodes))) - set(convex)):
+                j = min(convex, key=lambda c: (abs(nodes[c] - nodes[i]), c))
+                W[i], b[i] = W[j], b[j]
         self.policy.set_gains(W, b)
-        self.logger.record("train/convex_nodes", convex)
-        return convex == len(self.q1_nodes)
+        self.logger.record("train/convex_nodes", len(convex))
+        return len(convex) == len(self.q1_nodes)
 
     def _gain(self) -> tuple[np.ndarray, np.ndarray]:  # LSPI's single-policy view
         raise TypeError("ScheduledLSPI has one (W, b) per node: use policy.gains()")
