@@ -111,6 +111,35 @@ def test_each_node_reaches_the_discounted_lqr_gain_of_its_q1():
     assert not np.allclose(W[0], W[2], rtol=0.05)  # the nodes did learn different laws
 
 
+def test_a_node_whose_fit_is_not_convex_restarts_from_its_nearest_convex_neighbour(monkeypatch):
+    """Fits given by hand (H_aa < 0 at nodes 0 and 3): node 0 takes node 1's new law (the nearest
+    convex one), node 3 node 2's (equally near 2 and 4: the lower); convex nodes get
+    ``−H_aa⁻¹ H_ax / s``."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from train.rl.scheduled_lspi import ScheduledLSPI
+
+    model = ScheduledLSPI("ScheduledLinearPolicy", DummyVecEnv([_LinearQuadraticQ1]), q1_nodes=[0, 1, 2, 3, 4])
+    model.obs_scale = np.array([2.0, 4.0, 1.0])  # x / s: s = (2, 4); the last entry is log10 Q1
+    hs = []
+    for i, haa in enumerate([-1.0, 2.0, 4.0, -3.0, 8.0]):
+        H = np.zeros((4, 4))  # z = [x1/s1, x2/s2, a, 1]
+        H[2, 2] = haa
+        H[2, :2] = H[:2, 2] = [i + 1.0, -1.0]
+        H[2, 3] = H[3, 2] = 0.5 * i
+        hs.append(H)
+    monkeypatch.setattr(model, "_lstdq_nodes", lambda W, b: hs)
+    from stable_baselines3.common.logger import configure
+
+    model.set_logger(configure(None, []))
+    assert model._improve() is False
+    _, W, b = model.policy.gains()
+    law = {i: (-np.array([i + 1.0, -1.0]) / hs[i][2, 2] / [2.0, 4.0], -0.5 * i / hs[i][2, 2]) for i in (1, 2, 4)}
+    for node, source in ((0, 1), (1, 1), (2, 2), (3, 2), (4, 4)):
+        np.testing.assert_allclose(W[node, 0], law[source][0], rtol=1e-15)
+        assert b[node, 0] == pytest.approx(law[source][1], rel=1e-15)
+
+
 def test_an_env_without_the_cost_terms_is_refused():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
