@@ -38,7 +38,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
 from .gain_schedule import ScheduledLinearPolicy, check_nodes, scheduled_action
@@ -68,26 +67,10 @@ class ScheduledLSPI(LSPI):
 
     policy_aliases = {"ScheduledLinearPolicy": ScheduledLinearPolicy}  # noqa: RUF012 - SB3's class attribute
 
-    def __init__(
-        self,
-        policy: str | type[ScheduledLinearPolicy],
-        env: VecEnv | str,
-        q1_nodes: Sequence[float] = DEFAULT_NODES,
-        gamma: float = 0.99,
-        n_steps: int = 1000,
-        exploration_std: float = 0.2,
-        buffer_size: int = 200_000,
-        ridge: float = 1e-8,
-        tensorboard_log: str | None = None,
-        seed: int | None = None,
-        device: th.device | str = "cpu",
-        verbose: int = 0,
-        _init_setup_model: bool = True,
-    ) -> None:
+    def __init__(self, policy: str | type[ScheduledLinearPolicy], env: VecEnv | str,
+                 q1_nodes: Sequence[float] = DEFAULT_NODES, **kwargs: Any) -> None:
         self.q1_nodes = [float(v) for v in check_nodes(q1_nodes)]
-        super().__init__(policy, env, gamma=gamma, n_steps=n_steps, exploration_std=exploration_std,
-                         buffer_size=buffer_size, ridge=ridge, tensorboard_log=tensorboard_log, seed=seed,
-                         device=device, verbose=verbose, _init_setup_model=_init_setup_model)
+        super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
         self.set_random_seed(self.seed)
