@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from test_baselines import _held_out_costs_and_numpy_actor_are_the_agents, _train
+from test_baselines import _held_out_costs_and_numpy_actor_are_the_agents, _LinearQuadratic, _train
 
 from train.rl.gain_schedule import ScheduledLinearPolicy, check_nodes, schedule_weights, scheduled_action
 
@@ -54,28 +54,23 @@ def test_scheduled_policy_is_each_nodes_affine_law_and_interpolates_between():
         ScheduledLinearPolicy(gym.spaces.Box(-1, 1, (1,)), act_space, q1_nodes=[2.0])
 
 
-class _LinearQuadraticQ1(gym.Env):
-    """``x' = A x + B a`` with a ``Q1`` drawn per episode (log-uniform in [1, 100]) shown as the last
-    observation entry ``log10 Q1``; stage cost ``xᵀQx + aᵀRa + Q1 (cᵀx)²`` reported in the env's
-    terms (``tracking_cost``, ``input_cost``, ``delta_d = cᵀx``): at each ``Q1`` a discounted LQR
-    with state weight ``Q + Q1 c cᵀ``."""
+class _LinearQuadraticQ1(_LinearQuadratic):
+    """test_baselines' plant with a ``Q1`` drawn per episode (log-uniform in [1, 100]) shown as the
+    last observation entry ``log10 Q1``; stage cost ``xᵀQx + aᵀRa + Q1 (cᵀx)²`` reported in the
+    env's terms (``tracking_cost``, ``input_cost``, ``delta_d = cᵀx``): at each ``Q1`` a discounted
+    LQR with state weight ``Q + Q1 c cᵀ``."""
 
-    A = np.array([[1.0, 0.1], [-0.2, 0.95]])
-    B = np.array([[0.0], [0.1]])
-    Q = np.diag([1.0, 0.5])
-    R = np.array([[0.1]])
     c = np.array([0.3, -0.2])
     keys = ("tracking_cost", "input_cost", "delta_d")
 
     def __init__(self):
+        super().__init__()
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float64)
-        self.action_space = gym.spaces.Box(-1e3, 1e3, (1,), np.float64)
 
     def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.x, self.k = self.np_random.normal(size=2), 0
+        obs, info = super().reset(seed=seed, options=options)
         self.q = self.np_random.uniform(0.0, 2.0)
-        return np.append(self.x, self.q), {}
+        return np.append(obs, self.q), info
 
     def step(self, a):
         a = np.asarray(a, dtype=np.float64)

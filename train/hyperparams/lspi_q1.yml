@@ -4,7 +4,7 @@
 # `ema-degradation train --algo lspi_q1`. Settings that differ from lspi.yml, and why
 # (docs/results.md, "A Q1-conditioned agent"):
 # - preview_steps 60: with 20 samples of the reference even the causal LQT, re-designed at
-#   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.01x.
+#   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.02x (1.11x).
 # - action_limit 50 rad, the env's default and the bound J* is computed with: at Q1 = 1e2 the
 #   optimum commands up to ~49 rad; clipped at 10 rad LSPI reached 1.94x there (at 60 rad, a
 #   pilot: 1.025x; a bound above J*'s would let an agent "beat" the optimum, J/J* < 1).
@@ -13,8 +13,8 @@
 #   unstable (closed-loop spectral radius 1.0056 at 96k steps, 1.29 at 128k; a gamma = 0.99 fit
 #   only has to keep sqrt(gamma) x that below 1), its episodes flooded the shared data and the
 #   1e8 node diverged next; validation cost 4e9.
-# - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; 64k
-#   transitions per fit keep an iteration under a minute on one core.
+# - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; with 64k
+#   transitions per fit an iteration took about a minute here (48-72 s, beside other jobs).
 EMADegradation-v0:
   n_envs: 16
   n_timesteps: !!float 1.6e5

@@ -99,7 +99,7 @@ class ScheduledLinearPolicy(BasePolicy):
         d, m = observation_space.shape[0] - 1, action_space.shape[0]
         self.weight = nn.Parameter(th.zeros(len(nodes), m, d, dtype=th.float64), requires_grad=False)
         self.bias = nn.Parameter(th.zeros(len(nodes), m, dtype=th.float64), requires_grad=False)
-        self.register_buffer("nodes", th.as_tensor(nodes, dtype=th.float64))
+        self.register_buffer("nodes", th.as_tensor(nodes, dtype=th.float64))  # saved with the gains
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return dict(observation_space=self.observation_space, action_space=self.action_space,
@@ -108,7 +108,7 @@ class ScheduledLinearPolicy(BasePolicy):
     # the gains as numbers (float64)
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(nodes (n,), W (n, m, d), b (n, m))`` as float64 numpy arrays (copies)."""
-        return (np.array(self.q1_nodes), self.weight.detach().cpu().numpy().copy(),
+        return (self.nodes.cpu().numpy().copy(), self.weight.detach().cpu().numpy().copy(),
                 self.bias.detach().cpu().numpy().copy())
 
     def set_gains(self, W: np.ndarray, b: np.ndarray) -> None:
@@ -118,20 +118,9 @@ class ScheduledLinearPolicy(BasePolicy):
             self.bias.copy_(th.as_tensor(np.asarray(b, dtype=np.float64).reshape(self.bias.shape)))
 
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        obs = obs.to(th.float64).reshape(obs.shape[0], -1)
-        x, q = obs[:, :-1], obs[:, -1].clamp(self.nodes[0], self.nodes[-1])
-        n = len(self.q1_nodes)
-        if n == 1:
-            w = th.ones(len(q), 1, dtype=th.float64, device=obs.device)
-        else:  # hat functions: max(0, 1 − |q − q_i| / h_i), h_i the spacing on q's side of q_i
-            left = th.cat([self.nodes[:1] - 1.0, self.nodes[:-1]])
-            right = th.cat([self.nodes[1:], self.nodes[-1:] + 1.0])
-            qq = q[:, None]
-            up = (qq - left) / (self.nodes - left)
-            down = (right - qq) / (right - self.nodes)
-            w = th.where(qq <= self.nodes, up, down).clamp(0.0, 1.0)  # q is clamped to [q_1, q_n]
-        per_node = th.einsum("nd,imd->nim", x, self.weight) + self.bias[None]
-        return th.einsum("ni,nim->nm", w, per_node).clamp(-1.0, 1.0)
+        """:func:`scheduled_action` of the observations (no gradient: the gains are fitted, not trained)."""
+        x = obs.detach().cpu().numpy().reshape(obs.shape[0], -1)
+        return th.as_tensor(scheduled_action(x, *self.gains()), device=obs.device)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self(observation, deterministic).to(th.float32)

@@ -30,6 +30,7 @@ wrapper (a ``VecEnvWrapper`` directly over the raw env, below ``VecMonitor``/``V
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -38,7 +39,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from ema_env.config import EnvConfig, make_config
+from ema_env.config import EnvConfig
 from ema_env.validate import boolean, integer, positive_real
 
 __all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "residual_settings",
@@ -142,7 +143,8 @@ class BaseController:
         if base in ("causal", "classical"):
             from controllers import FeedbackLaw, LQTPolicy
 
-            design = config if base == "causal" else make_config(**{**config.kwargs, "Q1": 0.0})
+            design = (config if base == "causal"  # classical: the same task with Q1 = 0
+                      else replace(config, weights=replace(config.weights, Q1=np.zeros((1, 1)))))
             gains = LQTPolicy(design, method="causal").causal_gains
             self._law = FeedbackLaw.from_designs([gains] * rows, N=1, window=config.preview_steps + 1)
             self._mpc = None

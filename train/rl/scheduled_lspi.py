@@ -107,6 +107,8 @@ class ScheduledLSPI(LSPI):
         p = dim * (dim + 1) // 2
         iu, ju = np.triu_indices(dim)
         has_a = ((iu >= d) & (iu < d + m)) | ((ju >= d) & (ju < d + m))  # monomials with the action
+        ia, ja = iu[has_a], ju[has_a]
+        twice = np.where(ia == ja, 1.0, 2.0)  # quadratic_features' weights of those monomials
         n = len(self.q1_nodes)
         q1 = 10.0 ** np.array(self.q1_nodes)
         G = np.zeros((p, p))  # Σ φ φᵀ
@@ -124,7 +126,7 @@ class ScheduledLSPI(LSPI):
             S += phi.T @ (quadratic_features(zn)[:, ~has_a] * live)
             for i in range(n):
                 zn[:, d:d + m] = Xn[:, :-1] @ W[i].T + b[i]  # unclipped: the affine policy's own Q
-                R[i] += phi.T @ (quadratic_features(zn)[:, has_a] * live)
+                R[i] += phi.T @ (zn[:, ia] * zn[:, ja] * twice * live)  # = quadratic_features(zn)[:, has_a]
         out = []
         for i in range(n):
             M = G.copy()
