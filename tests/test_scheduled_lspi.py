@@ -221,3 +221,28 @@ def test_report_shows_a_residual_agents_base_controller(tmp_path):
     assert base["fig2_q1=1e2"]["J"] > 1.5 * causal["fig2_q1=1e2"]["J"]  # a design for 1e8, run at 1e2
     agent = rep["agents"]["residual_lspi[base=causal]"]
     assert any(agent[s]["J_ratio"]["values"][0] != base[s]["J_ratio"] for s in base)  # it did learn something
+
+
+def test_report_runs_the_causal_reference_with_the_agents_bound(tmp_path):
+    """``causal_preview<H>`` has the agent's interface: its window and its ±10 rad (as in lspi.yml),
+    not the scenario's ±50 rad, and its ``J / J*`` is to the same ``J*`` as the agent's. At
+    ``Q1 = 1e2`` on Fig. 2 the causal LQT commands more than 10 rad, so the bound shows."""
+    from train.evaluation import evaluate, make_policies, select_scenarios
+    from train.report import report
+
+    out = tmp_path / "rl"
+    _train("residual_lspi", out, 2 * 40, "n_envs:2", "n_steps:40", env=("preview_steps:5", "action_limit:10.0"))
+    rep = report([out], suite_name="fig2", horizon=60, progress=False)["by_thermal_model"]["linear"]
+    row = rep["analytic"]["causal_preview5"]["fig2_q1=1e2"]
+    scen = select_scenarios("fig2", None, 60)
+    own = {r["scenario"]: r for r in evaluate(scen, make_policies(["exact", "causal"]),
+                                              env_overrides={"preview_steps": 5, "action_limit": 10.0})["rows"]
+           if r["policy"] == "causal"}
+    wide = {r["scenario"]: r for r in evaluate(scen, make_policies(["exact", "causal"]),
+                                               env_overrides={"preview_steps": 5})["rows"]
+            if r["policy"] == "causal"}
+    assert row["J"] == pytest.approx(own["fig2_q1=1e2"]["J"], rel=1e-12)
+    assert row["J"] > 1.01 * wide["fig2_q1=1e2"]["J"]  # ±10 rad costs more than ±50 rad there
+    # J / J* with the scenario's J* (its ±50 rad optimum), the agent's denominator
+    assert row["J_ratio"] == pytest.approx(row["J"] / wide["fig2_q1=1e2"]["J_star"], rel=1e-12)
+    assert wide["fig2_q1=1e2"]["J_star"] < 0.99 * own["fig2_q1=1e2"]["J_star"]  # (the ±10 rad J* is not it)

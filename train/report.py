@@ -12,7 +12,8 @@ of the IQM (``scipy.stats.bootstrap``, percentile method, 2000 resamples, seed 0
 certified optimum on ``abs``; mean over the held-out episodes, and per paper scenario), its tracking
 RMSE and peak temperature (held-out means), and the training steps and wall time from the run's
 ``metrics.json``. Beside the analytic policies: the causal LQT with each agent's preview window
-(``causal_preview<H>``, the same information) and, for residual agents, their base controller
+and action bound (``causal_preview<H>``, the same information and authority; with agents of one
+window and different bounds, ``causal_preview<H>_limit<L>``), its ``J / J*`` to the same ``J*``, and, for residual agents, their base controller
 (``base_<base>_preview<H>``: a run's agent with its residual zeroed, which acts as its base bit
 for bit). Writes ``report.json`` and ``report.md`` atomically.
 """
@@ -24,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from .evaluation.metrics import summarise
+from ema_env.config import DEFAULT_ACTION_LIMIT
+
+from .evaluation.metrics import ratio, summarise
 from .evaluation.policies import make_policies
 from .evaluation.protocol import evaluate
 from .evaluation.scenarios import select_scenarios
@@ -93,14 +96,25 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             p.name = names[str(r)] = f"{infos[str(r)]['algo']}:{p.name}"
         res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress)
         rows = list(res["rows"])
-        # the causal LQT with each agent's preview window: the same information as that agent
-        previews = sorted({int(infos[str(r)]["env_kwargs"].get("preview_steps", 0)) for r in mine} - {0})
-        for H in previews:
-            extra = evaluate(scen, make_policies(["exact", "causal"]),
-                             env_overrides={"thermal_model": tm, "preview_steps": H}, progress=progress)["rows"]
+        # the causal LQT with each agent's interface (preview window and action bound): the same
+        # information and authority as that agent; J / J* with the J* of the scenario as above
+        windows = sorted({(int(infos[str(r)]["env_kwargs"]["preview_steps"]),
+                           float(infos[str(r)]["env_kwargs"].get("action_limit", DEFAULT_ACTION_LIMIT)))
+                          for r in mine if infos[str(r)]["env_kwargs"].get("preview_steps")})
+        star_of = {row["scenario"]: {k: row[k] for k in ("J_star", "J_star_gap", "J_star_source")}
+                   for row in rows}
+        j_exact = {row["scenario"]: row["J"] for row in rows if row["policy"] == "exact"}
+        previews = []
+        for H, limit in windows:
+            name = f"causal_preview{H}" if sum(h == H for h, _ in windows) == 1 else f"causal_preview{H}_limit{limit:g}"
+            overrides = {"thermal_model": tm, "preview_steps": H, "action_limit": limit}
+            extra = evaluate(scen, make_policies(["causal"]), env_overrides=overrides, progress=progress,
+                             optimum=False)["rows"]
             for row in extra:
-                if row["policy"] == "causal":
-                    rows.append({**row, "policy": f"causal_preview{H}"})
+                star = star_of[row["scenario"]]
+                rows.append({**row, **star, "policy": name, "J_ratio": ratio(row["J"], star["J_star"]),
+                             "J_ratio_exact": ratio(row["J"], j_exact[row["scenario"]])})
+            previews.append(name)
         # a residual agent's base controller: the agent with its residual zeroed (bit for bit the
         # base's episodes), once per (base, interface) among the runs
         from .evaluation.policies import AGENT_INTERFACE_KEYS
@@ -144,7 +158,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             entry["timesteps"] = [infos[str(r)]["timesteps"] for r, _ in items]
             entry["wall_time_s"] = [infos[str(r)]["wall_time_s"] for r, _ in items]
             agg[algo] = entry
-        analytic = {p: per_policy[p] for p in (*ANALYTIC_IN_REPORT, *[f"causal_preview{H}" for H in previews], *bases)}
+        analytic = {p: per_policy[p] for p in (*ANALYTIC_IN_REPORT, *previews, *bases)}
         out["by_thermal_model"][tm] = {"agents": agg, "analytic": analytic}
     return out
 
