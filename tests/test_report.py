@@ -34,3 +34,31 @@ def test_markdown_of_a_suite_without_held_out_episodes():
     md = to_markdown(rep)
     assert "| exact | – | 1 | – | – | – | – |" in md
     assert "| sac (IQM [95 % CI]) | 1 | 1.234 [1.234, 1.234] (best 1.234) | – | – | 100 | 5 |" in md
+
+
+def test_report_cli_writes_the_tables_and_the_command(tmp_path):
+    """``ema-degradation report RUN --suite quick --horizon 60 --no-progress``: report.json and
+    report.md, the command as typed, and the agent's held-out ``J / J*`` values are those of the
+    evaluation of the loaded agent on the same episodes."""
+    import json
+    import subprocess
+    import sys
+
+    from test_baselines import _train
+
+    from train.evaluation import evaluate, make_policies, select_scenarios
+
+    run = tmp_path / "rl"
+    _train("lspi", run, 2 * 40, "n_envs:2", "n_steps:40", env=("preview_steps:5",))
+    out = tmp_path / "rep"
+    p = subprocess.run([sys.executable, "-m", "train", "report", str(run), "--suite", "quick", "--horizon", "60",
+                        "--no-progress", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["command"].startswith("ema-degradation report ") and "--no-progress" in rep["command"]
+    assert "lspi (IQM" in (out / "report.md").read_text()
+    held = [s for s in select_scenarios("quick", None, 60) if s.group == "heldout"]
+    rows = evaluate(held, make_policies([], [str(run)]), progress=False)["rows"]
+    expected = np.mean([r["J_ratio"] for r in rows])
+    got = rep["by_thermal_model"]["linear"]["agents"]["lspi"]["heldout"]["J_ratio"]["values"]
+    assert got == [pytest.approx(expected, rel=1e-9)]

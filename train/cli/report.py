@@ -28,6 +28,7 @@ def register(sub: Any) -> None:
     p.add_argument("--out", "-o", type=Path, default=Path("results/rl"), help="output folder (default: %(default)s)")
     p.add_argument("--suite", default="default", choices=SUITES, help="scenario suite (default: %(default)s)")
     p.add_argument("--horizon", type=positive_int, help="cap episodes at N steps (smoke runs)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: one on a terminal)")
     p.set_defaults(func=run)
 
 
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         with user_input("runs"):
             read_agent_config(r)
     with StagedDir(args.out) as stage:
-        rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty())
+        rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty() and not args.no_progress)
         rep["command"] = command_line()
         write_json(stage.path / "report.json", rep)
         md = to_markdown(rep)
