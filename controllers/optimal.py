@@ -278,12 +278,15 @@ _OK = ("Solved", "AlmostSolved")
 
 #: Clarabel settings tried in turn by :func:`solve_optimal`: the fast one first; the next when a
 #: solve fails (e.g. ``InsufficientProgress``) or its point leaves a gap the grouping cannot close.
-#: Each was needed by some held-out episode of the ``abs`` model at ``Q1 = 1e5``.
+#: Each was needed by some held-out episode of the ``abs`` model at ``Q1 = 1e5``; the last (more
+#: equilibration passes than Clarabel's default 10) by ``heldout_square_02`` with Clarabel 0.11.1,
+#: where the four others stop at ``InsufficientProgress``.
 SOLVER_LADDER: tuple[dict[str, Any], ...] = (
     {"iterative_refinement_enable": False},
     {"iterative_refinement_enable": True},
     {"iterative_refinement_enable": False, "max_step_fraction": 0.9},
     {"iterative_refinement_enable": True, "max_step_fraction": 0.9},
+    {"iterative_refinement_enable": True, "equilibrate_max_iter": 50},
 )
 
 

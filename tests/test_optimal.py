@@ -165,11 +165,12 @@ def test_abs_lower_bound_nondecreasing_with_nested_groupings_and_exact_at_800():
     assert (ubs[-1] - lbs[-1]) / lbs[-1] < 1e-8
 
 
-@pytest.mark.parametrize("name", ["heldout_sine_00", "heldout_sine_01", "heldout_sine_03"])
-def test_held_out_sines_at_q1_1e5_are_certified_through_the_solver_ladder(name):
-    """Three held-out episodes of the abs model at Q1 = 1e5 on which the fast solver settings fail
-    (Clarabel InsufficientProgress on sine_01; a gap of 1.5e-3 and 2.0e-3 with nothing left to
-    refine on sine_00 and sine_03): with SOLVER_LADDER they are certified to gap_tol, the upper
+@pytest.mark.parametrize("name", ["heldout_sine_00", "heldout_sine_01", "heldout_sine_03", "heldout_square_02"])
+def test_held_out_episodes_at_q1_1e5_are_certified_through_the_solver_ladder(name):
+    """Held-out episodes of the abs model at Q1 = 1e5 on which the fast solver settings fail
+    (Clarabel InsufficientProgress on sine_01, and with Clarabel 0.11.1 on square_02 with each of
+    the first four settings; a gap of 1.5e-3 and 2.0e-3 with nothing left to refine on sine_00 and
+    sine_03): with SOLVER_LADDER they are certified to gap_tol, the upper
     bound is the env's own cost of the plan's inputs, and the lower bound is below the env's cost
     of the exact LQT and of the MPC on the same episode."""
     from controllers import MPCPolicy
