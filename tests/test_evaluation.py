@@ -201,4 +201,6 @@ def test_fig3_claims_hold_and_the_classical_lqt_heats_more():
     for k in range(3000):
         u = float(np.clip(design.f[k, 0] - design.K[k, 0] @ z, -50.0, 50.0))
         z = m.A @ z + m.B[:, 0] * u
-    np.testing.assert_allclose(ep.Z[3000], z, rtol=1e-9, atol=1e-12)
+    # (atol: after 3000 steps an entry near zero differs by ~1e-12 between summation orders, e.g.
+    # numpy 2.4's small matmuls against the engine's; a wrong input would differ by orders more)
+    np.testing.assert_allclose(ep.Z[3000], z, rtol=1e-9, atol=1e-10)

@@ -48,7 +48,8 @@ def test_output_observation_and_noise_follow_the_documented_draws():
         zn = m.A @ z + m.B[:, 0] * (u + w[k, 0])
         zn[5] += w[k, 1]
         obs, reward, term, trunc, info = env.step(actions[k])
-        np.testing.assert_allclose(info["state"], zn, rtol=1e-12, atol=1e-12)
+        # 1e-10: summation orders differ by ~2e-12 (numpy 2.4); a wrong draw differs by ~1e-4
+        np.testing.assert_allclose(info["state"], zn, rtol=1e-10, atol=1e-10)
         U = 4000.0 * (z[3] - r[k]) ** 2 + u**2 + 1e8 * (zn[5] - z[5]) ** 2
         assert reward == pytest.approx(-U, rel=1e-10)
         np.testing.assert_allclose(obs[:3], zn[idx] + v[k + 1], rtol=1e-6, atol=1e-9)
