@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "train" / "pretrained"
 RECORDS = {"linear": ROOT / "docs" / "results" / "compare_linear" / "results.json",
            "abs": ROOT / "docs" / "results" / "compare_abs" / "results.json"}
-ALGOS = ("ppo", "sac", "td3", "lspi")
+#: the algorithms shipped per thermal model (``lspi_q1``, conditioned on ``Q1``: linear model only)
+ALGOS = {"linear": ("ppo", "sac", "td3", "lspi", "lspi_q1"), "abs": ("ppo", "sac", "td3", "lspi")}
 
 
 def _shipped(thermal: str) -> list[Path]:
@@ -44,7 +45,7 @@ def _name(folder: Path) -> str:
 def test_one_agent_per_algorithm_and_thermal_model(thermal):
     folders = _shipped(thermal)
     algos = sorted(yaml.safe_load((f / "config.yml").read_text())["algo"] for f in folders)
-    assert algos == sorted(ALGOS)
+    assert algos == sorted(ALGOS[thermal])
     for f in folders:
         for name in ("model.zip", "vecnormalize.pkl", "config.yml"):
             assert (f / name).is_file()
