@@ -1,6 +1,6 @@
 algo: ppo
 env_id: EMADegradation-v0
-seed: 0
+seed: 3
 n_timesteps: 2000000
 n_envs: 8
 env_kwargs:
@@ -10,6 +10,7 @@ env_kwargs:
   init_kwargs:
     d: 15.0
   episode_steps: 1000
+  thermal_model: linear
 eval_env_kwargs:
   preview_steps: 20
   action_limit: 10.0
@@ -17,6 +18,7 @@ eval_env_kwargs:
   init_kwargs:
     d: 15.0
   episode_steps: 3000
+  thermal_model: linear
 hyperparams:
   policy: MlpPolicy
   normalize: true
@@ -56,10 +58,10 @@ test:
 checkpoint_freq: 500000
 keep_checkpoints: 0
 hyperparams_file: train/hyperparams/ppo.yml
-name: ppo_linear_s0
-command: ema-degradation train --algo ppo --seed 0 --eval-freq 100000 --checkpoint-freq
-  500000 --threads 1 -o runs/final2/ppo_linear_s0
-created: '2026-12-13T14:34:54'
+name: ppo_thermal_model=linear_s3
+command: ema-degradation train --algo ppo --seed 3 --threads 1 --env-kwargs 'thermal_model:'"'"'linear'"'"''
+  --eval-freq 100000 --checkpoint-freq 500000 -o sb3_ppo/runs/ppo_thermal_model=linear_s3
+created: '2026-12-14T11:56:07'
 versions:
   python: 3.11.7
   platform: Linux-6.18.44-fc-v1607-x86_64-with-glibc2.36
@@ -69,5 +71,5 @@ versions:
   torch: 2.13.0+cpu
   stable-baselines3: 2.9.2
   gymnasium: 1.4.0
-  git_commit: 34060944078968192a1acc3ffb6f3dc9ab697ac8
-  git_dirty: false
+  git_commit: 557514e3650ba9080a037ae99f0c3a8d08ad58d2
+  git_dirty: true
