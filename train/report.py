@@ -13,9 +13,10 @@ certified optimum on ``abs``; mean over the held-out episodes, and per paper sce
 RMSE and peak temperature (held-out means), and the training steps and wall time from the run's
 ``metrics.json``. Beside the analytic policies: the causal LQT with each agent's preview window
 and action bound (``causal_preview<H>``, the same information and authority; with agents of one
-window and different bounds, ``causal_preview<H>_limit<L>``), its ``J / J*`` to the same ``J*``, and, for residual agents, their base controller
-(``base_<base>_preview<H>``: a run's agent with its residual zeroed, which acts as its base bit
-for bit). Writes ``report.json`` and ``report.md`` atomically.
+window and different bounds, ``causal_preview<H>_limit<L>``), its ``J / J*`` to the same ``J*``,
+and, for residual agents, their base controller (``base_<base>_preview<H>``: a run's agent with
+its residual zeroed, which acts as its base bit for bit). Writes ``report.json`` and
+``report.md`` atomically.
 """
 
 from __future__ import annotations
