@@ -1,6 +1,6 @@
 algo: td3
 env_id: EMADegradation-v0
-seed: 2
+seed: 3
 n_timesteps: 100000
 n_envs: 1
 env_kwargs:
@@ -9,12 +9,14 @@ env_kwargs:
   initial_state: random
   init_kwargs:
     d: 15.0
+  thermal_model: linear
 eval_env_kwargs:
   preview_steps: 20
   action_limit: 10.0
   initial_state: random
   init_kwargs:
     d: 15.0
+  thermal_model: linear
 hyperparams:
   policy: MlpPolicy
   normalize: dict(norm_obs=True, norm_reward=False)
@@ -56,10 +58,10 @@ test:
 checkpoint_freq: 50000
 keep_checkpoints: 0
 hyperparams_file: train/hyperparams/td3.yml
-name: td3_linear_s2
-command: ema-degradation train --algo td3 --seed 2 --eval-freq 10000 --checkpoint-freq
-  50000 --threads 1 -o runs/final2/td3_linear_s2
-created: '2026-12-13T15:10:03'
+name: td3_thermal_model=linear_s3
+command: ema-degradation train --algo td3 --seed 3 --threads 1 --env-kwargs 'thermal_model:'"'"'linear'"'"''
+  --eval-freq 10000 --checkpoint-freq 50000 -o sb3_td3/runs/td3_thermal_model=linear_s3
+created: '2026-12-14T13:02:53'
 versions:
   python: 3.11.7
   platform: Linux-6.18.44-fc-v1607-x86_64-with-glibc2.36
@@ -69,5 +71,5 @@ versions:
   torch: 2.13.0+cpu
   stable-baselines3: 2.9.2
   gymnasium: 1.4.0
-  git_commit: 34060944078968192a1acc3ffb6f3dc9ab697ac8
-  git_dirty: true
+  git_commit: 2fe452dc7178cc2ef9f9f98b5aeed6b9115ee4ff
+  git_dirty: false
