@@ -95,7 +95,7 @@ def test_zero_residual_is_the_base_controller_bit_for_bit(tmp_path):
     out = tmp_path / "res"
     _train("residual", out, 96, "learning_starts:32", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")
     agent = load_agent(out)
-    assert agent.residual == ("causal", 0.2)
+    assert agent.residual == ("causal", 0.2, None)
     assert agent.model.observation_space.shape == (8,) and agent.observation_space.shape == (7,)
     with torch.no_grad():
         agent.model.actor.mu.weight.zero_()
@@ -109,6 +109,49 @@ def test_zero_residual_is_the_base_controller_bit_for_bit(tmp_path):
     res = evaluate(scen, pols + [PolicyEntry("residual", "agent", agent)], keep_trajectories=["s"], optimum=False)
     np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].Z, base["trajectories"]["s"]["causal"].Z)
     np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].U, base["trajectories"]["s"]["causal"].U)
+
+
+def test_residual_over_a_shorter_base_window_is_that_causal_lqt(tmp_path):
+    """``base_preview_steps``: an agent with a 6-step window over the causal LQT of a 2-step
+    window; zeroed, its episode is the one of the causal LQT run on an env with a 2-step window."""
+    from train.evaluation import Scenario, evaluate, make_policies
+    from train.evaluation.policies import PolicyEntry
+    from train.rl.agents import load_agent
+    from train.rl.residual import zero_residual
+
+    out = tmp_path / "res"
+    _train("residual", out, 40, "learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])",
+           "base_preview_steps:2", env=("preview_steps:6",))
+    agent = load_agent(out)
+    assert agent.residual == ("causal", 0.2, 2)
+    assert agent.observation_space.shape == (6 + 7,)
+    zero_residual(agent.model)
+    kw = dict(episode_steps=300, initial_state="random", reference="sine", terminal_cost=True)  # moves every step
+    scen = [Scenario("s", "t", kw, 7)]
+    base = evaluate(scen, make_policies(["causal"]), env_overrides={"preview_steps": 2}, keep_trajectories=["s"],
+                    optimum=False)["trajectories"]["s"]["causal"]
+    six = evaluate(scen, make_policies(["causal"]), env_overrides={"preview_steps": 6}, keep_trajectories=["s"],
+                   optimum=False)["trajectories"]["s"]["causal"]
+    res = evaluate(scen, [PolicyEntry("residual", "agent", agent)], keep_trajectories=["s"],
+                   optimum=False)["trajectories"]["s"]["residual"]
+    # the base's K_w is zero-padded to the agent's window: the same sums up to their order
+    np.testing.assert_allclose(res.U, base.U, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(res.Z, base.Z, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(six.U - base.U)) > 1e-6  # a 6-step causal LQT acts otherwise: the base is not it
+
+
+@pytest.mark.parametrize("hp, env, message", [
+    (("base_preview_steps:7",), ("preview_steps:6",), "base_preview_steps (7) must be <= env_kwargs preview_steps (6)"),
+    (("base_preview_steps:-1",), ("preview_steps:6",), "base_preview_steps must be"),
+    (("base:mpc", "base_preview_steps:2"), ("preview_steps:6",), "applies to the causal bases"),
+])
+def test_residual_base_window_is_refused_when_it_cannot_be_read(tmp_path, hp, env, message):
+    cmd = [sys.executable, "-m", "train", "train", "--algo", "residual", "-n", "8", "-o", str(tmp_path / "x"),
+           "--env-kwargs", "episode_steps:40", *env, "--hyperparams", *hp]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert message in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "x").exists()
 
 
 def test_zero_init_residual_agent_starts_as_its_base_controller(tmp_path):
@@ -229,7 +272,7 @@ def test_residual_is_validated_before_training_as_its_base_controller(tmp_path, 
 
     out = tmp_path / "res0"
     _train(algo, out, 80, *hp, eval_freq=40)
-    assert load_agent(out).residual == ("causal", 0.2)
+    assert load_agent(out).residual == ("causal", 0.2, None)
     ev = np.load(out / "evaluations.npz")
     assert ev["timesteps"][0] == 0 and ev["timesteps"][-1] == 80
     cfg = yaml.safe_load((out / "config.yml").read_text())

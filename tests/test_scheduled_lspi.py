@@ -188,7 +188,7 @@ def test_zero_lspi_residual_over_the_degradation_blind_base_is_that_tracker(tmp_
     out = tmp_path / "rl"
     _train("residual_lspi", out, 2 * 40, "n_envs:2", "n_steps:40", "base:classical", env=("preview_steps:5",))
     agent = load_agent(out)
-    assert agent.residual == ("classical", 1.0)
+    assert agent.residual == ("classical", 1.0, None)
     with th.no_grad():
         for p in agent.model.policy.parameters():
             p.zero_()

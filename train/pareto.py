@@ -113,8 +113,9 @@ def pareto_points(
 def plot_pareto(path: str | Path, points: Sequence[dict[str, Any]], title: str) -> Path:
     """Three panels, one curve per policy through its ``Q1`` points: the front in the plane
     (tracking and input cost, Σ Δd²) with the optimum's curve as the front (log-log); tracking
-    RMSE against the peak winding temperature; and against the extra insulation life consumed.
-    Written as a PNG, atomically."""
+    RMSE against the peak winding temperature; and against the extra insulation life consumed
+    (with a note on the panel when some is negative, as on the linear thermal model). Written as a
+    PNG, atomically."""
     fig = Figure(figsize=(17, 5.5))
     ax1, ax2, ax3 = fig.subplots(1, 3)
     names = list(dict.fromkeys(p["policy"] for p in points))
@@ -142,6 +143,9 @@ def plot_pareto(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
     ax2.set_title("peak temperature")
     ax3.set_ylabel("extra insulation life consumed (fraction)")
     ax3.set_title("insulation ageing (Montsinger; class F, 40 °C)")
+    if any((p.get("life_consumed") or 0.0) < 0 for p in points):  # train.evaluation.insulation
+        ax3.text(0.02, 0.02, "below 0: the linear thermal model lets a current\ncool the winding below ambient",
+                 transform=ax3.transAxes, fontsize=7, va="bottom")
     for ax in (ax2, ax3):
         ax.set_xlabel("tracking RMSE (rad)")
         ax.set_xscale("log")

@@ -14,8 +14,9 @@ RMSE and peak temperature (held-out means), and the training steps and wall time
 ``metrics.json``. Beside the analytic policies: the causal LQT with each agent's preview window
 and action bound (``causal_preview<H>``, the same information and authority; with agents of one
 window and different bounds, ``causal_preview<H>_limit<L>``), its ``J / J*`` to the same ``J*``,
-and, for residual agents, their base controller (``base_<base>_preview<H>``: a run's agent with
-its residual zeroed, which acts as its base bit for bit). Writes ``report.json`` and
+and, for residual agents, their base controller (``base_<base>_preview<H>``, ``H`` the base's window,
+the agent's unless ``base_preview_steps`` says otherwise: a run's agent with its residual zeroed,
+which acts as its base bit for bit). Writes ``report.json`` and
 ``report.md`` atomically.
 """
 
@@ -69,11 +70,17 @@ def run_info(folder: Path) -> dict[str, Any]:
     cfg = read_agent_config(folder)
     metrics = read_metrics(folder) or read_metrics(folder.parent) or {}
     env_kwargs = dict(cfg.get("env_kwargs") or {})
-    base = residual_settings(cfg.get("hyperparams") or {})[0] if cfg["algo"] in RESIDUAL else None
+    settings = residual_settings(cfg.get("hyperparams") or {}) if cfg["algo"] in RESIDUAL else None
+    base = settings.base if settings else None
+    base_preview = None if settings is None else settings.base_preview_steps
+    label = cfg["algo"] if base is None else f"{cfg['algo']}[base={base}]"
+    if base_preview is not None:
+        label = f"{cfg['algo']}[base={base},base_preview={base_preview}]"
     return {
         "algo": cfg["algo"],
         "base": base,  # a residual agent's base controller, else None
-        "label": cfg["algo"] if base is None else f"{cfg['algo']}[base={base}]",  # the rows of the report
+        "base_preview_steps": base_preview,  # its window when not the agent's, else None
+        "label": label,  # the rows of the report
         "seed": cfg.get("seed"),
         "thermal_model": agent_thermal_model(folder),
         "timesteps": metrics.get("timesteps"),
@@ -128,9 +135,11 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             if base is None:  # not a residual agent
                 continue
             env = infos[str(r)]["env_kwargs"]
-            key = (base, *(repr(env.get(k)) for k in AGENT_INTERFACE_KEYS))
+            H_base = infos[str(r)]["base_preview_steps"]
+            H_base = int(env.get("preview_steps", 0)) if H_base is None else H_base
+            key = (base, H_base, *(repr(env.get(k)) for k in AGENT_INTERFACE_KEYS))
             if key not in seen:
-                name = f"base_{base}_preview{int(env.get('preview_steps', 0))}"
+                name = f"base_{base}_preview{H_base}"
                 seen[key] = name if name not in bases else f"{name}_{len(bases)}"
                 bases[seen[key]] = r
         for name, r in bases.items():

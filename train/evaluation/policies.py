@@ -222,7 +222,8 @@ class AgentRows:
 
             if config is None:
                 raise ValueError("a residual agent needs the configuration it runs on")
-            self._base = BaseController(replace(config, weights=agent.trained_config.weights), self._residual[0], rows)
+            self._base = BaseController(replace(config, weights=agent.trained_config.weights), self._residual.base, rows,
+                                        self._residual.base_preview_steps)
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         self._stack = None

@@ -6,6 +6,9 @@
 # a 0.99-horizon policy iteration moves away from it towards its own (shorter-sighted) optimum.
 # residual_scale 1: the residual has the authority of a whole policy (LSPI's affine residual
 # over an affine base is an affine policy of the same observation).
+# base_preview_steps (not set: the env's preview_steps) designs the base for a shorter window than
+# the agent's, e.g. `--env-kwargs preview_steps:60 --hyperparams base_preview_steps:20`: a residual
+# that sees 60 samples of the reference over the 20-step causal LQT (docs/results.md).
 EMADegradation-v0:
   n_envs: 16
   n_timesteps: !!float 2e5

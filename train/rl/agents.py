@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
@@ -38,6 +38,9 @@ from ema_env.config import EnvConfig, env_config, make_config
 from ..errors import UsageError
 from ..io import read_yaml
 from .algorithms import ALGOS, RESIDUAL, algorithm_class
+
+if TYPE_CHECKING:
+    from .residual import ResidualSettings
 
 __all__ = [
     "AGENT_FILES",
@@ -168,8 +171,8 @@ class TrainedAgent:
         self.path = path
         hp = config.get("hyperparams") or {}
         self.frame_stack = int(hp.get("frame_stack", 1))
-        #: ``(base, scale)`` of a residual agent (:mod:`train.rl.residual`), else None
-        self.residual: tuple[str, float] | None = None
+        #: :class:`~train.rl.residual.ResidualSettings` of a residual agent, else None
+        self.residual: ResidualSettings | None = None
         if self.algo in RESIDUAL:
             from .residual import residual_settings
 
@@ -319,7 +322,7 @@ class TrainedAgent:
             from .residual import BaseController
 
             if fresh or self._base is None or self._base.rows != n:
-                self._base = BaseController(self.trained_config, self.residual[0], n)
+                self._base = BaseController(self.trained_config, self.residual.base, n, self.residual.base_preview_steps)
             if starts.any():
                 self._base.start(np.flatnonzero(starts))
             a_base = self._base.act(frame)
@@ -327,7 +330,7 @@ class TrainedAgent:
         self._stack = push_frame(self._stack, frame)
         action = np.asarray(self.act_stacked(self._stack, deterministic=deterministic), dtype=np.float64)
         if self.residual is not None:
-            action = np.clip(a_base[:, None] + self.residual[1] * action, -1.0, 1.0).astype(np.float32)
+            action = np.clip(a_base[:, None] + self.residual.scale * action, -1.0, 1.0).astype(np.float32)
         return (action if obs.ndim == 2 else action[0]), state
 
     def __repr__(self) -> str:

@@ -11,7 +11,8 @@ observations, as the zoo), any keyword of the algorithm's constructor, and two e
 ``q1_reward_scale`` (with ``q1_range``: rewards divided by the optimum's cost scale at the
 episode's ``Q1``, :mod:`train.rl.q1_scale`), for ``--algo ars|residual_ars`` ``common_episodes``
 (all candidates of an iteration on the same episodes, :class:`train.rl.wrappers.CommonEpisodes`),
-for ``--algo residual|residual_ars`` ``base`` and ``residual_scale``, and for ``--algo residual``
+for ``--algo residual|residual_ars|residual_lspi`` ``base``, ``residual_scale`` and
+``base_preview_steps``, and for ``--algo residual``
 ``zero_init`` (:mod:`train.rl.residual`).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
@@ -52,7 +53,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
             "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale",
-            "zero_init", "q1_reward_scale", "common_episodes")
+            "base_preview_steps", "zero_init", "q1_reward_scale", "common_episodes")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
 _SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")  # delta_std: ARS
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
@@ -135,7 +136,7 @@ def accepted_hyperparams(algo: str) -> list[str]:
     params = _constructor_parameters(algorithm_class(algo))
     keys = [k for k in params if k not in _NOT_HYPERPARAMS]
     zoo = [k for k in ZOO_KEYS if (algo in OFF_POLICY or not k.startswith("noise_"))
-           and (algo in RESIDUAL or k not in ("base", "residual_scale"))
+           and (algo in RESIDUAL or k not in ("base", "residual_scale", "base_preview_steps"))
            and (algo == "residual" or k != "zero_init")
            and (algo in ("ars", "residual_ars") or k != "common_episodes")]
     return sorted(set(keys) | set(zoo))
@@ -260,11 +261,11 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             if not ok:
                 raise UsageError(f"{source}: train_freq must be an integer >= 1 or [n, 'step'|'episode'], got {value!r}")
             continue
-        if key in ("base", "residual_scale"):
+        if key in ("base", "residual_scale", "base_preview_steps"):
             from .residual import residual_settings
 
             try:
-                residual_settings({key: value})
+                residual_settings({key: value} if key != "base_preview_steps" else {key: value, "base": "causal"})
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue

@@ -11,7 +11,11 @@ designed with ``Q1 = 0`` (degradation-blind: the tracker a designer who ignores 
 would use, with the same window) and ``"mpc"`` (:class:`controllers.MPCController`, which reads
 the episode's reference ``H`` steps ahead). Hyperparameters:
 ``base`` (default ``"causal"``), ``residual_scale`` (default 0.2: the residual can move the
-action by 20 % of its range), ``zero_init`` (default true: the actor's output layer starts at
+action by 20 % of its range), ``base_preview_steps`` (causal bases only; default: the env's
+``preview_steps``): the window the base controller is designed for and reads, the first
+``base_preview_steps + 1`` samples of the agent's (a residual that sees more of the reference than its
+base, e.g. a 60-step window over the 20-step causal LQT, has something to add even where the base is
+the best affine policy of its own window), ``zero_init`` (default true: the actor's output layer starts at
 zero, so that the untrained agent's deterministic action is the base controller's, as in Silver
 et al.'s residual policy learning; exploration noise is unchanged) and ``critic_burn_in``
 (default 0: timesteps during which only the critic and the entropy coefficient learn and the
@@ -31,7 +35,7 @@ wrapper (a ``VecEnvWrapper`` directly over the raw env, below ``VecMonitor``/``V
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -42,22 +46,44 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from ema_env.config import EnvConfig
 from ema_env.validate import boolean, integer, positive_real
 
-__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "residual_settings",
+__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "ResidualSettings", "residual_settings",
            "zero_init_setting", "zero_residual", "zero_residual_output"]
 
 BASES = ("causal", "classical", "mpc")
 DEFAULT_SCALE = 0.2
 
 
-def residual_settings(hyperparams: dict[str, Any]) -> tuple[str, float]:
-    """``(base, residual_scale)`` from the hyperparameters (defaults ``"causal"``, 0.2)."""
+class ResidualSettings(NamedTuple):
+    """A residual agent's base controller, residual scale and the base's preview window
+    (``None``: the env's ``preview_steps``)."""
+
+    base: str
+    scale: float
+    base_preview_steps: int | None = None
+
+
+def residual_settings(hyperparams: dict[str, Any]) -> ResidualSettings:
+    """:class:`ResidualSettings` from the hyperparameters ``base``, ``residual_scale`` and
+    ``base_preview_steps`` (defaults ``"causal"``, 0.2, None).
+
+    Raises:
+        ValueError: ``base`` not one of :data:`BASES`, ``residual_scale`` not in (0, 2],
+            ``base_preview_steps`` not an integer ≥ 0 or given with the ``"mpc"`` base (the MPC's
+            look-ahead is its ``horizon``).
+    """
     base = hyperparams.get("base", "causal")
     scale = hyperparams.get("residual_scale", DEFAULT_SCALE)
+    preview = hyperparams.get("base_preview_steps")
     if base not in BASES:
         raise ValueError(f"base must be one of {BASES}, got {base!r}")
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 2:
         raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
-    return base, float(scale)
+    if preview is not None:
+        preview = integer("base_preview_steps", preview, minimum=0)
+        if base == "mpc":
+            raise ValueError("base_preview_steps applies to the causal bases ('causal', 'classical'); "
+                             "the MPC reads the reference its horizon ahead")
+    return ResidualSettings(base, float(scale), preview)
 
 
 def zero_init_setting(hyperparams: dict[str, Any]) -> bool:
@@ -131,21 +157,37 @@ class ResidualSAC(SAC):
 
 class BaseController:
     """The base controller's normalised action for rows of ``[z, r_k … r_{k+H}]`` observations of
-    ``config`` (full state; raw, not normalised)."""
+    ``config`` (full state; raw, not normalised). ``preview_steps``: the causal bases' window
+    ``H_b ≤ H`` (default ``H``); they are designed for it and read ``r_k … r_{k+H_b}``.
 
-    def __init__(self, config: EnvConfig, base: str, rows: int) -> None:
+    Raises:
+        ValueError: an observation without the state, ``preview_steps`` above the env's or
+            given with the MPC base.
+    """
+
+    def __init__(self, config: EnvConfig, base: str, rows: int, preview_steps: int | None = None) -> None:
         if config.observation != "state":
             raise ValueError("a residual agent needs the state in its observation (observation='state')")
         self.config = config
         self.base = base
         self.rows = rows
         self._k = np.zeros(rows, dtype=np.int64)
+        if preview_steps is not None:
+            preview_steps = integer("base_preview_steps", preview_steps, minimum=0)
+            if base == "mpc":
+                raise ValueError("base_preview_steps applies to the causal bases, not to 'mpc'")
+            if preview_steps > config.preview_steps:
+                raise ValueError(f"base_preview_steps must be <= the env's preview_steps ({config.preview_steps}): "
+                                 f"the base reads the agent's window, got {preview_steps}")
+        self.preview_steps = config.preview_steps if preview_steps is None else preview_steps
         if base in ("causal", "classical"):
             from controllers import FeedbackLaw, LQTPolicy
 
-            design = (config if base == "causal"  # classical: the same task with Q1 = 0
-                      else replace(config, weights=replace(config.weights, Q1=np.zeros((1, 1)))))
+            design = replace(config, preview_steps=self.preview_steps)
+            if base == "classical":  # the same task with Q1 = 0
+                design = replace(design, weights=replace(config.weights, Q1=np.zeros((1, 1))))
             gains = LQTPolicy(design, method="causal").causal_gains
+            # the law reads the first H_b + 1 samples of the window (K_w zero-padded to H + 1)
             self._law = FeedbackLaw.from_designs([gains] * rows, N=1, window=config.preview_steps + 1)
             self._mpc = None
         else:
@@ -182,12 +224,13 @@ class ResidualAction(VecEnvWrapper):
     ``residual``; a finished episode's ``terminal_observation`` is augmented with the base action
     of that observation (the causal bases are stateless; the MPC's is its last action)."""
 
-    def __init__(self, venv: VecEnv, config: EnvConfig, base: str = "causal", scale: float = DEFAULT_SCALE) -> None:
+    def __init__(self, venv: VecEnv, config: EnvConfig, base: str = "causal", scale: float = DEFAULT_SCALE,
+                 base_preview_steps: int | None = None) -> None:
         low = np.append(venv.observation_space.low, -1.0).astype(np.float32)
         high = np.append(venv.observation_space.high, 1.0).astype(np.float32)
         super().__init__(venv, observation_space=spaces.Box(low, high, dtype=np.float32))
         self.scale = float(scale)
-        self.controller = BaseController(config, base, venv.num_envs)
+        self.controller = BaseController(config, base, venv.num_envs, base_preview_steps)
         self._a_base = np.zeros(venv.num_envs)
         self._residual = np.zeros(venv.num_envs)
 

@@ -25,7 +25,7 @@ from ema_env.config import make_config
 from ..errors import UsageError, user_input
 from ..io import read_yaml, to_jsonable
 from ..provenance import portable_path
-from .algorithms import ALGOS
+from .algorithms import ALGOS, RESIDUAL
 from .hyperparams import (
     HYPERPARAMS_DIR,
     algo_kwargs,
@@ -129,6 +129,16 @@ def resolve_config(
         check_num_envs(train_config, envs, "n_envs")
     check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml_name} / --hyperparams")
     check_candidate_rows(algo, envs, hp, f"--n-envs or {yml_name} / --hyperparams")
+    if algo in RESIDUAL:  # the settings together, and the base's window within the agent's
+        from .residual import residual_settings
+
+        try:
+            settings = residual_settings(hp)
+        except ValueError as exc:
+            raise UsageError(f"{yml_name} / --hyperparams: {exc}") from None
+        if settings.base_preview_steps is not None and settings.base_preview_steps > train_config.preview_steps:
+            raise UsageError(f"{yml_name} / --hyperparams: base_preview_steps ({settings.base_preview_steps}) must be "
+                             f"<= env_kwargs preview_steps ({train_config.preview_steps}): the base reads the agent's window")
     hp.setdefault("policy", "MlpPolicy")
     hp = to_jsonable(hp)
     norm = normalize_kwargs(algo, hp)

@@ -191,8 +191,8 @@ class Trainer:
         if self.common_episodes is not None:  # ARS with common random numbers
             venv = self.common_episodes
         if self.algo in RESIDUAL:  # the agent's action is added to a base controller's
-            base, scale = residual_settings(hp)
-            venv = ResidualAction(venv, config, base, scale)
+            base, scale, base_preview = residual_settings(hp)
+            venv = ResidualAction(venv, config, base, scale, base_preview)
         venv = VecMonitor(venv)
         if hp.get("q1_reward_scale"):  # rewards in units of the optimum's cost at the episode's Q1
             venv = Q1RewardScale(venv, q1_cost_scale(config), column=config.observation_space().shape[0] - 1)
