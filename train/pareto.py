@@ -27,6 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
@@ -119,12 +120,20 @@ def plot_pareto(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
     fig = Figure(figsize=(17, 5.5))
     ax1, ax2, ax3 = fig.subplots(1, 3)
     names = list(dict.fromkeys(p["policy"] for p in points))
+    # matplotlib's 10 default colours, then again dashed with another marker: no two curves alike
+    colours = [c["color"] for c in matplotlib.rcParams["axes.prop_cycle"]]
+    curve = 0
     for name in names:
         pts = [p for p in points if p["policy"] == name and p["tracking_input"] is not None]
         if not pts:
             continue
         front = name == OPTIMUM
-        style = dict(color="k", lw=2.5, marker="o", ms=5, zorder=5) if front else dict(lw=1.2, marker=".")
+        if front:
+            style = dict(color="k", lw=2.5, marker="o", ms=5, zorder=5)
+        else:
+            lap, c = divmod(curve, len(colours))
+            style = dict(color=colours[c], lw=1.2, marker=".x+"[lap % 3], ls=("-", "--", ":")[lap % 3])
+            curve += 1
         ax1.plot([p["tracking_input"] for p in pts], [p["degradation"] for p in pts],
                  label=name + (" (front)" if front else ""), **style)
         rmse = [p["rmse"] for p in pts]
