@@ -26,7 +26,8 @@ PRETRAINED = ROOT / "train" / "pretrained"
 RECORDS = {"linear": ROOT / "docs" / "results" / "compare_linear" / "results.json",
            "abs": ROOT / "docs" / "results" / "compare_abs" / "results.json"}
 #: the algorithms shipped per thermal model (``lspi_q1``, conditioned on ``Q1``: linear model only)
-ALGOS = {"linear": ("ppo", "sac", "td3", "lspi", "lspi_q1"), "abs": ("ppo", "sac", "td3", "lspi")}
+ALGOS = {"linear": ("ppo", "sac", "td3", "lspi", "lspi_q1", "ars", "residual_lspi"),
+         "abs": ("ppo", "sac", "td3", "lspi", "ars", "residual_lspi")}
 
 
 def _shipped(thermal: str) -> list[Path]:
