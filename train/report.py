@@ -73,9 +73,8 @@ def run_info(folder: Path) -> dict[str, Any]:
     settings = residual_settings(cfg.get("hyperparams") or {}) if cfg["algo"] in RESIDUAL else None
     base = settings.base if settings else None
     base_preview = None if settings is None else settings.base_preview_steps
-    label = cfg["algo"] if base is None else f"{cfg['algo']}[base={base}]"
-    if base_preview is not None:
-        label = f"{cfg['algo']}[base={base},base_preview={base_preview}]"
+    window = "" if base_preview is None else f",base_preview={base_preview}"
+    label = cfg["algo"] if base is None else f"{cfg['algo']}[base={base}{window}]"
     return {
         "algo": cfg["algo"],
         "base": base,  # a residual agent's base controller, else None
