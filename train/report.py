@@ -125,7 +125,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
         # a residual agent's base controller: the agent with its residual zeroed (bit for bit the
         # base's episodes), once per (base, interface) among the runs
         from .evaluation.policies import AGENT_INTERFACE_KEYS
-        from .rl.residual import zero_residual
+        from .rl.residual import base_window, zero_residual
 
         bases: dict[str, Path] = {}
         seen: dict[tuple, str] = {}
@@ -134,8 +134,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             if base is None:  # not a residual agent
                 continue
             env = infos[str(r)]["env_kwargs"]
-            H_base = infos[str(r)]["base_preview_steps"]
-            H_base = int(env.get("preview_steps", 0)) if H_base is None else H_base
+            H_base = base_window(base, infos[str(r)]["base_preview_steps"], int(env.get("preview_steps", 0)))
             key = (base, H_base, *(repr(env.get(k)) for k in AGENT_INTERFACE_KEYS))
             if key not in seen:
                 name = f"base_{base}_preview{H_base}"

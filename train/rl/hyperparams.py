@@ -265,7 +265,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             from .residual import residual_settings
 
             try:
-                residual_settings({key: value} if key != "base_preview_steps" else {key: value, "base": "causal"})
+                residual_settings({key: value})  # each key alone (the default base for base_preview_steps)
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue

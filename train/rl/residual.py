@@ -46,7 +46,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from ema_env.config import EnvConfig
 from ema_env.validate import boolean, integer, positive_real
 
-__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "ResidualSettings", "residual_settings",
+__all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSAC", "ResidualSettings", "base_window", "residual_settings",
            "zero_init_setting", "zero_residual", "zero_residual_output"]
 
 BASES = ("causal", "classical", "mpc")
@@ -73,17 +73,39 @@ def residual_settings(hyperparams: dict[str, Any]) -> ResidualSettings:
     """
     base = hyperparams.get("base", "causal")
     scale = hyperparams.get("residual_scale", DEFAULT_SCALE)
-    preview = hyperparams.get("base_preview_steps")
     if base not in BASES:
         raise ValueError(f"base must be one of {BASES}, got {base!r}")
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 2:
         raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
-    if preview is not None:
-        preview = integer("base_preview_steps", preview, minimum=0)
-        if base == "mpc":
-            raise ValueError("base_preview_steps applies to the causal bases ('causal', 'classical'); "
-                             "the MPC reads the reference its horizon ahead")
-    return ResidualSettings(base, float(scale), preview)
+    return ResidualSettings(base, float(scale), _base_preview(base, hyperparams.get("base_preview_steps")))
+
+
+def _base_preview(base: str, preview: Any) -> int | None:
+    """``base_preview_steps`` checked on its own: None, or an integer ≥ 0 with a causal base."""
+    if preview is None:
+        return None
+    preview = integer("base_preview_steps", preview, minimum=0)
+    if base == "mpc":
+        raise ValueError("base_preview_steps applies to the causal bases ('causal', 'classical'); "
+                         "the MPC reads the reference its horizon ahead")
+    return preview
+
+
+def base_window(base: str, base_preview_steps: int | None, preview_steps: int) -> int:
+    """The base controller's window ``H_b``: ``base_preview_steps``, or the env's ``preview_steps``
+    when None.
+
+    Raises:
+        ValueError: ``base_preview_steps`` not an integer ≥ 0, given with the ``"mpc"`` base, or
+            above the env's ``preview_steps`` (the base reads the agent's window).
+    """
+    preview = _base_preview(base, base_preview_steps)
+    if preview is None:
+        return preview_steps
+    if preview > preview_steps:
+        raise ValueError(f"base_preview_steps ({preview}) must be <= env_kwargs preview_steps ({preview_steps}): "
+                         "the base reads the agent's window")
+    return preview
 
 
 def zero_init_setting(hyperparams: dict[str, Any]) -> bool:
@@ -172,14 +194,7 @@ class BaseController:
         self.base = base
         self.rows = rows
         self._k = np.zeros(rows, dtype=np.int64)
-        if preview_steps is not None:
-            preview_steps = integer("base_preview_steps", preview_steps, minimum=0)
-            if base == "mpc":
-                raise ValueError("base_preview_steps applies to the causal bases, not to 'mpc'")
-            if preview_steps > config.preview_steps:
-                raise ValueError(f"base_preview_steps must be <= the env's preview_steps ({config.preview_steps}): "
-                                 f"the base reads the agent's window, got {preview_steps}")
-        self.preview_steps = config.preview_steps if preview_steps is None else preview_steps
+        self.preview_steps = base_window(base, preview_steps, config.preview_steps)
         if base in ("causal", "classical"):
             from controllers import FeedbackLaw, LQTPolicy
 

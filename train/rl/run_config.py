@@ -130,15 +130,13 @@ def resolve_config(
     check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml_name} / --hyperparams")
     check_candidate_rows(algo, envs, hp, f"--n-envs or {yml_name} / --hyperparams")
     if algo in RESIDUAL:  # the settings together, and the base's window within the agent's
-        from .residual import residual_settings
+        from .residual import base_window, residual_settings
 
         try:
             settings = residual_settings(hp)
+            base_window(settings.base, settings.base_preview_steps, train_config.preview_steps)
         except ValueError as exc:
             raise UsageError(f"{yml_name} / --hyperparams: {exc}") from None
-        if settings.base_preview_steps is not None and settings.base_preview_steps > train_config.preview_steps:
-            raise UsageError(f"{yml_name} / --hyperparams: base_preview_steps ({settings.base_preview_steps}) must be "
-                             f"<= env_kwargs preview_steps ({train_config.preview_steps}): the base reads the agent's window")
     hp.setdefault("policy", "MlpPolicy")
     hp = to_jsonable(hp)
     norm = normalize_kwargs(algo, hp)
