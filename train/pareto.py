@@ -32,13 +32,14 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
+from .errors import UsageError
 from .evaluation.optimum import OptimumPool
 from .evaluation.policies import PolicyEntry
 from .evaluation.protocol import evaluate
 from .evaluation.scenarios import Scenario, q1_name
 from .io import atomic_save, atomic_write_text, write_json
 
-__all__ = ["DEFAULT_Q1_GRID", "OPTIMUM", "pareto_scenarios", "pareto_points", "plot_pareto", "write_points"]
+__all__ = ["DEFAULT_Q1_GRID", "OPTIMUM", "q1_label", "pareto_scenarios", "pareto_points", "plot_pareto", "write_points"]
 
 DEFAULT_Q1_GRID = tuple(10.0**e for e in range(2, 11))
 #: The name of the optimum's points.
@@ -47,10 +48,32 @@ _FIELDS = ("tracking_input", "degradation", "J", "J_star", "J_ratio", "J_star_ga
            "sum_dd2", "life_consumed", "episodes")
 
 
+def q1_label(q1: float) -> str:
+    """The name of a ``Q1`` in scenario names: one digit where that is exact (``1e8``, ``2e8``: the
+    names of the default grid), else the shortest digits that read back as the same float
+    (``1.5e8``, ``1.4563484775012444e2``), so that distinct values never share a name."""
+    q1 = float(q1)
+    short = q1_name(q1)
+    if float(short) == q1:
+        return short
+    return np.format_float_scientific(q1, unique=True, trim="-", exp_digits=1).replace("+", "")
+
+
 def pareto_scenarios(episodes: Sequence[Scenario], q1_grid: Sequence[float]) -> list[Scenario]:
-    """Every episode at every ``Q1`` of the grid (the group of a scenario is its ``Q1``)."""
-    return [replace(ep, name=f"{ep.name}@q1={q1_name(q)}", group=f"q1={q1_name(q)}",
-                    env_kwargs={**ep.env_kwargs, "Q1": float(q)}) for q in q1_grid for ep in episodes]
+    """Every episode at every ``Q1`` of the grid (the group of a scenario is its ``Q1``).
+
+    Raises:
+        UsageError: naming ``--q1``, if a value is given twice or two values would share a name.
+    """
+    labels: dict[str, float] = {}
+    for q in q1_grid:
+        label = q1_label(q)
+        if label in labels:
+            same = "is given twice" if labels[label] == float(q) else f"and {labels[label]!r} share the name {label!r}"
+            raise UsageError(f"--q1: {float(q)!r} {same}; give distinct values")
+        labels[label] = float(q)
+    return [replace(ep, name=f"{ep.name}@q1={label}", group=f"q1={label}",
+                    env_kwargs={**ep.env_kwargs, "Q1": q}) for label, q in labels.items() for ep in episodes]
 
 
 def _point(rows: list[dict[str, Any]], q1: float) -> dict[str, Any]:
@@ -141,7 +164,7 @@ def plot_pareto(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
         ax3.plot(rmse, [p["life_consumed"] for p in pts], label=name, **style)
         if front:
             for p in pts:
-                ax1.annotate(f"{q1_name(p['Q1'])}", (p["tracking_input"], p["degradation"]), fontsize=7,
+                ax1.annotate(q1_label(p["Q1"]), (p["tracking_input"], p["degradation"]), fontsize=7,
                              xytext=(4, 4), textcoords="offset points")
     ax1.set_xlabel("tracking + input cost  J − J_degradation")
     ax1.set_ylabel("rate of degradation  Σ Δd²  (K²)")

@@ -18,7 +18,7 @@ from ..evaluation.protocol import check_inputs, scenario_configs
 from ..io import StagedDir
 from ..provenance import command_line, portable_path
 from ..rl.agents import PRETRAINED_DIR, find_agents
-from .options import add_evaluation_flags, parse_key_values
+from .options import OnceList, add_evaluation_flags, parse_key_values
 
 __all__ = ["register", "run", "DEFAULT_MPC_STEPS", "QUICK_MPC_STEPS"]
 
@@ -33,7 +33,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("compare", help="the main job: analytic policies and trained agents, side by side",
                        description=compare_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="the 'quick' suite (Fig. 2 and 5 held-out episodes)")
-    p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME",
+    p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME", action=OnceList,
                    help=f"model-based policies (default: all of {list(POLICY_NAMES)}; by default the MPC runs on "
                         f"episodes of at most {DEFAULT_MPC_STEPS} steps, {QUICK_MPC_STEPS} with --quick)")
     p.add_argument("--agents", metavar="DIR",

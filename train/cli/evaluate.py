@@ -23,7 +23,7 @@ from ..evaluation.protocol import check_inputs
 from ..io import StagedDir, write_json
 from ..provenance import command_line, portable_path
 from .compare import DEFAULT_MPC_STEPS
-from .options import add_evaluation_flags, parse_key_values
+from .options import OnceList, add_evaluation_flags, parse_key_values
 
 __all__ = ["register", "run"]
 
@@ -33,9 +33,10 @@ def register(sub: Any) -> None:
 
     p = sub.add_parser("evaluate", help="run policies on the evaluation suite and write CSV/JSON",
                        description=train.evaluation.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", nargs="+", metavar="NAME", choices=list(POLICY_NAMES),
+    p.add_argument("--policy", nargs="+", metavar="NAME", choices=list(POLICY_NAMES), action=OnceList,
                    help=f"model-based policies (default: all of {list(POLICY_NAMES)})")
-    p.add_argument("--agent", nargs="+", metavar="PATH", help="trained agent folders (model + VecNormalize stats)")
+    p.add_argument("--agent", nargs="+", metavar="PATH", action=OnceList,
+                   help="trained agent folders (model + VecNormalize stats)")
     p.add_argument("--no-exact", action="store_true", help="with --agent: do not add the exact LQT (no J/J_exact)")
     p.add_argument("--out", "-o", metavar="DIR", help="write results.csv, summary.csv, results.json here")
     p.add_argument("--no-optimum", action="store_true", help="do not compute J* (no J/J*; J/J_exact only)")

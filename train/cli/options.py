@@ -4,13 +4,47 @@ from __future__ import annotations
 
 import argparse
 import ast
+import re
 from collections.abc import Sequence
 from typing import Any
 
 from ..errors import UsageError
 
 __all__ = ["positive_int", "non_negative_int", "seed_int", "parse_value", "parse_key_values",
-           "add_evaluation_flags"]
+           "add_evaluation_flags", "OnceList", "accept_negative_numbers"]
+
+
+class OnceList(argparse.Action):
+    """The action of a ``nargs="+"`` flag that may be given once, each value once: ``--q1 1e8
+    --q1 1e9`` would otherwise keep the last list silently, ``--policy exact exact`` would be
+    reported later, under another flag."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        """Store ``values``.
+
+        Raises:
+            argparse.ArgumentError: the flag is given a second time, or a value twice.
+        """
+        if getattr(namespace, self.dest, None) is not self.default:
+            raise argparse.ArgumentError(self, f"given twice; give all its values after one {option_string}")
+        seen: list[Any] = []
+        for v in values:
+            if v in seen:
+                raise argparse.ArgumentError(self, f"{v!r} is given twice")
+            seen.append(v)
+        setattr(namespace, self.dest, list(values))
+
+
+#: Negative numbers as argparse sees them (``-1``, ``-.5``) and those it does not: an exponent
+#: (``-1e8``), ``-inf``, ``-nan``; so that ``--q1 -1e8`` is a value the flag's type refuses, not a flag.
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+
+def accept_negative_numbers(p: argparse.ArgumentParser) -> None:
+    """Make ``p`` read ``-1e8`` (and ``-inf``) as a value, as it reads ``-1`` (``p`` has no flag
+    that looks like a negative number)."""
+    p._negative_number_matcher = _NEGATIVE_NUMBER  # type: ignore[attr-defined]
 
 
 def _whole_number(text: str, minimum: int, accepted: str) -> int:
@@ -83,10 +117,10 @@ def add_evaluation_flags(p: argparse.ArgumentParser, suite_help: str = "scenario
     from ..evaluation.scenarios import SUITES
 
     p.add_argument("--suite", default="default", choices=SUITES, help=suite_help)
-    p.add_argument("--scenarios", nargs="+", metavar="NAME",
+    p.add_argument("--scenarios", nargs="+", metavar="NAME", action=OnceList,
                    help="only these scenarios or groups (e.g. fig2 heldout_sine_00)")
     p.add_argument("--horizon", type=positive_int, metavar="N", help="cap every episode at N steps (smoke runs)")
-    p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE",
+    p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", action=OnceList,
                    help="environment overrides for every scenario, e.g. thermal_model:abs")
     p.add_argument("--per-scenario", action="store_true",
                    help="also print the full table, one row per policy and scenario (always in results.csv)")

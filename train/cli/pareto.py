@@ -18,7 +18,7 @@ from ..evaluation.scenarios import heldout_scenarios
 from ..io import StagedDir
 from ..pareto import DEFAULT_Q1_GRID, pareto_points, pareto_scenarios, plot_pareto, write_points
 from ..provenance import command_line, portable_path
-from .options import parse_key_values
+from .options import OnceList, accept_negative_numbers, parse_key_values
 
 __all__ = ["register", "run"]
 
@@ -39,15 +39,18 @@ def _positive_float(text: str) -> float:
 def register(sub: Any) -> None:
     p = sub.add_parser("pareto", help="tracking vs winding wear over Q1: every policy's curve and the optimum's front",
                        description=pareto_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--q1", nargs="+", type=_positive_float, metavar="Q1",
+    accept_negative_numbers(p)  # --q1 -1e8: a value to refuse, not a flag
+    p.add_argument("--q1", nargs="+", type=_positive_float, metavar="Q1", action=OnceList,
                    help="the grid of Q1 (default 1e2 … 1e10, one per decade)")
-    p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME",
+    p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME", action=OnceList,
                    help=f"model-based policies (default: {' '.join(DEFAULT_POLICIES)}; choices {list(POLICY_NAMES)})")
-    p.add_argument("--agent", nargs="+", metavar="PATH", help="trained agent folders, drawn beside them")
+    p.add_argument("--agent", nargs="+", metavar="PATH", action=OnceList,
+                   help="trained agent folders, drawn beside them")
     p.add_argument("--episodes", type=int, metavar="N", help="the first N held-out episodes (default all 20)")
     p.add_argument("--quick", action="store_true",
                    help="5 held-out episodes (2 random steps, 2 square, 1 sine) and Q1 every second decade")
-    p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="environment overrides, e.g. thermal_model:abs")
+    p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", action=OnceList,
+                   help="environment overrides, e.g. thermal_model:abs")
     p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima")
     p.add_argument("--out", "-o", default="results/pareto", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
