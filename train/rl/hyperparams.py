@@ -22,6 +22,7 @@ Every error is a :class:`train.errors.UsageError` naming the key and its source.
 
 from __future__ import annotations
 
+import ast
 import inspect
 from pathlib import Path
 from typing import Any
@@ -149,21 +150,123 @@ def _algo_default(algo: str, key: str, fallback: Any = None) -> Any:
     return fallback if param is None else param.default
 
 
-_EVAL_NAMESPACE: dict[str, Any] | None = None
+#: Activation classes of ``torch.nn`` a config string may name (``nn.X``, ``th.nn.X``, ``torch.nn.X``).
+SAFE_ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid", "SELU", "CELU", "Softplus",
+                    "Mish", "Hardtanh", "Hardswish", "ReLU6", "Identity")
+#: Optimiser classes of ``torch.optim`` a config string may name (``th.optim.X``, ``torch.optim.X``), and
+#: Stable-Baselines3's ``RMSpropTFLike`` (written by rl-baselines3-zoo as a bare name).
+SAFE_OPTIMIZERS = ("Adam", "AdamW", "SGD", "RMSprop", "Adagrad", "Adamax", "NAdam", "RAdam")
+_ACCEPTED_TEXT = ("literals (numbers, strings, True/False/None, lists, tuples, {...} mappings), dict(...) with "
+                  f"keyword arguments, and the names nn.<activation> (also th.nn./torch.nn.; one of "
+                  f"{', '.join(SAFE_ACTIVATIONS)}), th.optim.<optimizer> (also torch.optim.; one of "
+                  f"{', '.join(SAFE_OPTIMIZERS)}) and RMSpropTFLike")
+
+
+def _safe_name(dotted: str) -> Any | None:
+    """The object an allowed dotted name stands for (:data:`SAFE_ACTIVATIONS`,
+    :data:`SAFE_OPTIMIZERS`), or ``None`` for any other name."""
+    head, _, last = dotted.rpartition(".")
+    if head in ("nn", "th.nn", "torch.nn") and last in SAFE_ACTIVATIONS:
+        import torch
+
+        return getattr(torch.nn, last)
+    if head in ("th.optim", "torch.optim") and last in SAFE_OPTIMIZERS:
+        import torch
+
+        return getattr(torch.optim, last)
+    if dotted == "RMSpropTFLike":
+        from stable_baselines3.common.sb2_compat.rmsprop_tf_like import RMSpropTFLike
+
+        return RMSpropTFLike
+    return None
+
+
+def _dotted(node: ast.expr) -> str | None:
+    """``a.b.c`` for a chain of plain names and attributes, else ``None``."""
+    if isinstance(node, ast.Name):
+        return node.id
+    if isinstance(node, ast.Attribute):
+        head = _dotted(node.value)
+        return None if head is None else f"{head}.{node.attr}"
+    return None
+
+
+class _Refused(Exception):
+    """A node of a config expression outside what :func:`_eval_expr` accepts."""
+
+    def __init__(self, node: ast.AST, why: str = "") -> None:
+        super().__init__(ast.unparse(node) if isinstance(node, ast.expr) else type(node).__name__)
+        self.why = why
+
+
+def _value(node: ast.expr) -> Any:
+    """The value of one node of a config expression (:func:`_eval_expr`)."""
+    if isinstance(node, ast.Constant) and not isinstance(node.value, (bytes, type(Ellipsis))):
+        return node.value
+    if (isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd))
+            and isinstance(node.operand, ast.Constant) and isinstance(node.operand.value, (int, float))
+            and not isinstance(node.operand.value, bool)):
+        return -node.operand.value if isinstance(node.op, ast.USub) else node.operand.value
+    if isinstance(node, (ast.List, ast.Tuple)):
+        items = [_value(e) for e in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Dict):
+        if any(k is None for k in node.keys):
+            raise _Refused(node, "no ** unpacking")
+        return {_key(k): _value(v) for k, v in zip(node.keys, node.values)}
+    if isinstance(node, ast.Call):
+        return _call(node)
+    dotted = _dotted(node)
+    if dotted is not None:
+        obj = _safe_name(dotted)
+        if obj is not None:
+            return obj
+    raise _Refused(node)
+
+
+def _key(node: ast.expr | None) -> Any:
+    value = _value(node) if node is not None else None
+    if not isinstance(value, (str, int, float, bool, type(None))):
+        raise _Refused(node if node is not None else ast.Constant(None), "mapping keys must be literals")
+    return value
+
+
+def _call(node: ast.Call) -> Any:
+    """``dict(k=v, ...)``; ``list(...)``/``tuple(...)`` of one literal (no other call)."""
+    name = node.func.id if isinstance(node.func, ast.Name) else None
+    if name == "dict" and not node.args and all(kw.arg is not None for kw in node.keywords):
+        return {kw.arg: _value(kw.value) for kw in node.keywords}
+    if name in ("list", "tuple") and len(node.args) <= 1 and not node.keywords:
+        items = _value(node.args[0]) if node.args else []
+        if isinstance(items, (list, tuple)):
+            return list(items) if name == "list" else tuple(items)
+    raise _Refused(node, "the only calls are dict(key=value, ...)")
+
+
+def _show(text: str, limit: int = 120) -> str:
+    """``text`` quoted for a message, cut at ``limit`` characters."""
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + "..."
 
 
 def _eval_expr(text: str, what: str) -> Any:
-    """Evaluate a config expression such as ``dict(net_arch=[64, 64], activation_fn=nn.Tanh)``."""
-    global _EVAL_NAMESPACE
-    if _EVAL_NAMESPACE is None:
-        import torch
+    """The value of a config string such as ``dict(net_arch=[64, 64], activation_fn=nn.Tanh)``, read
+    from its syntax tree: nothing in it runs as code (:data:`_ACCEPTED_TEXT` says what it may hold).
 
-        _EVAL_NAMESPACE = {"dict": dict, "list": list, "tuple": tuple, "nn": torch.nn, "th": torch,
-                           "torch": torch, "True": True, "False": False, "None": None}
+    Raises:
+        UsageError: naming ``what``: the text is not Python syntax, or holds anything else (another
+            name or attribute, a call other than ``dict``, an operator, a lambda, a subscript...).
+    """
     try:
-        return eval(text, {"__builtins__": {}}, dict(_EVAL_NAMESPACE))  # noqa: S307 (user config)
-    except Exception as exc:  # noqa: BLE001 - any failure of the user's expression
-        raise UsageError(f"{what}: cannot evaluate {text!r}: {exc}") from None
+        return _value(ast.parse(text.strip(), mode="eval").body)
+    except SyntaxError as exc:
+        raise UsageError(f"{what}: cannot parse {_show(text)} ({exc.msg}); accepted: {_ACCEPTED_TEXT}") from None
+    except ValueError as exc:  # e.g. a null byte
+        raise UsageError(f"{what}: cannot parse {_show(text)} ({exc})") from None
+    except _Refused as exc:
+        why = f" ({exc.why})" if exc.why else ""
+        raise UsageError(f"{what}: {_show(str(exc))} is not allowed{why}; accepted: {_ACCEPTED_TEXT}") from None
+    except (RecursionError, MemoryError):
+        raise UsageError(f"{what}: {_show(text, 40)} is nested too deeply") from None
 
 
 def _check_layers(layers: Any, what: str) -> None:
