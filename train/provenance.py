@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib.metadata as md
 import os
 import platform
+import re
 import shlex
 import subprocess
 import sys
@@ -19,13 +20,28 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PROJECT_ROOT", "command_line", "portable_path", "versions"]
+__all__ = ["PROJECT_ROOT", "command_line", "portable_path", "project_version", "versions"]
 
 #: The folder that holds the ``train`` package (the repository root in a source checkout).
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
 #: Distributions whose versions a results file records.
 RECORDED_DISTRIBUTIONS = ("ema-degradation", "numpy", "scipy", "torch", "stable-baselines3", "gymnasium")
+
+
+def project_version() -> str:
+    """The version of ema-degradation: ``pyproject.toml``'s in a source checkout (an editable
+    install's metadata keeps the version it was installed with), else the installed metadata's,
+    else ``"unknown"``."""
+    pyproject = PROJECT_ROOT / "pyproject.toml"
+    if pyproject.is_file():
+        match = re.search(r'^version\s*=\s*"([^"]+)"', pyproject.read_text(encoding="utf-8"), re.MULTILINE)
+        if match:
+            return match.group(1)
+    try:
+        return md.version("ema-degradation")
+    except md.PackageNotFoundError:
+        return "unknown"
 
 
 def command_line(argv: Sequence[str] | None = None, program: str = "ema-degradation") -> str:
@@ -54,6 +70,7 @@ def versions() -> dict[str, Any]:
             out[dist] = md.version(dist)
         except md.PackageNotFoundError:
             out[dist] = None
+    out["ema-degradation"] = project_version()
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..errors import UsageError
+from ..provenance import project_version
 from . import bench, compare, evaluate, pareto, report, reproduce, sweep, tune
 from . import train as train_cmd
 
@@ -54,6 +55,7 @@ def build_parser() -> Parser:
         ),
     )
     parser.add_argument("--debug", action="store_true", help="show the traceback of user errors too")
+    parser.add_argument("--version", action="version", version=f"ema-degradation {project_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for module in _COMMANDS:

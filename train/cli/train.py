@@ -23,7 +23,7 @@ from typing import Any
 from ema_env import ENV_ID
 
 from ..errors import UsageError
-from ..io import check_output_dir
+from ..io import check_output_dir, check_output_path
 from ..provenance import command_line
 from ..rl.algorithms import ALGOS
 from ..rl.run_config import (
@@ -51,7 +51,7 @@ _CONFIG_FLAGS = {
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "train",
-        help="train a Stable-Baselines3 agent (PPO, SAC, TD3) on EMADegradation-v0",
+        help=f"train an agent on EMADegradation-v0 (--algo {', '.join(ALGOS)})",
         description=(__doc__ or "").split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=(
@@ -109,9 +109,33 @@ def _check_tensorboard(folder: str | None) -> None:
                          "(pip install tensorboard)")
 
 
+def _check_device(device: str) -> None:
+    """Refuse a ``--device`` torch cannot parse, other than auto/cpu/cuda[:N], or a CUDA device this
+    machine does not have (SB3 would silently train on the CPU), before any folder is made."""
+    import torch
+
+    accepted = "accepted: auto, cpu, cuda, cuda:N"
+    if device == "auto":
+        return
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise UsageError(f"--device: {device!r} is not a torch device ({accepted})") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise UsageError(f"--device: {device!r} is not supported ({accepted})")
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise UsageError(f"--device: {device!r} asked for, but this machine has no CUDA device (use cpu or auto)")
+        if dev.index is not None and dev.index >= count:
+            raise UsageError(f"--device: {device!r} asked for, but this machine has {count} CUDA device(s) "
+                             f"(cuda:0 … cuda:{count - 1})")
+
+
 def run(args: argparse.Namespace) -> int:
     from ..rl.trainer import resume_run, start_run  # heavy (torch): only when training
 
+    _check_device(args.device)
     common = dict(device=args.device, threads=args.threads, tensorboard=args.tensorboard, progress=args.progress,
                   verbose=args.verbose, command=command_line())
     if args.resume:
@@ -137,7 +161,8 @@ def run(args: argparse.Namespace) -> int:
         keep_checkpoints=args.keep_checkpoints,
     )
     _check_tensorboard(args.tensorboard)
-    run_dir = Path(args.output) if args.output else _default_output(cfg["algo"], cfg["seed"])
+    run_dir = (check_output_path(args.output, "--output") if args.output is not None
+               else _default_output(cfg["algo"], cfg["seed"]))
     if run_dir.exists() and not run_dir.is_dir():
         raise UsageError(f"--output: {run_dir} exists and is not a folder")
     created = not run_dir.exists()

@@ -1,0 +1,327 @@
+"""Rewrite the generated tables of README.md and docs/*.md from the committed outputs.
+
+Each table sits between two markers::
+
+    <!-- BEGIN generated: NAME -->
+    ...
+    <!-- END generated: NAME -->
+
+and is produced by the function ``BLOCKS[NAME]``, which reads named files under ``docs/results/``
+(the outputs of ``ema-degradation compare``, ``pareto`` and ``report`` committed with the
+project). The prose around the markers is hand-written.
+
+Usage::
+
+    python docs/build.py            # rewrite every generated block
+    python docs/build.py --check    # exit 1 and name every block that differs from its files
+    python docs/build.py --root DIR # the same on a copy of the project at DIR
+
+Only the standard library: the tables are plain Markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+RESULTS = Path("docs/results")
+MARKER = re.compile(r"(<!-- BEGIN generated: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)(<!-- END generated: (?P=name) -->)",
+                    re.DOTALL)
+
+
+class BlockError(Exception):
+    """A block that cannot be produced: an unknown name, or a missing or malformed results file."""
+
+
+# ----------------------------------------------------------------------------------- formatting
+
+
+def fmt(v: Any) -> str:
+    """A number as ``ema-degradation`` prints it: 4 significant digits, scientific outside
+    [1e-3, 1e6); ``–`` for a missing value."""
+    if v is None or v == "":
+        return "–"
+    if isinstance(v, str):
+        v = float(v)
+    if v == 0:
+        return "0"
+    return f"{v:.4g}" if 1e-3 <= abs(v) < 1e6 else f"{v:.3e}"
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[str]], right_from: int = 1) -> str:
+    """A Markdown table; columns from ``right_from`` on are right-aligned."""
+    align = ["---" if i < right_from else "---:" for i in range(len(header))]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def iqm_cell(stat: dict[str, Any] | None) -> str:
+    """``IQM [95 % CI]`` of a report's statistic (``–`` if absent)."""
+    if not stat or stat.get("iqm") is None:
+        return "–"
+    lo, hi = stat.get("iqm_ci95") or (None, None)
+    return f"{fmt(stat['iqm'])} [{fmt(lo)}, {fmt(hi)}]"
+
+
+# ----------------------------------------------------------------------------------- reading
+
+
+def read_json(root: Path, rel: str) -> Any:
+    path = root / RESULTS / rel
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise BlockError(f"missing {RESULTS / rel}") from None
+    except json.JSONDecodeError as exc:
+        raise BlockError(f"{RESULTS / rel} is not JSON: {exc}") from None
+
+
+def read_summary(root: Path, folder: str) -> list[dict[str, str]]:
+    path = root / RESULTS / folder / "summary.csv"
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            return list(csv.DictReader(f))
+    except FileNotFoundError:
+        raise BlockError(f"missing {RESULTS / folder / 'summary.csv'}") from None
+
+
+# ----------------------------------------------------------------------------------- compare
+
+
+def _wide(summary: list[dict[str, str]], cell: Callable[[dict[str, str]], str]) -> str:
+    """One row per policy, one column per scenario (the layout ``compare`` prints)."""
+    policies = list(dict.fromkeys(s["policy"] for s in summary))
+    scenarios = list(dict.fromkeys(s["scenario"] for s in summary))
+    by = {(s["policy"], s["scenario"]): s for s in summary}
+    rows = [[f"`{p}`", *(cell(by[p, g]) if (p, g) in by else "" for g in scenarios)] for p in policies]
+    return table(["policy", *scenarios], rows)
+
+
+def _na(s: dict[str, str], text: str) -> str:
+    return "n/a" if s["episodes"] in ("0", "") else text
+
+
+def compare_ratio(folder: str, column: str = "J_ratio") -> Callable[[Path], str]:
+    def block(root: Path) -> str:
+        return _wide(read_summary(root, folder), lambda s: _na(s, fmt(s[column])))
+    block.__doc__ = f"{column} per policy and scenario, from {RESULTS / folder / 'summary.csv'}."
+    return block
+
+
+def compare_rmse(folder: str) -> Callable[[Path], str]:
+    def block(root: Path) -> str:
+        return _wide(read_summary(root, folder),
+                     lambda s: _na(s, f"{fmt(s['rmse'])} / {fmt(s['peak_temperature'])}"))
+    block.__doc__ = f"tracking RMSE / peak temperature, from {RESULTS / folder / 'summary.csv'}."
+    return block
+
+
+def compare_commands(root: Path) -> str:
+    """The command and wall time of each committed ``compare`` output (results.json, timing.json)."""
+    rows = []
+    for folder in sorted(p.name for p in (root / RESULTS).glob("compare_*") if p.is_dir()):
+        rec = read_json(root, f"{folder}/results.json")
+        wall = read_json(root, f"{folder}/timing.json").get("wall_time_s")
+        n_agents = len(rec.get("agents") or [])
+        n_policies = len(rec.get("policies") or [])
+        rows.append([f"`{RESULTS / folder}/`", f"`{rec['command']}`", str(n_policies - n_agents),
+                     str(n_agents), fmt(wall)])
+    return table(["output", "command", "analytic policies", "agents", "wall time (s)"], rows, right_from=2)
+
+
+# ----------------------------------------------------------------------------------- pareto
+
+
+def pareto_ratio(folder: str) -> Callable[[Path], str]:
+    def block(root: Path) -> str:
+        rec = read_json(root, f"{folder}/pareto.json")
+        grid = rec["q1_grid"]
+        by = {(p["policy"], p["Q1"]): p for p in rec["points"]}
+        policies = list(dict.fromkeys(p["policy"] for p in rec["points"]))
+        rows = [[f"`{p}`", *(fmt(by[p, q]["J_ratio"]) if (p, q) in by else "" for q in grid)] for p in policies]
+        return f"`{rec['command']}`\n\n" + table(["policy \\ Q1", *(f"{q:.0e}".replace("+", "") for q in grid)], rows)
+    block.__doc__ = f"held-out J / J* per policy and Q1, from {RESULTS / folder / 'pareto.json'}."
+    return block
+
+
+# ----------------------------------------------------------------------------------- reports
+
+#: The reports over seeds of the shipped algorithms (``ema-degradation report``), in reading order.
+SEED_REPORTS = (
+    "learned/report_lspi_linear.json", "learned/report_lspi_abs.json",
+    "learned/report_res60_linear.json", "learned/report_res60_abs.json",
+    "learned/report_residual_lspi_linear.json", "learned/report_residual_lspi_abs.json",
+    "learned/report_ars_5seeds.json", "learned/report_ppo_5seeds.json", "learned/report_sac_5seeds.json",
+    "learned/report_td3_linear_5seeds.json", "learned/report_td3_abs_5seeds.json",
+)
+
+
+def _agents(root: Path, files: Sequence[str]):
+    """(file, thermal model, label, agent entry) of every agent of the reports ``files``."""
+    for rel in files:
+        rep = read_json(root, rel)
+        for model in sorted(rep["by_thermal_model"]):
+            for label, entry in rep["by_thermal_model"][model]["agents"].items():
+                yield rel, model, label, entry
+
+
+def _span(values: Sequence[float] | None, digits: str = ".0f") -> str:
+    vals = [v for v in (values or []) if v is not None]
+    if not vals:
+        return "–"
+    lo, hi = min(vals), max(vals)
+    return f"{lo:{digits}}" if lo == hi else f"{lo:{digits}}–{hi:{digits}}"
+
+
+def seeds_heldout(root: Path) -> str:
+    """Held-out J / J* over seeds of each shipped algorithm (the SEED_REPORTS)."""
+    rows = []
+    for rel, model, label, e in _agents(root, SEED_REPORTS):
+        stat = e.get("heldout", {}).get("J_ratio")
+        if stat is None:
+            continue
+        per_seed = ", ".join(fmt(v) for v in stat["values"])
+        rows.append([f"`{label}`", model, str(e["seeds"]), iqm_cell(stat), fmt(stat["best"]), per_seed,
+                     f"`{RESULTS / rel}`"])
+    return table(["algorithm", "thermal model", "seeds", "held-out J / J*: IQM [95 % CI]", "best", "per seed",
+                  "report"], rows, right_from=2)
+
+
+def seeds_scenarios(root: Path) -> str:
+    """IQM of J / J* over seeds on every scenario of the default suite (the SEED_REPORTS)."""
+    rows, scenarios = [], ["fig2_q1=1e2", "fig2_q1=1e8", "fig2_q1=1e9", "fig3_q1=1e2", "fig3_q1=1e8", "fig3_q1=1e9"]
+    for _rel, model, label, e in _agents(root, SEED_REPORTS):
+        if not any(s in e for s in scenarios):
+            continue
+        rows.append([f"`{label}`", model, *(fmt(e[s]["J_ratio"]["iqm"]) if s in e else "–" for s in scenarios)])
+    return table(["algorithm", "thermal model", *scenarios], rows, right_from=2)
+
+
+def training_cost(root: Path) -> str:
+    """Training steps and wall time per run of each shipped algorithm (the SEED_REPORTS)."""
+    rows = []
+    for rel, model, label, e in _agents(root, SEED_REPORTS):
+        rows.append([f"`{label}`", model, str(e["seeds"]), _span(e.get("timesteps"), ",.0f"),
+                     _span(e.get("wall_time_s")), f"`{RESULTS / rel}`"])
+    return table(["algorithm", "thermal model", "seeds", "steps per run", "wall time per run (s)", "report"],
+                 rows, right_from=2)
+
+
+def analytic_reference(root: Path) -> str:
+    """The analytic policies on the suite of the reports (the agents' ±10-rad bound for
+    ``causal_preview20``), from the SAC report."""
+    rep = read_json(root, "learned/report_sac_5seeds.json")
+    rows = []
+    for model in sorted(rep["by_thermal_model"]):
+        for name, per in rep["by_thermal_model"][model]["analytic"].items():
+            rows.append([f"`{name}`", model, *(fmt(per[s]["J_ratio"]) if s in per else "–" for s in
+                                               ("heldout", "fig2_q1=1e8", "fig3_q1=1e8"))])
+    return table(["policy", "thermal model", "held-out", "fig2_q1=1e8", "fig3_q1=1e8"], rows, right_from=2)
+
+
+def lspi_q1(root: Path) -> str:
+    """The Q1-conditioned LSPI over five seeds at the paper's three Q1 (heldout_q1 and fig2 suites),
+    with the causal LQT of the same 60-step window re-designed at each Q1."""
+    rows = []
+    for model, suffix in (("linear", ""), ("abs", "_abs")):
+        for suite in ("heldout_q1", "fig2"):
+            rep = read_json(root, f"learned/report_lspi_q1{suffix}_{suite}.json")
+            tm = rep["by_thermal_model"][model]
+            for label, e in tm["agents"].items():
+                scen = [k for k in e if isinstance(e[k], dict) and "J_ratio" in e[k]]
+                for s in scen:
+                    stat = e[s]["J_ratio"]
+                    ref = tm["analytic"].get("causal_preview60", {}).get(s, {}).get("J_ratio")
+                    rows.append([f"`{label}`", model, s, str(e["seeds"]), iqm_cell(stat),
+                                 ", ".join(fmt(v) for v in stat["values"]), fmt(ref)])
+    return table(["agent", "thermal model", "scenario", "seeds", "J / J*: IQM [95 % CI]", "per seed",
+                  "causal LQT, 60-step window"], rows, right_from=3)
+
+
+# ----------------------------------------------------------------------------------- the blocks
+
+BLOCKS: dict[str, Callable[[Path], str]] = {
+    "compare-linear-j": compare_ratio("compare_linear"),
+    "compare-linear-rmse": compare_rmse("compare_linear"),
+    "compare-abs-j": compare_ratio("compare_abs"),
+    "compare-abs-j-exact": compare_ratio("compare_abs", "J_ratio_exact"),
+    "compare-abs-rmse": compare_rmse("compare_abs"),
+    "compare-output-j": compare_ratio("compare_output"),
+    "compare-output-rmse": compare_rmse("compare_output"),
+    "compare-commands": compare_commands,
+    "pareto-linear": pareto_ratio("pareto_linear"),
+    "pareto-abs": pareto_ratio("pareto_abs"),
+    "seeds-heldout": seeds_heldout,
+    "seeds-scenarios": seeds_scenarios,
+    "training-cost": training_cost,
+    "analytic-reference": analytic_reference,
+    "lspi-q1": lspi_q1,
+}
+
+
+def pages(root: Path) -> list[Path]:
+    """README.md and docs/*.md under ``root`` (those that exist)."""
+    out = [root / "README.md"] if (root / "README.md").is_file() else []
+    return out + sorted((root / "docs").glob("*.md"))
+
+
+def render(root: Path, text: str) -> tuple[str, list[tuple[str, str]]]:
+    """``text`` with every generated block rewritten, and the (name, reason) of blocks that failed."""
+    failures: list[tuple[str, str]] = []
+
+    def sub(m: re.Match[str]) -> str:
+        name = m.group("name")
+        try:
+            if name not in BLOCKS:
+                raise BlockError(f"no generator named {name!r} (known: {', '.join(BLOCKS)})")
+            body = BLOCKS[name](root)
+        except BlockError as exc:
+            failures.append((name, str(exc)))
+            return m.group(0)
+        except (KeyError, TypeError, ValueError) as exc:
+            failures.append((name, f"a results file lacks what the table reads: {exc!r}"))
+            return m.group(0)
+        return m.group(1) + body + m.group(4)
+
+    return MARKER.sub(sub, text), failures
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Rewrite (or ``--check``) the generated blocks; returns the exit status."""
+    ap = argparse.ArgumentParser(prog="docs/build.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 naming each stale block")
+    ap.add_argument("--root", type=Path, default=Path(__file__).resolve().parent.parent,
+                    help="the project folder (default: the one holding this script)")
+    args = ap.parse_args(argv)
+    root = args.root.resolve()
+    stale: list[str] = []
+    broken: list[str] = []
+    for page in pages(root):
+        old = page.read_text(encoding="utf-8")
+        new, failures = render(root, old)
+        rel = page.relative_to(root).as_posix()
+        broken += [f"{rel}: block {name}: {reason}" for name, reason in failures]
+        if new == old:
+            continue
+        if args.check:
+            old_blocks = {m.group("name"): m.group("body") for m in MARKER.finditer(old)}
+            new_blocks = {m.group("name"): m.group("body") for m in MARKER.finditer(new)}
+            stale += [f"{rel}: block {n} differs from the committed outputs ({(BLOCKS[n].__doc__ or '').strip()})"
+                      for n in new_blocks if new_blocks[n] != old_blocks.get(n)]
+        else:
+            page.write_text(new, encoding="utf-8")
+            print(f"rewrote {rel}")
+    for line in broken + stale:
+        print(f"docs/build.py: {line}", file=sys.stderr)
+    return 1 if broken or stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
