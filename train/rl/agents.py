@@ -19,7 +19,10 @@ observation bounds): :meth:`TrainedAgent.check_env` (and ``load_agent(path, env_
 raise a ``ValueError`` naming both spaces and the env kwargs that differ.
 
 Loading checks every file and raises :class:`AgentLoadError` (a :class:`train.errors.UsageError`)
-naming the file and what is wrong with it. ``vecnormalize.pkl`` and ``model.zip`` are pickles:
+naming the file and what is wrong with it: among others a ``vecnormalize.pkl`` whose settings
+contradict ``config.yml``'s ``normalize``, or whose statistics do not match the fingerprint
+``vecnormalize_sha256`` that ``ema-degradation train`` records in ``config.yml``
+(:func:`normalizer_fingerprint`; folders without it, e.g. older runs, are not checked on that point). ``vecnormalize.pkl`` and ``model.zip`` are pickles:
 load agent folders from sources you trust, as with any Stable-Baselines3 model.
 """
 
@@ -50,6 +53,9 @@ __all__ = [
     "TrainedAgent",
     "load_agent",
     "load_normalizer",
+    "check_normalizer",
+    "normalizer_fingerprint",
+    "FINGERPRINT_KEY",
     "find_agents",
     "agent_thermal_model",
     "read_agent_config",
@@ -365,12 +371,76 @@ def read_agent_config(folder: str | Path) -> dict[str, Any]:
     return cfg
 
 
-def load_normalizer(path: str | Path) -> Any:
+#: The ``config.yml`` key holding :func:`normalizer_fingerprint` of the folder's ``vecnormalize.pkl``.
+FINGERPRINT_KEY = "vecnormalize_sha256"
+#: ``VecNormalize`` settings that a run's ``config.yml`` records under ``normalize``.
+_NORMALIZE_SETTINGS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
+
+
+def normalizer_fingerprint(norm: Any) -> str:
+    """sha256 (hex) of ``VecNormalize`` statistics: ``norm_obs``, ``clip_obs``, ``epsilon`` and the
+    observation ``mean``, ``var``, ``count`` as float64 bytes (what :meth:`TrainedAgent.predict` uses)."""
+    import hashlib
+
+    state = vars(norm)  # getattr would recurse into a missing venv
+    h = hashlib.sha256()
+    h.update(b"norm_obs=%d;" % bool(state.get("norm_obs")))
+    h.update(np.asarray([state.get("clip_obs"), state.get("epsilon")], dtype=np.float64).tobytes())
+    rms = state.get("obs_rms")
+    for key, r in (sorted(rms.items()) if isinstance(rms, dict) else [("", rms)]):
+        h.update(f"obs_rms{key}:".encode())
+        if r is not None:
+            for a in (r.mean, r.var, r.count):
+                h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _setting_differs(recorded: Any, actual: Any) -> bool:
+    if isinstance(recorded, bool) or isinstance(actual, bool):
+        return type(recorded) is not type(actual) or recorded != actual
+    try:
+        return not np.isclose(float(recorded), float(actual), rtol=1e-9, atol=0.0)
+    except (TypeError, ValueError):
+        return True
+
+
+def check_normalizer(norm: Any, config: dict[str, Any], path: str | Path) -> None:
+    """Raise unless the ``VecNormalize`` ``norm`` (loaded from ``path``, before
+    :func:`load_normalizer` freezes it) agrees with its folder's ``config.yml`` (``config``).
+
+    Checked: every setting ``config.yml`` records under ``normalize`` (``norm_obs``,
+    ``norm_reward``, ``clip_obs``, ``clip_reward``, ``gamma``, ``epsilon``) equals the pickle's, and,
+    if ``config.yml`` records ``vecnormalize_sha256`` (written by ``ema-degradation train``), the
+    statistics' :func:`normalizer_fingerprint` equals it. Folders without either key (older runs,
+    other tools' logs) are not checked on that point.
+
+    Raises:
+        AgentLoadError: naming ``path``, the setting and both values, or the fingerprint mismatch.
+    """
+    state = vars(norm)
+    recorded = config.get("normalize")
+    if isinstance(recorded, dict):
+        bad = [f"{key}: config.yml says {recorded[key]!r}, the file has {state.get(key)!r}"
+               for key in _NORMALIZE_SETTINGS if key in recorded and _setting_differs(recorded[key], state.get(key))]
+        if bad:
+            raise AgentLoadError(f"{path} contradicts its folder's config.yml ({'; '.join(bad)}): the files do not "
+                                 "belong together")
+    expected = config.get(FINGERPRINT_KEY)
+    if expected is not None and normalizer_fingerprint(norm) != str(expected):
+        raise AgentLoadError(f"{path}: its statistics do not match the fingerprint in config.yml "
+                             f"({FINGERPRINT_KEY}): the file was swapped or edited")
+
+
+def load_normalizer(path: str | Path, config: dict[str, Any] | None = None) -> Any:
     """The frozen ``VecNormalize`` statistics of ``path`` (no env attached: normalize_obs only).
+
+    ``config``: the folder's ``config.yml``, if the file is to be checked against it
+    (:func:`check_normalizer`).
 
     Raises:
         AgentLoadError: the file is missing, not a pickle of ``VecNormalize`` statistics, or its
-            statistics are not finite.
+            statistics are not finite; with ``config``: it contradicts ``config.yml``'s ``normalize``
+            settings or its ``vecnormalize_sha256`` fingerprint.
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -388,6 +458,8 @@ def load_normalizer(path: str | Path) -> Any:
     if norm.norm_obs and (rms is None or not np.all(np.isfinite(rms.mean)) or not np.all(np.isfinite(rms.var))
                           or np.any(np.asarray(rms.var) < 0)):
         raise AgentLoadError(f"{path}: the observation statistics are not finite (NaN/inf mean or variance)")
+    if config is not None:
+        check_normalizer(norm, config, path)
     norm.training = False
     norm.norm_reward = False
     return norm
@@ -410,7 +482,9 @@ def load_agent(
     Raises:
         AgentLoadError: a missing folder or file, a file that cannot be read or is not what it
             should be, env kwargs in ``config.yml`` that the env rejects, a model whose spaces do
-            not match them, normalisation statistics of another size or not finite.
+            not match them, normalisation statistics of another size or not finite, statistics
+            whose settings contradict ``config.yml``'s ``normalize`` or that do not match its
+            ``vecnormalize_sha256`` fingerprint (:func:`check_normalizer`).
         ValueError: an ``env_kwargs`` env that does not fit.
     """
     folder = Path(path)
@@ -439,7 +513,7 @@ def load_agent(
     except Exception as exc:  # noqa: BLE001 - a damaged zip/pickle raises almost anything
         raise AgentLoadError(f"{folder / 'model.zip'} is not a loadable {config['algo']} model "
                              f"({type(exc).__name__}: {exc})") from None
-    normalizer = load_normalizer(folder / "vecnormalize.pkl")
+    normalizer = load_normalizer(folder / "vecnormalize.pkl", config)
     stack = int((config.get("hyperparams") or {}).get("frame_stack", 1))
     obs_shape = ((trained.observation_space().shape[0] + (1 if config["algo"] in RESIDUAL else 0)) * stack,)
     if model.observation_space.shape != obs_shape:

@@ -51,7 +51,7 @@ from ..evaluation.policies import AgentRows
 from ..evaluation.rollout import simulate
 from ..io import RunLock, atomic_save, atomic_write_text, write_json
 from ..provenance import command_line, versions
-from .agents import TrainedAgent, load_normalizer
+from .agents import FINGERPRINT_KEY, TrainedAgent, load_normalizer, normalizer_fingerprint
 from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 from .callbacks import BoundaryCallback, CommonEpisodesCallback
 from .hyperparams import algo_kwargs, reward_scaling
@@ -293,10 +293,20 @@ class Trainer:
         if self.best is None:
             shutil.rmtree(best_dir, ignore_errors=True)
             return
+        best_dir.mkdir(parents=True, exist_ok=True)
+        self._write_agent_config(best_dir, None)  # a stale fingerprint goes before the files change
         _copy_file(self.ckpt_dir / self.best["model"], best_dir / "model.zip")
         _copy_file(self.ckpt_dir / self.best["vecnormalize"], best_dir / "vecnormalize.pkl")
-        _copy_file(self.run_dir / "config.yml", best_dir / "config.yml")
+        self._write_agent_config(best_dir, load_normalizer(best_dir / "vecnormalize.pkl"))
         write_json(best_dir / "best.json", self.best, indent=2)
+
+    def _write_agent_config(self, folder: Path, normalizer: Any) -> None:
+        """``folder/config.yml``: the run configuration with the fingerprint of ``normalizer`` (the
+        statistics of ``folder/vecnormalize.pkl``; None: without a fingerprint)."""
+        cfg = {k: v for k, v in self.cfg.items() if k != FINGERPRINT_KEY}
+        if normalizer is not None:
+            cfg[FINGERPRINT_KEY] = normalizer_fingerprint(normalizer)
+        atomic_write_text(folder / "config.yml", dump_config(cfg))
 
     def _write_evaluations(self) -> None:
         ev = self.evaluations
@@ -447,8 +457,10 @@ class Trainer:
         self.overhead += time.perf_counter() - t0
         if self.last_ckpt_t != t or not (self.ckpt_dir / "manifest.json").exists():
             self.save_checkpoint(t)
+        self._write_agent_config(self.run_dir, None)  # a stale fingerprint goes before the files change
         atomic_save(self.run_dir / "model.zip", self.model.save)
         atomic_save(self.run_dir / "vecnormalize.pkl", self.normalizer.save)
+        self._write_agent_config(self.run_dir, self.normalizer)
         wall = self._wall()
         overhead = self.overhead_before + self.overhead
         steps_this = t - int(self.segments[-1]["start"])

@@ -70,3 +70,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 8935310668e6e2997fa48ba722b9ee330b957af3
   git_dirty: true
+vecnormalize_sha256: 202cc931800d4adfeecdbff48579cd7867b4672695229fadde0143b8948443dd

@@ -70,3 +70,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 628206ce0322314ed4b2b0cdc7b6ee8ad07f1974
   git_dirty: false
+vecnormalize_sha256: 69adccf283704aef928f03922db33b7982b9588184ef4703b47df78532383d3b

@@ -68,3 +68,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 1b31c7dc8174ff5925818106fc50d8908e62fcdf
   git_dirty: false
+vecnormalize_sha256: 38e7a49307f93f2798c0a7830b149756252945fb7256d8b07ede5da83444d7ad

@@ -81,3 +81,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 9974793a175d84b192d30de6a38c9e67c0251ec8
   git_dirty: false
+vecnormalize_sha256: 38e7a49307f93f2798c0a7830b149756252945fb7256d8b07ede5da83444d7ad

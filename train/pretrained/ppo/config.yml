@@ -73,3 +73,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 557514e3650ba9080a037ae99f0c3a8d08ad58d2
   git_dirty: true
+vecnormalize_sha256: 5a20793438b0cd6de7ed06cc291092165250a46f38a26fedfca5d9eb2cf1b6d3

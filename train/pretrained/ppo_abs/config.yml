@@ -73,3 +73,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 557514e3650ba9080a037ae99f0c3a8d08ad58d2
   git_dirty: true
+vecnormalize_sha256: 99bcd4f928e07690105910f372714d357de4bb0cb8f113d32e5fdce3cc031aa5

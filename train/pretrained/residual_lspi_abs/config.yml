@@ -72,3 +72,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 628206ce0322314ed4b2b0cdc7b6ee8ad07f1974
   git_dirty: true
+vecnormalize_sha256: 38e7a49307f93f2798c0a7830b149756252945fb7256d8b07ede5da83444d7ad

@@ -69,3 +69,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 34060944078968192a1acc3ffb6f3dc9ab697ac8
   git_dirty: false
+vecnormalize_sha256: d47e5e4ae0fb982dbb952c752091c77dd038dfada081f8200c2f6c0176af3315

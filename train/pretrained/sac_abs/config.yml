@@ -71,3 +71,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 34060944078968192a1acc3ffb6f3dc9ab697ac8
   git_dirty: false
+vecnormalize_sha256: ea9353fe4029a3fe5173c8e0a4d92804632a4bb8915a13133eb78541dfeb2094

@@ -73,3 +73,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: b03d8f41ec1342425003023ca763c72160052526
   git_dirty: true
+vecnormalize_sha256: 68bb4a8aeef5162719d82a3661c8a2980823ddb11a8711cccf522c6c7765fe5e

@@ -73,3 +73,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 2fe452dc7178cc2ef9f9f98b5aeed6b9115ee4ff
   git_dirty: false
+vecnormalize_sha256: 143cbda5fef8eaa24f3bb47ea719b40dc5f4186caa985294997889c889455277

@@ -73,3 +73,4 @@ versions:
   gymnasium: 1.4.0
   git_commit: 34060944078968192a1acc3ffb6f3dc9ab697ac8
   git_dirty: true
+vecnormalize_sha256: a66389047eca2ace556f409d1613a9b038c7431c49fd7f00f2683f6721973a43
