@@ -30,7 +30,8 @@ of the true optimum of the environment's model** (not of an idealised integral).
 per group the relaxation is exact where heat is costly. The plan's inputs, simulated with the
 env's own ``config.model.step`` and costed with :func:`ema_env.cost.stage_utility` /
 :func:`ema_env.cost.terminal_cost` exactly as the environment does, give an **upper bound**;
-``gap = (UB − LB) / |LB|``. The bound is tight when heat costs (``Δd_k ≥ 0``, e.g. ``d_0 ≥ 0``
+``gap = (UB − LB) / |LB|`` (absolute below ``|LB| = 1e-12``); ``LB ≥ 0`` since the cost is a sum
+of quadratic forms with positive semidefinite weights. The bound is tight when heat costs (``Δd_k ≥ 0``, e.g. ``d_0 ≥ 0``
 and ``T0 ≥ 0``); a terminal ``Δd_N`` of the wrong sign can make heat attractive at the end,
 which the relaxation exploits (a gap that refinement cannot close: it is reported).
 
@@ -444,6 +445,11 @@ def solve_optimal(
                 "the lower bound could not be certified: the relaxation prices heat negatively at "
                 f"{cert['n_deficit']} samples and Q1 = 0 gives no bound on the heat there"
             )
+        # Every term of J is a quadratic form with a positive semidefinite weight (make_weights
+        # checks Q, R, Q1, S_N, P_N), so J >= 0 for every input: 0 is a valid lower bound, and a
+        # negative certificate (the dual's round-off around an optimum of 0, e.g. a zero reference
+        # from rest) is raised to it rather than reported as a negative J*.
+        lb = max(lb, 0.0)
         gap = _gap(lb, J_ub)
         if lb > J_ub + 1e-9 * max(1.0, abs(J_ub)):
             raise OptimalControlError(

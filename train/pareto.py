@@ -33,6 +33,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from .errors import UsageError
+from .evaluation.metrics import ratio
 from .evaluation.optimum import OptimumPool
 from .evaluation.policies import PolicyEntry
 from .evaluation.protocol import evaluate
@@ -126,8 +127,7 @@ def pareto_points(
                 continue
             star = res["optima"].get(s.name)
             if star is not None and star.plan is not None:
-                plans.append({**star.plan, "J_star": star.J_star, "J_ratio": star.upper_bound / star.J_star
-                              if star.J_star else None, "J_star_gap": star.gap})
+                plans.append({**star.plan, "J_star": star.J_star, "J_ratio": ratio(star.upper_bound, star.J_star), "J_star_gap": star.gap})
             if star is None or star.reason:
                 missing.append({"scenario": s.name, "reason": star.reason if star is not None else "not solved"})
         points.append({"policy": OPTIMUM, **_point(plans, float(q)), "not_certified": missing})

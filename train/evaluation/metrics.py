@@ -10,7 +10,8 @@ that the episode's heating consumes beyond ageing at ambient temperature: Montsi
 class F at a 40 °C ambient, :mod:`train.evaluation.insulation`), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
 (1 if the episode terminated before N) and ``steps``; for a policy that estimates the state
 (``observation="output"``) ``est_rmse_<state>``, the RMSE of ``ẑ_{k|k} − z_k`` per component. :func:`ratio` divides two costs and says
-``None`` (undefined) when the denominator is zero or not finite.
+``None`` (undefined) when the denominator is zero (unless both are: then 1) or either is not finite;
+:func:`undefined_ratio` says why.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from .rollout import Episode
 #: The insulation of the ``life_consumed`` metric (class F, 40 °C ambient, 20 000 h).
 DEFAULT_INSULATION = InsulationModel()
 
-__all__ = ["METRICS", "SUMMARY_METRICS", "episode_metrics", "ratio", "summary_group", "summarise"]
+__all__ = ["METRICS", "SUMMARY_METRICS", "ZERO_COST", "episode_metrics", "ratio", "undefined_ratio", "summary_group",
+           "summarise"]
 
 #: The components of the state, for the estimation RMSE.
 STATE_NAMES = ("i_m", "theta_m", "omega_m", "theta_l", "omega_l", "d")
@@ -41,7 +43,11 @@ SUMMARY_METRICS = ("J_ratio", "J_ratio_exact", "J", "J_star_gap", "rmse", "peak_
 
 
 def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel = DEFAULT_INSULATION) -> dict[str, float]:
-    """The metrics of the module docstring for one episode run under ``config``."""
+    """The metrics of the module docstring for one episode run under ``config``.
+
+    Raises:
+        FloatingPointError: a metric is inf or NaN (outside what the env's validation allows).
+    """
     m = config.model
     T = ep.steps
     J_tr = float(ep.tracking.sum()) + ep.terminal_tracking
@@ -52,7 +58,7 @@ def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel 
     else:
         err = np.linalg.norm(ep.Z[:, :5], axis=1)
     limit = config.action_limit
-    return {
+    out = {
         "J": J_tr + J_in + J_de,
         "J_tracking": J_tr,
         "J_input": J_in,
@@ -68,6 +74,21 @@ def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel 
         "steps": float(T),
         **_estimation_rmse(ep),
     }
+    _check_finite(out)
+    return out
+
+
+def _check_finite(metrics: dict[str, float | None]) -> None:
+    """The env's validated ranges (docs/model.md §5) keep every cost and state finite; a metric that
+    is not is never reported as a number.
+
+    Raises:
+        FloatingPointError: naming the metrics that are inf or NaN.
+    """
+    bad = {k: v for k, v in metrics.items() if v is not None and not np.isfinite(v)}
+    if bad:
+        raise FloatingPointError(f"episode metrics not finite: {bad}; the episode left float64's range, which the "
+                                 "validated ranges of the env's arguments should prevent")
 
 
 def _estimation_rmse(ep: Episode) -> dict[str, float | None]:
@@ -77,11 +98,31 @@ def _estimation_rmse(ep: Episode) -> dict[str, float | None]:
     return {k: float(v) for k, v in zip(ESTIMATION_METRICS, np.sqrt(np.mean(err**2, axis=0)))}
 
 
+#: Costs at most this large (absolute) are zero: the certified optimum's absolute accuracy there
+#: (:func:`controllers.solve_optimal` measures its gap absolutely below it).
+ZERO_COST = 1e-12
+
+
 def ratio(num: float | None, den: float | None) -> float | None:
-    """``num / den``, or ``None`` (undefined) if either is missing or ``den`` is zero or not finite."""
-    if num is None or den is None or not np.isfinite(den) or den == 0.0:
+    """``num / den`` of two costs (``J / J*``), or ``None`` (undefined) if either is missing or not
+    finite, or ``den`` is zero (``|den| <= ZERO_COST``: the optimum costs nothing) and ``num`` is
+    not; two zero costs give 1 (the policy is optimal)."""
+    if num is None or den is None or not (np.isfinite(den) and np.isfinite(num)):
         return None
+    if abs(den) <= ZERO_COST:
+        return 1.0 if abs(num) <= ZERO_COST else None
     return float(num) / float(den)
+
+
+def undefined_ratio(J: float | None, J_star: float | None) -> str:
+    """Why ``ratio(J, J_star)`` is undefined (``""`` if it is defined or ``J*`` is simply missing)."""
+    if J_star is None or J is None:
+        return ""
+    if not (np.isfinite(J) and np.isfinite(J_star)):
+        return f"J = {J!r}, J* = {J_star!r} not finite"
+    if abs(J_star) <= ZERO_COST < abs(J):
+        return f"J* = 0 (the optimum costs nothing) and J = {J:.4g}: ratio undefined"
+    return ""
 
 
 def summary_group(row: dict[str, Any]) -> str:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,17 +22,20 @@ from rich.console import Console
 from rich.table import Table
 
 from ..io import atomic_write_text, write_json
-from .metrics import SUMMARY_METRICS, summarise
+from .metrics import SUMMARY_METRICS, summarise, undefined_ratio
 from .protocol import FULL_INFORMATION
 
 __all__ = ["write_results", "print_tables", "fmt"]
 
 
 def fmt(v: Any) -> str:
-    """A number for a table: 4 significant digits, scientific outside [1e-3, 1e6); ``-`` for None."""
+    """A number for a table: 4 significant digits, scientific outside [1e-3, 1e6); ``-`` for None,
+    ``undefined`` for inf or NaN (never printed as a result)."""
     if v is None:
         return "-"
     if isinstance(v, float):
+        if not math.isfinite(v):
+            return "undefined"
         if v == 0:
             return "0"
         a = abs(v)
@@ -82,7 +86,8 @@ def _cell_na(s: dict[str, Any], text: str) -> str:
 def print_tables(summary: list[dict[str, Any]], rows: list[dict[str, Any]] | None = None, title: str = "evaluation",
                  per_scenario: bool = False, file: Any = None) -> None:
     """The summary as the two at-a-glance tables (module docstring), the full per-scenario table
-    of ``rows`` if ``per_scenario``, and the reasons of any policy not available for a scenario."""
+    of ``rows`` if ``per_scenario``, why a row's ``J / J*`` is undefined (``J* = 0``), and the
+    reasons of any policy not available for a scenario."""
     console = Console(file=file, width=220)
     gaps = [s["J_star_gap"] for s in summary if s.get("J_star_gap") is not None]
     star = ("J* = the certified optimum of the simulated model" + (f", gap ≤ {max(gaps):.2g}" if gaps and max(gaps) > 0
@@ -105,6 +110,11 @@ def print_tables(summary: list[dict[str, Any]], rows: list[dict[str, Any]] | Non
         for r in rows:
             table.add_row(*(fmt(r.get(c)) for c in cols))
         console.print(table)
+    for r in rows or ():
+        why = undefined_ratio(r.get("J"), r.get("J_star")) if r.get("available", True) else ""
+        if why:
+            console.print(f"[yellow]J / J* undefined[/yellow]: {r['policy']} on {r['scenario']}: {why}",
+                          markup=True, highlight=False)
     missing = [s for s in summary if s["unavailable"]]
     for s in missing:
         console.print(f"[yellow]not available[/yellow]: {s['policy']} on {s['scenario']}: {s['unavailable']}",
