@@ -123,6 +123,16 @@ def compare_rmse(folder: str) -> Callable[[Path], str]:
     return block
 
 
+def fig3_claims(root: Path) -> str:
+    """Peak winding temperature and tracking RMSE of the paper's recursion and the exact LQT on the
+    paper's Fig. 3 scenarios, from docs/results/compare_linear/summary.csv."""
+    summary = read_summary(root, "compare_linear")
+    rows = [[f"`{s['policy']}`", s["scenario"], fmt(s["peak_temperature"]), fmt(s["rmse"]), fmt(s["sum_dd2"])]
+            for s in summary if s["scenario"].startswith("fig3") and s["policy"] in ("paper", "exact")]
+    rows.sort(key=lambda r: (r[0] != "`paper`", r[1]))
+    return table(["policy", "scenario", "peak T (K)", "tracking RMSE (rad)", "Σ Δd² (K²)"], rows, right_from=2)
+
+
 def compare_commands(root: Path) -> str:
     """The command and wall time of each committed ``compare`` output (results.json, timing.json)."""
     rows = []
@@ -146,7 +156,8 @@ def pareto_ratio(folder: str) -> Callable[[Path], str]:
         by = {(p["policy"], p["Q1"]): p for p in rec["points"]}
         policies = list(dict.fromkeys(p["policy"] for p in rec["points"]))
         rows = [[f"`{p}`", *(fmt(by[p, q]["J_ratio"]) if (p, q) in by else "" for q in grid)] for p in policies]
-        return f"`{rec['command']}`\n\n" + table(["policy \\ Q1", *(f"{q:.0e}".replace("+", "") for q in grid)], rows)
+        header = ["policy \\ Q1", *(f"{q:.0e}".replace("e+0", "e").replace("e+", "e") for q in grid)]
+        return f"`{rec['command']}`\n\n" + table(header, rows)
     block.__doc__ = f"held-out J / J* per policy and Q1, from {RESULTS / folder / 'pareto.json'}."
     return block
 
@@ -256,6 +267,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "compare-output-j": compare_ratio("compare_output"),
     "compare-output-rmse": compare_rmse("compare_output"),
     "compare-commands": compare_commands,
+    "fig3-claims": fig3_claims,
     "pareto-linear": pareto_ratio("pareto_linear"),
     "pareto-abs": pareto_ratio("pareto_abs"),
     "seeds-heldout": seeds_heldout,
