@@ -187,7 +187,9 @@ def test_unusable_output_folder_fails_before_any_work(cmd, target, capsys, tmp_p
 def test_killed_compare_leaves_the_old_folder_and_no_mix(tmp_path):
     out = tmp_path / "c"
     out.mkdir()
-    (out / "results.csv").write_text("old results\n")
+    (out / "results.csv").write_text("old results\n")  # an earlier compare's output (its marker says so)
+    marker = {"written_by": "ema-degradation compare", "format": 1, "files": ["results.csv"]}
+    (out / ".ema-degradation-output.json").write_text(json.dumps(marker))
     env = {**os.environ, "PYTHONWARNINGS": "ignore"}
     proc = subprocess.Popen([sys.executable, "-m", "train", "compare", "--suite", "fig3", "--no-agents", "--no-progress",
                              "-o", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
@@ -200,14 +202,15 @@ def test_killed_compare_leaves_the_old_folder_and_no_mix(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
     # the old result is intact and alone; the half-written sibling is hidden and marked partial
-    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [".ema-degradation-output.json", "results.csv"]
     assert (out / "results.csv").read_text() == "old results\n"
     # the next run replaces the folder as a whole and removes the debris
     p = subprocess.run([sys.executable, "-m", "train", "compare", "--suite", "fig2", "--horizon", "50", "--no-agents",
                         "--no-plots", "--no-progress", "-o", str(out)], capture_output=True, text=True, env=env)
     assert p.returncode == 0, p.stderr
     assert not list(tmp_path.glob(".c.*"))
-    assert {"results.csv", "summary.csv", "results.json", "timing.json"} == {q.name for q in out.iterdir()}
+    assert {"results.csv", "summary.csv", "results.json", "timing.json", ".ema-degradation-output.json"} == {
+        q.name for q in out.iterdir()}
     assert "old results" not in (out / "results.csv").read_text()
 
 

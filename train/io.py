@@ -7,10 +7,17 @@ and the lock that keeps two trainings out of one run folder.
   minus the process umask, applied by the kernel), so the result has the mode a plain ``open``
   would give.
 - :func:`to_jsonable`: numpy scalars and arrays, tuples, paths and non-finite floats into JSON.
-- :func:`check_output_dir`: an output folder is checked (and created) before any work is done.
+- :func:`check_output_path`: the checks every output path gets before any work: not empty, not
+  ``.``/``..``, not the root, the current folder or one of its ancestors, no name longer than the
+  file system allows, no dangling symlink, not an existing file, not an input of the command (nor
+  inside one, nor containing one). :func:`check_output_dir` (a folder, created) and
+  :func:`check_output_file` (a file such as ``bench --json``) apply them.
 - :class:`StagedDir`: a result folder is written under a temporary sibling and renamed into place
   at the end, so a folder with the final name is always complete (a killed command leaves only a
-  hidden ``.<name>.partial-…`` sibling, removed by the next run).
+  hidden ``.<name>.partial-…`` sibling, removed by the next run). Every such folder holds a marker
+  file, :data:`MARKER`, naming the command that wrote it and its files; an existing folder is
+  replaced only if it is empty or is an earlier output of the same command holding nothing else,
+  and this is checked on entry, before any work. Nothing else is ever removed.
 - :class:`RunLock`: an exclusive ``flock`` on ``<run>/.lock``, held for the life of a training;
   the kernel releases it when the process ends, even after ``kill -9``, so a stale lock file never
   blocks a new run.
@@ -26,7 +33,7 @@ import os
 import shutil
 import socket
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
@@ -41,7 +48,10 @@ __all__ = [
     "to_jsonable",
     "write_json",
     "read_yaml",
+    "check_output_path",
     "check_output_dir",
+    "check_output_file",
+    "MARKER",
     "StagedDir",
     "RunLock",
     "RunLocked",
@@ -151,16 +161,93 @@ def read_yaml(path: str | os.PathLike, what: str = "file") -> Any:
         raise UsageError(f"{what} {path} is not valid YAML: {' '.join(str(exc).split())}") from None
 
 
-def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
-    """Create ``path`` if needed and check that files can be written in it, before any work.
+#: The marker file of every :class:`StagedDir` output: ``{"written_by": "ema-degradation <command>",
+#: "format": 1, "files": [...]}`` (the folder's entries, relative paths, that the command wrote).
+MARKER = ".ema-degradation-output.json"
+MARKER_FORMAT = 1
+#: Characters the staged and set-aside siblings add to a folder's name (``.<name>.partial-12345678``).
+_SIBLING_EXTRA = len("..partial-12345678")
+
+
+def _name_max(path: Path) -> int:
+    """The longest file name (bytes) the file system of ``path``'s nearest existing ancestor allows."""
+    for folder in [path, *path.parents]:
+        if folder.is_dir():
+            try:
+                return int(os.pathconf(folder, "PC_NAME_MAX"))
+            except (OSError, ValueError):  # pragma: no cover - no pathconf
+                return 255
+    return 255  # pragma: no cover
+
+
+def _encloses(outer: Path, inner: Path) -> bool:
+    return outer == inner or outer in inner.parents
+
+
+def check_output_path(path: str | os.PathLike, flag: str = "--out", *, inputs: Iterable[str | os.PathLike] = (),
+                      kind: str = "folder", extra: int = 0) -> Path:
+    """Refuse an output path that cannot be right, before any work; nothing is created.
+
+    Refused: an empty path; a path whose last component is ``.`` or ``..`` (or that is ``/``); one
+    that resolves to the root, the current folder or an ancestor of it; a component longer than the
+    file system allows (``extra``: characters the caller adds to the last one); a dangling symlink;
+    an existing file where a folder is wanted (``kind="folder"``) or a folder where a file is wanted
+    (``kind="file"``); a path that is one of ``inputs``, inside one or contains one.
+
+    Returns:
+        The path as given (a :class:`~pathlib.Path`).
 
     Raises:
-        OutputError: naming ``flag`` and the path when it is a file, cannot be created or is not
-            writable.
+        OutputError: naming ``flag``, the path and why.
     """
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"{flag}: {p} exists and is not a folder")
+    text = os.fspath(path)
+    if text == "":
+        raise OutputError(f"{flag}: an empty path; give a {kind} name")
+    parts = [c for c in text.split(os.sep) if c]
+    if not parts:
+        raise OutputError(f"{flag}: {text} is the root folder; give a {kind} of its own")
+    p = Path(text)
+    resolved = p.resolve()
+    cwd = Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        what = "the current folder" if resolved == cwd else "an ancestor of the current folder"
+        raise OutputError(f"{flag}: {text} is {what}; give a {kind} of its own")
+    if parts[-1] in (".", ".."):
+        raise OutputError(f"{flag}: {text} ends in '{parts[-1]}'; give a {kind} by its own name")
+    limit = _name_max(resolved.parent)
+    for i, part in enumerate(parts):
+        size = len(part.encode()) + (extra if i == len(parts) - 1 else 0)
+        if part not in (".", "..") and size > limit:
+            raise OutputError(f"{flag}: a name in {text[:60]}… is {len(part.encode())} bytes long; the file system "
+                              f"allows {limit - (extra if i == len(parts) - 1 else 0)}")
+    if p.is_symlink() and not p.exists():
+        raise OutputError(f"{flag}: {text} is a symlink to {os.readlink(p)}, which does not exist")
+    if kind == "folder" and p.exists() and not p.is_dir():
+        raise OutputError(f"{flag}: {text} exists and is not a folder")
+    if kind == "file" and p.is_dir():
+        raise OutputError(f"{flag}: {text} is a folder; give a file name")
+    for given in inputs:
+        inp = Path(given).resolve()
+        if _encloses(resolved, inp) or _encloses(inp, resolved):
+            how = "is" if resolved == inp else ("contains" if resolved in inp.parents else "is inside")
+            raise OutputError(f"{flag}: {text} {how} the input {os.fspath(given)}; write the output to another "
+                              "folder")
+    return p
+
+
+def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
+    """Check ``path`` (:func:`check_output_path`), create it if needed and check that files can be
+    written in it, before any work.
+
+    Raises:
+        OutputError: naming ``flag`` and the path when it is refused by :func:`check_output_path`,
+            cannot be created or is not writable.
+    """
+    return _writable(check_output_path(path, flag), flag)
+
+
+def _writable(p: Path, flag: str) -> Path:
+    """Create the folder ``p`` if needed and check that a file can be created in it."""
     try:
         p.mkdir(parents=True, exist_ok=True)
         fd, tmp = _temporary(p / "probe")
@@ -171,26 +258,81 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
     return p
 
 
+def check_output_file(path: str | os.PathLike, flag: str) -> Path:
+    """Check the output file ``path`` (:func:`check_output_path`, ``kind="file"``), create its
+    folder if needed and check that files can be written there, before any work.
+
+    Raises:
+        OutputError: naming ``flag`` and the path when it is refused, or its folder cannot be
+            created or written.
+    """
+    p = check_output_path(path, flag, kind="file", extra=len("..123456789012.tmp"))
+    _writable(p.parent, flag)
+    return p
+
+
+def _entries(folder: Path) -> set[str]:
+    """Every file, folder and link under ``folder`` (relative POSIX paths; links not followed)."""
+    found: set[str] = set()
+    for root, dirs, files in os.walk(folder):
+        rel = Path(root).relative_to(folder)
+        found.update((rel / name).as_posix() for name in [*dirs, *files])
+    return found
+
+
+def _read_marker(folder: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads((folder / MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or not isinstance(data.get("written_by"), str) \
+            or not isinstance(data.get("files"), list):
+        return None
+    return data
+
+
 class StagedDir:
     """A result folder written under a temporary sibling and moved into place by :meth:`commit`.
 
-    ``with StagedDir(out) as stage: …write into stage.path…; stage.commit()`` — on success the old
-    ``out`` (if any) is replaced as a whole; on failure (or without ``commit``) the sibling is
-    removed and ``out`` is untouched. Stale siblings of killed runs are removed on entry.
+    ``with StagedDir(out, "--out", command="compare") as stage: …write into stage.path…;
+    stage.commit()`` — on success the old ``out`` (if any) is replaced as a whole; on failure (or
+    without ``commit``) the sibling is removed and ``out`` is untouched. Stale siblings of killed
+    runs are removed on entry.
+
+    What may be replaced: ``commit`` writes :data:`MARKER` (``written_by``: ``"ema-degradation
+    <command>"``, the files written). An existing ``out`` is replaced only if it is empty, or holds
+    the marker of the same ``command`` and no entry the marker does not list (``legacy``: names of
+    files an unmarked folder of this command may hold, for folders written before the marker
+    existed). Anything else is refused on entry, before any work; nothing the program did not
+    write is removed. ``inputs``: the folders the command reads; ``out`` may not be one of them,
+    inside one or contain one.
+
+    Symlinks: an ``out`` that is a symlink to a folder is followed: the new folder is staged next to
+    the link's target and replaces the target (under the same rule), the link itself is left as it
+    is and points to the new output. A dangling symlink is refused.
     """
 
-    def __init__(self, final: str | os.PathLike, flag: str = "--out") -> None:
+    def __init__(self, final: str | os.PathLike, flag: str = "--out", *, command: str,
+                 inputs: Iterable[str | os.PathLike] = (), legacy: Iterable[str] = ()) -> None:
+        self.given = final
         self.final = Path(final)
         self.flag = flag
+        self.command = command
+        self.written_by = f"ema-degradation {command}"
+        self.inputs = list(inputs)
+        self.legacy = frozenset(legacy)
         self.path = self.final.parent / f".{self.final.name}.partial-{uuid.uuid4().hex[:8]}"
         self.committed = False
 
     def __enter__(self) -> StagedDir:
-        if self.final.exists() and not self.final.is_dir():
-            raise OutputError(f"{self.flag}: {self.final} exists and is not a folder")
-        check_output_dir(self.final.parent, self.flag)
+        check_output_path(self.given, self.flag, inputs=self.inputs, extra=_SIBLING_EXTRA)
+        if self.final.is_symlink():  # a link to a folder: the output replaces the target, not the link
+            self.final = self.final.resolve()
+            self.path = self.final.parent / f".{self.final.name}.partial-{uuid.uuid4().hex[:8]}"
+        self._check_replaceable(self.final)
+        _writable(self.final.parent, self.flag)
         for stale in self.final.parent.glob(f".{self.final.name}.partial-*"):
-            if stale.is_dir() and not _in_use(stale):
+            if stale.is_dir() and (stale / ".owner").is_file() and not _in_use(stale):
                 shutil.rmtree(stale, ignore_errors=True)
         try:
             self.path.mkdir()
@@ -199,13 +341,64 @@ class StagedDir:
             raise OutputError(f"{self.flag}: cannot write next to {self.final} ({exc.strerror or exc})") from None
         return self
 
+    def _refusal(self, folder: Path) -> str | None:
+        """Why ``folder`` (an existing folder) may not be replaced, or None if it may."""
+        try:
+            found = _entries(folder)
+        except OSError as exc:  # pragma: no cover - unreadable
+            return f"cannot be read ({exc.strerror or exc})"
+        if not found:
+            return None
+        marker = _read_marker(folder)
+        if marker is None:
+            if (folder / MARKER).exists():
+                return f"holds an unreadable {MARKER}"
+            if found <= self.legacy:
+                return None
+            return f"holds files not written by {self.written_by}"
+        if marker["written_by"] != self.written_by:
+            return f"holds the output of {marker['written_by']}, not of {self.written_by}"
+        foreign = sorted(found - {MARKER, *map(str, marker["files"])})
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", …" if len(foreign) > 3 else "")
+            return f"holds files not written by {self.written_by} ({shown})"
+        return None
+
+    def _check_replaceable(self, folder: Path) -> None:
+        if not folder.exists():
+            return
+        if not folder.is_dir():
+            raise OutputError(f"{self.flag}: {folder} exists and is not a folder")
+        why = self._refusal(folder)
+        if why is not None:
+            raise OutputError(f"{self.flag}: {folder} {why}; choose another {self.flag} or remove it")
+
     def commit(self) -> Path:
-        """Move the finished folder into place (replacing an older one) and return its path."""
+        """Write the marker, move the finished folder into place (replacing an earlier output of
+        the same command) and return its path.
+
+        Raises:
+            OutputError: ``final`` was changed since entry so that it may no longer be replaced
+                (the finished folder is then left where it is, under its hidden name).
+        """
         (self.path / ".owner").unlink(missing_ok=True)
+        files = sorted(_entries(self.path) - {MARKER})
+        write_json(self.path / MARKER, {"written_by": self.written_by, "format": MARKER_FORMAT, "files": files})
         old = None
         if self.final.exists():
             old = self.final.parent / f".{self.final.name}.old-{uuid.uuid4().hex[:8]}"
+            try:
+                self._check_replaceable(self.final)
+            except OutputError as exc:
+                self.committed = True  # keep the finished work
+                raise OutputError(f"{exc} (this run's output is in {self.path})") from None
             os.replace(self.final, old)
+            why = self._refusal(old)  # files added between the check and the move: put it back
+            if why is not None:
+                os.replace(old, self.final)
+                self.committed = True
+                raise OutputError(f"{self.flag}: {self.final} {why}; choose another {self.flag} or remove it "
+                                  f"(this run's output is in {self.path})")
         os.replace(self.path, self.final)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)

@@ -8,7 +8,7 @@ from typing import Any
 import train.bench as bench_module
 
 from ..bench import BENCHMARKS, run_benchmarks
-from ..io import check_output_dir, write_json
+from ..io import check_output_file, write_json
 from ..provenance import command_line
 
 __all__ = ["register", "run"]
@@ -24,12 +24,10 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    if args.json:
-        check_output_dir(Path(args.json).parent, "--json")
+    if args.json is not None:
+        check_output_file(args.json, "--json")
     report = {"command": command_line(), **run_benchmarks(args.which, quick=args.quick)}
-    if args.json:
+    if args.json is not None:
         write_json(args.json, report, indent=2)
         print(f"\nwrote {args.json}")
     return 0

@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         "agents": [portable_path(a, out) for a in agents],
         "env_overrides": overrides,
     }
-    with StagedDir(out) as stage:
+    inputs = [*agents, *([agent_dir] if args.agents is not None else [])]
+    with StagedDir(args.out, "--out", command="compare", inputs=inputs) as stage:
         with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
             result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides,
                                     plots=not args.no_plots, progress=not args.no_progress,

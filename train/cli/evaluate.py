@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         limit_mpc(policies, DEFAULT_MPC_STEPS)
     with user_input("--env-kwargs"):
         check_inputs(scen, policies, overrides)
-    stage = StagedDir(args.out) if args.out else None
+    stage = StagedDir(args.out, "--out", command="evaluate", inputs=args.agent or []) if args.out is not None else None
     with stage if stage is not None else contextlib.nullcontext():
         t0 = time.perf_counter()
         with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:

@@ -25,7 +25,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("report", help="RL results across seeds (IQM, bootstrap CI) next to the analytic policies",
                        description=report_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", type=Path, help="run or agent folders")
-    p.add_argument("--out", "-o", type=Path, default=Path("results/rl"), help="output folder (default: %(default)s)")
+    p.add_argument("--out", "-o", default="results/rl", help="output folder (default: %(default)s)")
     p.add_argument("--suite", default="default", choices=SUITES, help="scenario suite (default: %(default)s)")
     p.add_argument("--horizon", type=positive_int, help="cap episodes at N steps (smoke runs)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: one on a terminal)")
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"runs: {r} has no model.zip")
         with user_input("runs"):
             read_agent_config(r)
-    with StagedDir(args.out) as stage:
+    with StagedDir(args.out, "--out", command="report", inputs=args.runs) as stage:
         rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty() and not args.no_progress)
         rep["command"] = command_line()
         write_json(stage.path / "report.json", rep)

@@ -11,6 +11,7 @@ import train.sweep as sweep_module
 
 from ..errors import UsageError
 from ..evaluation.scenarios import SUITES
+from ..io import check_output_path
 from ..provenance import command_line
 from ..rl.algorithms import ALGOS
 from .options import non_negative_int, parse_key_values, positive_int, seed_int
@@ -67,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..sweep import SweepFailed, SweepSpec, parse_grid, run_sweep
 
+    check_output_path(args.out, "--out")
     if args.hyperparams_dir is not None:
         folder = Path(args.hyperparams_dir)
         missing = [a for a in args.algo if not (folder / f"{a}.yml").is_file()]

@@ -10,6 +10,7 @@ from typing import Any
 import train.tune as tune_module
 
 from ..errors import UsageError
+from ..io import check_output_path
 from ..provenance import command_line
 from ..rl.algorithms import ALGOS
 from .options import non_negative_int, parse_key_values, positive_int, seed_int
@@ -46,6 +47,7 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..tune import TuneSpec, run_tune
 
+    check_output_path(args.out, "--out")
     if args.hyperparams_file is not None and not Path(args.hyperparams_file).is_file():
         raise UsageError(f"--hyperparams-file: {args.hyperparams_file} does not exist")
     spec = TuneSpec(
