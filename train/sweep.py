@@ -409,7 +409,7 @@ def _aggregate(out: Path, run_dirs: list[Path], suite: str, horizon: int | None,
     from .report import report, to_markdown
 
     log(f"sweep: aggregating {len(run_dirs)} runs on the {suite!r} suite (train.report)")
-    with StagedDir(out / "report", "--out") as stage:
+    with StagedDir(out / "report", "--out", command="sweep report", legacy=("report.json", "report.md")) as stage:
         rep = report(run_dirs, suite, horizon, progress=False)
         rep["command"] = command_line()
         write_json(stage.path / "report.json", rep)
