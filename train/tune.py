@@ -48,12 +48,12 @@ import yaml
 from ema_env import ENV_ID
 
 from .errors import UsageError
-from .io import RunLock, atomic_write_text, write_json
+from .io import RunLock, atomic_write_text, check_output_path, write_json
 from .provenance import command_line, versions
-from .ray_cluster import start_ray
+from .ray_cluster import check_ray_request, start_ray
 from .rl.run_config import EVAL_SEED, resolve_config
 
-__all__ = ["TuneSpec", "SAMPLERS", "PRUNERS", "run_tune", "tune_worker", "study_summary"]
+__all__ = ["TuneSpec", "SAMPLERS", "PRUNERS", "run_tune", "tune_worker", "study_summary", "check_tune_folder"]
 
 SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "none")
@@ -222,6 +222,47 @@ def study_summary(out: str | Path, name: str) -> dict[str, Any]:
             "counts": {s: sum(t["state"] == s for t in trials) for s in ("COMPLETE", "PRUNED", "FAIL", "RUNNING")}}
 
 
+def _settings(spec: TuneSpec) -> dict[str, Any]:
+    """What defines a study (everything of ``spec`` but ``trials``), as its storage records it."""
+    return yaml.safe_load(yaml.safe_dump({k: v for k, v in spec.as_dict().items() if k != "trials"}))
+
+
+def check_tune_folder(spec: TuneSpec, out: Path) -> None:
+    """``out`` may receive the search ``spec``: it does not exist, is empty (or holds only a lock,
+    or a journal without a study), or holds the same study (one study named ``spec.name`` in ``study.journal``, with the same
+    settings: algorithm, task, fixed hyperparameters, base file, budget, sampler, pruner, seed),
+    which is then continued. Nothing is written.
+
+    Raises:
+        UsageError: naming ``--out``: the folder holds other files, another study (another
+            algorithm or ``--study-name``), or the same study with other settings (the keys named).
+    """
+    if not out.exists():
+        return
+    names = {p.name for p in out.iterdir()}
+    if not names - {RunLock.NAME}:
+        return
+    if not (out / STUDY_FILE).is_file():
+        raise UsageError(f"--out: {out} is not empty and holds no tune study ({STUDY_FILE} missing): tune writes "
+                         "into a new or empty folder, or continues its own study there; choose another --out")
+    studies = _storage(out).get_all_studies()
+    if not studies and not names - {RunLock.NAME, STUDY_FILE}:
+        return  # a search killed before its study was created
+    found = sorted(s.study_name for s in studies)
+    this = f"--algo {spec.algo}" + (f", --study-name {spec.study_name}" if spec.study_name else "")
+    if found != [spec.name]:
+        held = ", ".join(f"{s.study_name!r} (--algo {(s.user_attrs.get('settings') or {}).get('algo', '?')})"
+                         for s in studies) or "no study"
+        raise UsageError(f"--out: {out} holds the tune study {held}, not {spec.name!r} ({this}); choose "
+                         "another --out, or give the same --algo and --study-name to continue it")
+    stored = studies[0].user_attrs.get("settings")
+    settings = _settings(spec)
+    if stored is not None and stored != settings:
+        differ = sorted(k for k in set(settings) | set(stored) if stored.get(k) != settings.get(k))
+        raise UsageError(f"--out: {out} holds the study {spec.name!r} with other settings ({', '.join(differ)} "
+                         "differ): choose another --out, or run with the same settings to continue it")
+
+
 def run_tune(spec: TuneSpec, out: str | Path, *, workers: int = 1, address: str | None = None,
              num_cpus: int | None = None, command: str | None = None, log: Any = print) -> dict[str, Any]:
     """Run (or resume) the search ``spec`` in ``out`` with ``workers`` Ray tasks; returns
@@ -240,19 +281,16 @@ def run_tune(spec: TuneSpec, out: str | Path, *, workers: int = 1, address: str 
     base = spec.config({})
     if base["eval"]["seed"] != EVAL_SEED:  # (a guard: trials evaluate on validation seeds only)
         raise AssertionError("trials must be evaluated on the validation seeds")
-    out = Path(out)
+    out = check_output_path(out, "--out")
+    check_ray_request(address, num_cpus)
+    check_tune_folder(spec, out)
     out.mkdir(parents=True, exist_ok=True)
     with RunLock(out):
+        check_tune_folder(spec, out)  # again under the lock: another search may have started meanwhile
         storage = _storage(out)
         study = optuna.create_study(study_name=spec.name, storage=storage, direction="minimize", load_if_exists=True)
-        settings = {k: v for k, v in spec.as_dict().items() if k != "trials"}
-        stored = study.user_attrs.get("settings")
-        if stored is None:
-            study.set_user_attr("settings", yaml.safe_load(yaml.safe_dump(settings)))
-        elif stored != yaml.safe_load(yaml.safe_dump(settings)):
-            differ = sorted(k for k in settings if stored.get(k) != yaml.safe_load(yaml.safe_dump(settings[k])))
-            raise UsageError(f"{out} holds a study of other settings ({', '.join(differ)} differ): choose another "
-                             "--out, or run with the same settings to continue it")
+        if study.user_attrs.get("settings") is None:
+            study.set_user_attr("settings", _settings(spec))
         stale = _fail_stale(storage, spec.name)
         if stale:
             log(f"tune: {stale} trial(s) left running by a killed search marked failed")
