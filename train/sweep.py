@@ -51,9 +51,9 @@ from typing import Any
 import yaml
 
 from .errors import UsageError
-from .io import RunLock, StagedDir, atomic_write_text, read_yaml, write_json
+from .io import RunLock, StagedDir, atomic_write_text, check_output_path, read_yaml, write_json
 from .provenance import command_line, portable_path, versions
-from .ray_cluster import THREAD_VARIABLES, start_ray
+from .ray_cluster import THREAD_VARIABLES, check_ray_request, start_ray
 
 __all__ = ["SweepRun", "SweepSpec", "SweepFailed", "expand", "resolve", "run_state", "execute", "run_sweep",
            "parse_grid"]
@@ -312,11 +312,13 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
     ``report_suite=None``: no report.
 
     Raises:
-        UsageError: a run that cannot be configured, a run folder that holds another run, Ray
-            unavailable; :class:`train.io.RunLocked` if another sweep holds ``out``.
+        UsageError: a bad ``--out`` path, Ray flags refused
+            (:func:`train.ray_cluster.check_ray_request`), a run that cannot be configured, a run
+            folder that holds another run, Ray unavailable; :class:`train.io.RunLocked` if another sweep holds ``out``.
         SweepFailed: some runs failed (the others finished; re-running resumes the failed ones).
     """
-    out = Path(out)
+    out = check_output_path(out, "--out")
+    check_ray_request(address, num_cpus, cpus_per_run)
     runs = expand(spec)
     configs = {r.name: resolve(spec, r) for r in runs}
     out.mkdir(parents=True, exist_ok=True)
@@ -366,7 +368,7 @@ def _execute_all(spec: SweepSpec, out: Path, todo: list[SweepRun], states: dict[
                  num_cpus: int | None, cpus_per_run: float, log: Callable[[str], None]) -> list[str]:
     import ray
 
-    started = start_ray(address, num_cpus, threads=spec.threads)
+    started = start_ray(address, num_cpus, threads=spec.threads, cpus_per_run=cpus_per_run)
     try:
         task = ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute)
         cwd = os.getcwd()

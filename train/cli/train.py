@@ -33,6 +33,7 @@ from ..rl.run_config import (
     DEFAULT_TEST_EPISODES,
     TEST_SEED,
     resolve_config,
+    trained_timesteps,
 )
 from .options import non_negative_int, parse_key_values, positive_int, seed_int
 
@@ -167,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--output: {run_dir} exists and is not a folder")
     created = not run_dir.exists()
     check_output_dir(run_dir, "--output")
-    print(f"training {cfg['algo']} on {ENV_ID} for {cfg['n_timesteps']} timesteps → {run_dir}", flush=True)
+    trained = trained_timesteps(cfg)
+    whole = "" if trained == cfg["n_timesteps"] else f" (in fact {trained}: whole batches of n_steps × n_envs)"
+    print(f"training {cfg['algo']} on {ENV_ID} for {cfg['n_timesteps']} timesteps{whole} → {run_dir}", flush=True)
     try:
         start_run(cfg, run_dir, **common)
     except UsageError:

@@ -327,6 +327,25 @@ def _in_range(key: str, value: Any, source: str) -> None:
         raise UsageError(f"{source}: {key} must be {what} in {low}, {high}, got {value!r}")
 
 
+def _auto_ent_coef(value: str, source: str) -> None:
+    """``"auto"`` or ``"auto_<initial value>"`` with a positive finite initial value (SAC's
+    automatic entropy coefficient).
+
+    Raises:
+        UsageError: naming ``source`` and ``ent_coef``.
+    """
+    ok = value == "auto"
+    if value.startswith("auto_"):
+        try:
+            initial = float(value[5:])
+            ok = bool(np.isfinite(initial)) and initial > 0
+        except ValueError:
+            ok = False
+    if not ok:
+        raise UsageError(f"{source}: ent_coef must be a number >= 0, 'auto' or 'auto_<positive number>' "
+                         f"(e.g. auto_0.1), got {value!r}")
+
+
 def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
     """Keys known to ``algo`` and values in their documented ranges (:data:`RANGES`); schedules
     (``lin_<x>``) are checked at their initial value; ``ent_coef`` may be ``"auto"``/``"auto_<x>"``,
@@ -350,8 +369,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             except ValueError:
                 raise UsageError(f"{source}: {key} must be a number or 'lin_<number>', got {value!r}") from None
         if key == "ent_coef" and isinstance(value, str):
-            if not (value == "auto" or value.startswith("auto_")):
-                raise UsageError(f"{source}: ent_coef must be a number >= 0, 'auto' or 'auto_<x>', got {value!r}")
+            _auto_ent_coef(value, source)
             continue
         if key == "gradient_steps":
             if not (isinstance(value, int) and not isinstance(value, bool) and (value >= 1 or value == -1)):

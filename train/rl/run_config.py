@@ -13,9 +13,11 @@ to the repository, :func:`train.provenance.portable_path`); when the run starts,
 from __future__ import annotations
 
 import datetime as _dt
+import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from ema_env import ENV_ID
@@ -25,7 +27,7 @@ from ema_env.config import make_config
 from ..errors import UsageError, user_input
 from ..io import read_yaml, to_jsonable
 from ..provenance import portable_path
-from .algorithms import ALGOS, RESIDUAL
+from .algorithms import ALGOS, OFF_POLICY, RESIDUAL
 from .hyperparams import (
     HYPERPARAMS_DIR,
     algo_kwargs,
@@ -44,6 +46,8 @@ __all__ = [
     "DEFAULT_CHECKPOINT_FREQ",
     "DEFAULT_TEST_EPISODES",
     "resolve_config",
+    "trained_timesteps",
+    "replay_buffer_bytes",
     "read_run_config",
     "dump_config",
     "now",
@@ -71,6 +75,98 @@ def _positive_integer(name: str, value: Any, source: str) -> int:
     if not ok:
         raise UsageError(f"{name} ({source}) must be a positive integer, got {value!r}")
     return int(float(value))
+
+
+def _check_q1_choice(env_kw: dict[str, Any], source: str) -> None:
+    """``Q1`` and ``q1_range`` are not both given (with ``q1_range`` each episode draws its own
+    ``Q1``, so a fixed ``Q1`` would be ignored).
+
+    Raises:
+        UsageError: naming ``source``, ``Q1`` and ``q1_range``.
+    """
+    if env_kw.get("Q1") is not None and env_kw.get("q1_range") is not None:
+        raise UsageError(f"{source}: Q1 ({env_kw['Q1']!r}) and q1_range ({env_kw['q1_range']!r}) are both given; "
+                         "with q1_range every episode draws its own Q1 and Q1 would be ignored: give Q1 with "
+                         "q1_range:None, or q1_range alone (q1_range:(x,x) for one value)")
+
+
+def _check_lspi_batch(algo: str, hp: dict[str, Any], steps: int, envs: int, source: str) -> None:
+    """LSPI (``lspi``, ``lspi_q1``, ``residual_lspi``) collects ``n_steps × n_envs`` transitions
+    before each policy improvement, so it cannot train fewer timesteps than that.
+
+    Raises:
+        UsageError: naming ``n_timesteps`` (``-n``), ``n_steps`` and ``n_envs``.
+    """
+    if algo not in ("lspi", "lspi_q1", "residual_lspi"):
+        return
+    batch = lspi_batch(algo, hp, envs)
+    if steps < batch:
+        raise UsageError(f"n_timesteps (-n/--timesteps or {source}) is {steps}, less than one {algo} batch: it "
+                         f"collects n_steps × n_envs = {batch // envs} × {envs} = {batch} steps before each policy "
+                         f"improvement; give -n >= {batch}, or lower n_steps/n_envs")
+
+
+def lspi_batch(algo: str, hp: dict[str, Any], envs: int) -> int:
+    """Timesteps of one LSPI batch (``n_steps × n_envs``; 0 for another algorithm)."""
+    if algo not in ("lspi", "lspi_q1", "residual_lspi"):
+        return 0
+    from .hyperparams import _algo_default
+
+    return int(hp.get("n_steps", _algo_default(algo, "n_steps", 1000))) * envs
+
+
+def trained_timesteps(cfg: dict[str, Any]) -> int:
+    """The timesteps a run of ``cfg`` trains: ``n_timesteps``, completed to a whole batch for LSPI
+    (which improves its policy after every ``n_steps × n_envs`` transitions)."""
+    batch = lspi_batch(cfg["algo"], cfg["hyperparams"], cfg["n_envs"])
+    steps = int(cfg["n_timesteps"])
+    return -(-steps // batch) * batch if batch else steps
+
+
+def _physical_memory() -> int | None:
+    """Bytes of this machine's physical memory (None if unknown)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def replay_buffer_bytes(algo: str, hp: dict[str, Any], train_config: Any, envs: int) -> int:
+    """Bytes of Stable-Baselines3's ``ReplayBuffer`` of an off-policy run (0 otherwise): per
+    transition the observation and the next one (the env's observation dtype; one more entry for
+    ``residual``, the base's action, times ``frame_stack``), the action (float32) and reward, done
+    and timeout (float32 each)."""
+    if algo not in OFF_POLICY:
+        return 0
+    from .hyperparams import _algo_default
+
+    size = int(float(hp.get("buffer_size", _algo_default(algo, "buffer_size", 1_000_000))))
+    rows = max(size // envs, 1) * envs
+    obs_dim = (train_config.obs_dim + (1 if algo in RESIDUAL else 0)) * int(hp.get("frame_stack", 1))
+    obs_item = 4 if algo in RESIDUAL else np.dtype(train_config.observation_dtype).itemsize
+    return rows * (2 * obs_dim * obs_item + 4 + 3 * 4)
+
+
+def _check_replay_buffer(algo: str, hp: dict[str, Any], train_config: Any, envs: int, source: str) -> None:
+    """The replay buffer fits in this machine's memory (it is allocated whole at the start).
+
+    Raises:
+        UsageError: naming ``buffer_size``, the estimate and the memory.
+    """
+    need, have = replay_buffer_bytes(algo, hp, train_config, envs), _physical_memory()
+    if have is not None and need > have:
+        per = need // max(int(float(hp.get("buffer_size", 1))), 1)
+        raise UsageError(f"{source} / --hyperparams: buffer_size {hp.get('buffer_size')!r} needs a replay buffer of "
+                         f"about {_size(need)} ({per} bytes per transition), more than this machine's memory "
+                         f"({_size(have)}); give buffer_size <= {have // max(per, 1)}")
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} PiB"  # pragma: no cover
 
 
 def resolve_config(
@@ -113,9 +209,11 @@ def resolve_config(
     eval_over.update(eval_env_kwargs or {})
     hp.update(cli_hp)
     env_kw, eval_over = to_jsonable(env_kw), to_jsonable(eval_over)
+    eval_kw = {**env_kw, **eval_over}
+    _check_q1_choice(env_kw, "--env-kwargs" if env_kwargs else f"env_kwargs ({yml_name})")
+    _check_q1_choice(eval_kw, "--eval-env-kwargs or eval_env_kwargs")
     with user_input("--env-kwargs" if env_kwargs else f"env_kwargs ({yml_name})"):
         train_config = make_config(**env_kw)
-    eval_kw = {**env_kw, **eval_over}
     with user_input("--eval-env-kwargs"):
         make_config(**eval_kw)
 
@@ -149,6 +247,8 @@ def resolve_config(
         raise UsageError(f"--env-kwargs or env_kwargs ({yml_name}): lspi_q1 needs q1_range (Q1 drawn per "
                          "episode, e.g. 'q1_range:(1e2,1e10)') and terminal_cost false (its costs are "
                          "relabelled per Q1 node)")
+    _check_lspi_batch(algo, hp, steps, envs, yml_name)
+    _check_replay_buffer(algo, hp, train_config, envs, yml_name)
     return {
         "algo": algo,
         "env_id": ENV_ID,
