@@ -25,12 +25,14 @@ from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
 from .sensors import DEFAULT_SENSORS, SENSOR_NAMES, check_sensors, output_matrix, sensor_std
 from .validate import (
+    MAX_WEIGHT,
     boolean,
     choice,
     integer,
     mapping,
     memory,
     non_negative_real,
+    not_text,
     positive_real,
     reference_samples,
 )
@@ -44,6 +46,7 @@ __all__ = [
     "build_initial_state",
     "build_measurement",
     "build_q1_range",
+    "check_noise_range",
     "LOG10_Q1_BOUND",
     "OBSERVATIONS",
     "INITIAL_STATES",
@@ -210,6 +213,7 @@ class EnvConfig:
             z0[:5] = [0.0, ratio * th, ratio * om, th, om]
             z0[5] = rng.uniform(0.0, self.init_kwargs["d"]) if self.init_kwargs["d"] > 0 else 0.0
         if "x0" in options:
+            not_text("options['x0']", options["x0"], "5 finite numbers [i_m, θ_m, ω_m, θ_l, ω_l]")
             x0 = np.asarray(options["x0"], dtype=np.float64)
             if x0.shape != (5,) or not np.all(np.isfinite(x0)):
                 raise ValueError(
@@ -218,6 +222,7 @@ class EnvConfig:
                 )
             z0[:5] = x0
         if "d0" in options:
+            not_text("options['d0']", options["d0"], "one finite number (K)")
             d0 = np.asarray(options["d0"], dtype=np.float64)
             if d0.size != 1 or not np.all(np.isfinite(d0)):
                 raise ValueError(f"options['d0'] must be one finite number (K), got {options['d0']!r}")
@@ -354,13 +359,37 @@ def build_measurement(observation: str, sensors: Any, sensor_noise: Any, process
             non_negative_real("temperature_noise", temperature_noise))
 
 
+def check_noise_range(measurement: tuple[str, tuple[str, ...], np.ndarray | None, float, float], action_limit: float,
+                      failure_temperature: float, envelope: np.ndarray) -> None:
+    """Noise no larger than the range of what it disturbs: ``process_noise ≤ action_limit`` (the
+    input's own range, rad), ``temperature_noise ≤ failure_temperature`` (K) and each sensor's σ at
+    most the operating envelope of its component. Beyond these the noise is all an episode shows
+    (and at 1e300 the states, the RMSE and the cost overflow to inf).
+
+    Raises:
+        ValueError: naming the argument and its accepted range.
+    """
+    _, sensors, std, process_std, temperature_std = measurement
+    if process_std > action_limit:
+        raise ValueError(f"process_noise must be in [0, action_limit = {action_limit:g}] rad, got {process_std!r}")
+    if temperature_std > failure_temperature:
+        raise ValueError(f"temperature_noise must be in [0, failure_temperature = {failure_temperature:g}] K, "
+                         f"got {temperature_std!r}")
+    for name, sigma in zip(sensors, () if std is None else std):
+        bound = float(envelope[SENSOR_NAMES.index(name)])
+        if sigma > bound:
+            raise ValueError(f"sensor_noise[{name!r}] must be in [0, {bound:.6g}] (the operating envelope of "
+                             f"{name}), got {float(sigma)!r}")
+
+
 #: Bound of the ``log10 Q1`` observation entry with ``q1_range`` (the same for every range, so an
 #: agent conditioned on ``Q1`` runs at any ``Q1`` inside it, e.g. a range of a single value).
 LOG10_Q1_BOUND = 30.0
 
 
 def build_q1_range(q1_range: Any) -> tuple[float, float] | None:
-    """``(low, high)`` of the per-episode ``Q1`` (``1e-30 ≤ low ≤ high ≤ 1e30``), or None."""
+    """``(low, high)`` of the per-episode ``Q1`` (``1e-30 ≤ low ≤ high ≤ 1e12``, the bound of every
+    weight: :data:`ema_env.validate.MAX_WEIGHT`), or None."""
     if q1_range is None:
         return None
     if isinstance(q1_range, (str, bytes)) or not hasattr(q1_range, "__len__") or len(q1_range) != 2:
@@ -369,8 +398,8 @@ def build_q1_range(q1_range: Any) -> tuple[float, float] | None:
     high = positive_real("q1_range[1]", q1_range[1])
     if low > high:
         raise ValueError(f"q1_range must have low <= high, got {q1_range!r}")
-    if not (10.0**-LOG10_Q1_BOUND <= low and high <= 10.0**LOG10_Q1_BOUND):
-        raise ValueError(f"q1_range must lie within [1e-30, 1e30], got {q1_range!r}")
+    if not (10.0**-LOG10_Q1_BOUND <= low and high <= MAX_WEIGHT):
+        raise ValueError(f"q1_range must lie within [1e-30, {MAX_WEIGHT:g}], got {q1_range!r}")
     return low, high
 
 
@@ -454,6 +483,7 @@ def make_config(
     obs_dtype = _observation_dtype(observation_dtype)
     initial_state, init = build_initial_state(weights.task, initial_state, init_kwargs, failure_temperature)
     envelope = operating_envelope(model, action_limit, init, failure_temperature)
+    check_noise_range(measurement, action_limit, failure_temperature, envelope)
     obs_high = observation_bounds(model, envelope, action_limit, preview_steps)
     ref_name, ref_kwargs, ref_array = build_reference(weights.task, reference, reference_kwargs, episode_steps,
                                                       model.dt)

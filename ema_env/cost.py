@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .validate import choice
+from .validate import choice, not_text, weight_bound
 
 __all__ = ["CostWeights", "make_weights", "stage_utility", "terminal_cost", "TASKS"]
 
@@ -28,6 +28,7 @@ def _as_weight(name: str, value: Any, dim: int, *, positive_definite: bool) -> n
     """A symmetric PSD (or PD) weight of size ``dim``: scalar → ``value·I``, vector → diagonal."""
     if isinstance(value, (bool, np.bool_)) or np.iscomplexobj(value):
         raise ValueError(f"{name} must be a real number or a {dim}x{dim} real matrix, got {value!r}")
+    not_text(name, value, f"a number or a {dim}x{dim} matrix of numbers")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -45,6 +46,7 @@ def _as_weight(name: str, value: Any, dim: int, *, positive_definite: bool) -> n
         )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {value!r}")
+    weight_bound(name, arr, value)
     if not np.allclose(arr, arr.T, rtol=1e-12, atol=0.0):
         raise ValueError(f"{name} must be symmetric, got {arr.tolist()}")
     arr = 0.5 * (arr + arr.T)
@@ -104,7 +106,8 @@ def make_weights(
 
     Raises:
         ValueError: unknown ``task``; a weight that is not finite, not symmetric, has the wrong
-            shape, is negative (``Q, Q1, S_N, P_N`` must be ≥ 0) or not positive (``R > 0``).
+            shape, is negative (``Q, Q1, S_N, P_N`` must be ≥ 0) or not positive (``R > 0``), has
+            an entry above :data:`ema_env.validate.MAX_WEIGHT` (1e12) or is given as a string.
     """
     choice("task", task, TASKS)
     p = 1 if task == "track" else 5

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from .params import EMAParameters
-from .validate import choice, integer, positive_real
+from .validate import choice, integer, not_text, positive_real
 
 __all__ = ["EMAModel", "THERMAL_MODELS", "abs_quadrature", "continuous_blocks"]
 
@@ -167,7 +167,13 @@ class EMAModel:
         if A2c is None:
             A2c_arr = np.zeros((5, 1))
         else:
-            A2c_arr = np.asarray(A2c, dtype=np.float64)
+            not_text("A2c", A2c, "a finite array of shape (5,) or (5, 1)")
+            if np.iscomplexobj(A2c):
+                raise ValueError(f"A2c must be real, got {A2c!r}")
+            try:
+                A2c_arr = np.asarray(A2c, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"A2c must be a finite array of shape (5,) or (5, 1), got {A2c!r}") from None
             if A2c_arr.shape not in ((5,), (5, 1)) or not np.all(np.isfinite(A2c_arr)):
                 raise ValueError(
                     f"A2c must be a finite array of shape (5,) or (5, 1), got shape "

@@ -118,7 +118,9 @@ def _random_steps(n, dt, rng, low: float, high: float, min_dwell: float, max_dwe
     n_seg = n // lo + 1
     dwell = rng.integers(lo, hi + 1, size=n_seg)
     levels = rng.uniform(low, high, size=n_seg)
-    return np.repeat(levels, dwell)[:n]
+    # sample k lies in the first segment whose end exceeds k (np.repeat(levels, dwell)[:n] without
+    # allocating all of the last segments: a dwell of 5 s at dt = 1e-9 is 5e9 samples)
+    return levels[np.searchsorted(np.cumsum(dwell), np.arange(n), side="right")]
 
 
 _GENERATORS: dict[str, Callable[..., np.ndarray]] = {

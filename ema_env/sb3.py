@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from .batched import BatchedEMA, parse_batch_actions
 from .config import make_config
-from .validate import integer
+from .validate import integer, is_real
 
 __all__ = ["EMADegradationSB3VecEnv", "make_sb3_vec_env"]
 
@@ -45,6 +45,8 @@ class EMADegradationSB3VecEnv(VecEnv):
     """
 
     def __init__(self, n_envs: int = 1, seed: int | None = None, **kwargs: Any) -> None:
+        if seed is not None and not is_real(seed):  # a number is checked at the first reset
+            raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
         self.config = make_config(**kwargs)
         self._core = BatchedEMA(self.config, n_envs)
         self.render_mode = None

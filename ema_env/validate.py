@@ -28,12 +28,47 @@ __all__ = [
     "available_memory",
     "memory",
     "reference_samples",
+    "not_text",
+    "MAX_WEIGHT",
+    "weight_bound",
 ]
 
 #: Types accepted as a real number: Python and numpy floats and integers (not bool, not complex).
 REAL_TYPES = (int, float, np.integer, np.floating)
 #: Types accepted as an integer.
 INT_TYPES = (int, np.integer)
+
+
+#: The largest entry of a cost weight (``Q``, ``R``, ``Q1``, ``S_N``, ``P_N``, the ``q1_range``). Above
+#: it the arithmetic of the cost stops being trustworthy: the degradation term ``Q1·ΣΔd²`` swamps the
+#: rest of ``J``, so ``J − J_degradation`` (the tracking and input cost of the Pareto front) keeps
+#: fewer digits (a policy that ignores ``Q1`` loses ``log10(3e-7·Q1)`` of float64's 16: 10 remain at
+#: 1e12, none at 1e23), and the certified optimum's QP agrees with the exact LQT to 5e-12 at 1e12
+#: but only to 3e-7 at 1e14. At 1e308 the reward is −inf.
+MAX_WEIGHT = 1e12
+
+
+def not_text(name: str, value: Any, what: str) -> None:
+    """``ValueError`` naming ``name`` if ``value`` is a string or holds one (``"1e8"`` is not a
+    number, though numpy would convert it)."""
+    if isinstance(value, (str, bytes)):
+        raise ValueError(f"{name} must be {what}, got the string {value!r}")
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged: the caller's conversion reports it
+        return
+    if arr.dtype.kind in "US" or (arr.dtype.kind == "O" and any(isinstance(v, (str, bytes)) for v in arr.ravel())):
+        raise ValueError(f"{name} must be {what}, got strings {value!r}")
+
+
+def weight_bound(name: str, arr: np.ndarray, given: Any) -> None:
+    """``ValueError`` naming ``name`` if an entry of the weight ``arr`` exceeds :data:`MAX_WEIGHT` in
+    magnitude (``given``: the value as the user wrote it)."""
+    if arr.size and float(np.max(np.abs(arr))) > MAX_WEIGHT:
+        raise ValueError(
+            f"{name} must have entries of at most {MAX_WEIGHT:g}, got {given!r} (beyond it float64 cannot keep the "
+            "tracking and input part of the cost apart from the weighted terms)"
+        )
 
 
 def is_real(value: Any) -> bool:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import train.pareto as pareto_module
+from ema_env.validate import MAX_WEIGHT
 
 from ..errors import UsageError, user_input
 from ..evaluation.optimum import OptimumPool, default_cache_dir
@@ -27,12 +28,14 @@ DEFAULT_POLICIES = ("exact", "paper", "causal", "classical", "mpc")
 
 
 def _positive_float(text: str) -> float:
+    """A ``Q1`` of the grid: a number in ``(0, MAX_WEIGHT]`` (the env's bound of every weight)."""
+    accepted = f"a positive finite number <= {MAX_WEIGHT:g} (the largest Q1 the env accepts)"
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
+    if not 0 < v <= MAX_WEIGHT:
+        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}")
     return v
 
 
