@@ -68,6 +68,14 @@ from ._qp import COO
 from .dare import solve_dare
 from .env_access import episode_reference
 from .observation import ClipCounts, ObservationReader
+from .policy import (
+    check_episode_start,
+    check_observation,
+    env_steps,
+    resync_starts,
+    start_steps,
+    step_counter,
+)
 from .problem import augmented_lq
 
 __all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAULT_PANELS"]
@@ -619,6 +627,7 @@ class MPCPolicy(ClipCounts):
         self.reader = ObservationReader(cfg, env, estimator, kalman, kalman_structure)
         self.estimator = estimator
         self._env = env
+        self._steps = step_counter(env)  # the env's step counter: resets it was not told of
         self.config = cfg
         self.controller = MPCController(cfg, **kwargs)
         self.action_limit = cfg.action_limit
@@ -633,25 +642,36 @@ class MPCPolicy(ClipCounts):
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        """Normalised action(s) for observation(s) (obs_dim,) or (n_envs, obs_dim)."""
+        """Normalised action(s) for observation(s) (obs_dim,) or (n_envs, obs_dim).
+
+        ``episode_start`` and the env's step counter as in :meth:`controllers.LQTPolicy.predict`:
+        a sub-environment reset without ``episode_start`` is started on its new reference; one at
+        another step than the calls the policy has seen is refused.
+
+        Raises:
+            ValueError: an observation of the wrong shape or with NaN/inf entries; an
+                ``episode_start`` that is not (n_envs,) booleans.
+            RuntimeError: a sub-environment at another step than the policy, or past the
+                episode's end without ``episode_start``.
+        """
         obs2, batched = self.reader.read(observation)
+        check_observation(obs2)
         n = obs2.shape[0]
+        given = check_episode_start(episode_start, n, batched)
         ctl = self.controller
+        env_k = env_steps(self._steps, n)
         if self._k.size != n:
             self._k = np.zeros(n, dtype=np.int64)
             starts = np.ones(n, dtype=bool)
             ctl._rows = []
-        elif episode_start is None:
-            starts = np.zeros(n, dtype=bool)
         else:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if starts.shape != (n,):
-                raise ValueError(f"episode_start must have shape ({n},), got {np.shape(episode_start)}")
-        for i in np.flatnonzero(starts):
-            self._k[i] = 0
+            starts = resync_starts(self._k, np.zeros(n, dtype=bool) if given is None else given, env_k)
+        rows = np.flatnonzero(starts)
+        for i in rows:
             ref = np.zeros(ctl.N + 1) if ctl.config.task == "regulate" else episode_reference(self._env, int(i))
             ctl.reset_row(int(i), ref)
             ctl.prepare(int(i))
+        self._k[rows] = start_steps(env_k, rows, ctl.N)
         states = self.reader.estimate(obs2, starts)[:, :6]  # with an estimator: ẑ_{k|k} given y_0 … y_k
         u = np.empty(n)
         for i in range(n):

@@ -32,7 +32,7 @@ per sub-environment (they may reset at different times).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -41,17 +41,113 @@ from ema_env.config import EnvConfig, env_config
 
 from .causal import DEFAULT_GAMMA, causal_gain
 from .dare import solve_dare
-from .env_access import episode_reference
+from .env_access import episode_reference, is_sb3_vec_env
 from .exact import classical_design, lq_design, riccati_gains, steady_state_lq_design
 from .law import FeedbackLaw, LQDesign
 from .observation import ClipCounts, ObservationReader
 from .paper import paper_design, paper_steady_state_design
 from .problem import augmented_lq
 
-__all__ = ["LQTPolicy", "METHODS", "HORIZONS"]
+__all__ = ["LQTPolicy", "METHODS", "HORIZONS", "check_observation", "check_episode_start", "step_counter",
+           "env_steps", "resync_starts", "start_steps"]
 
 METHODS = ("exact", "paper", "causal", "classical")
 HORIZONS = ("finite", "infinite")
+
+
+# ---------------------------------------------------------------------- inputs of predict()
+def check_observation(rows: np.ndarray) -> None:
+    """Raise ``ValueError`` unless every entry of the observation rows (n, obs_dim) is finite."""
+    if not np.isfinite(rows).all():
+        bad = np.flatnonzero(~np.isfinite(rows).all(axis=1)).tolist()
+        raise ValueError(f"observation has non-finite entries (NaN or inf) at rows {bad[:10]}"
+                         + (f" and {len(bad) - 10} more" if len(bad) > 10 else "")
+                         + ": a policy acts on finite observations only")
+
+
+def check_episode_start(episode_start: Any, n: int, batched: bool) -> np.ndarray | None:
+    """``episode_start`` as a boolean array (n,), or None if it is None.
+
+    Accepted: booleans (or 0/1 integers) of shape ``(n,)``, one per observation row; for a single
+    (unbatched) observation also a scalar.
+
+    Raises:
+        ValueError: naming ``episode_start``, the shape it must have and what it got.
+    """
+    if episode_start is None:
+        return None
+    a = np.asarray(episode_start)
+    shape_ok = a.shape == (n,) or (not batched and a.shape == ())
+    values_ok = a.dtype == np.bool_ or (a.dtype.kind in "iu" and bool(np.isin(a, (0, 1)).all()))
+    if not (shape_ok and values_ok):
+        raise ValueError(
+            f"episode_start must be booleans of shape ({n},), one per observation row"
+            + ("" if batched else " (or a single boolean)")
+            + f", got {a.dtype.name} of shape {a.shape}"
+        )
+    return a.astype(bool).reshape(n)
+
+
+def step_counter(env: Any) -> Callable[[], np.ndarray] | None:
+    """A function giving the steps taken in the current episode of each sub-environment of
+    ``env`` (a gymnasium env, the native vector env or an SB3 ``VecEnv`` over
+    ``EMADegradation-v0``) as an int array, or None if ``env`` cannot tell (no env, another env)."""
+    if env is None or isinstance(env, EnvConfig):
+        return None
+    base = getattr(env, "unwrapped", None)  # (of an SB3 VecEnv too: the innermost VecEnv)
+    core = getattr(base, "_core", None)  # the rows of the native vector env and of make_sb3_vec_env's
+    if isinstance(getattr(core, "k", None), np.ndarray):
+        return lambda: core.k
+    if is_sb3_vec_env(env):  # e.g. a DummyVecEnv of gymnasium envs
+        try:
+            env.get_attr("elapsed_steps")
+        except (AttributeError, TypeError, ValueError):
+            return None
+        return lambda: np.asarray(env.get_attr("elapsed_steps"), dtype=np.int64)
+    if hasattr(type(base), "elapsed_steps"):  # one env
+        return lambda: np.array([base.elapsed_steps], dtype=np.int64)
+    return None
+
+
+def env_steps(counter: Callable[[], np.ndarray] | None, n: int) -> np.ndarray | None:
+    """The steps of :func:`step_counter` ``counter`` if it gives one per row of ``n``, else None."""
+    if counter is None:
+        return None
+    steps = counter()
+    return steps if steps.shape == (n,) else None
+
+
+def resync_starts(k: np.ndarray, starts: np.ndarray, env_k: np.ndarray | None) -> np.ndarray:
+    """The rows to start: ``starts`` and the rows whose env has just been reset (its step count is
+    0) while the policy, not told (no ``episode_start``), is at a later step.
+
+    Raises:
+        RuntimeError: a row whose env is at another step than the policy, not 0: the policy has
+            not seen every step of the episode.
+    """
+    if env_k is None or env_k.tolist() == k.tolist():  # (lists: the fast test for a few rows)
+        return starts
+    missed = ~starts & (env_k != k)
+    if not missed.any():
+        return starts
+    lost = np.flatnonzero(missed & (env_k != 0))
+    if lost.size:
+        i = int(lost[0])
+        raise RuntimeError(
+            f"sub-environment {i} is at step {int(env_k[i])} of its episode but the policy has acted "
+            f"{int(k[i])} times in it: call predict once per env step, or pass episode_start=True for "
+            "the rows to restart (the policy then reads the episode's reference and step from the env)"
+        )
+    return starts | missed
+
+
+def start_steps(env_k: np.ndarray | None, rows: np.ndarray, N: int) -> np.ndarray:
+    """The step at which started ``rows`` continue: the env's step (0 after a reset; a policy
+    started mid-episode takes it up where the env is) where known and before the end, else 0."""
+    if env_k is None:
+        return np.zeros(rows.size, dtype=np.int64)
+    k = env_k[rows]
+    return np.where(k < N, k, 0)
 
 
 class LQTPolicy(ClipCounts):
@@ -100,6 +196,7 @@ class LQTPolicy(ClipCounts):
         self.estimator = estimator
         self.config = cfg
         self._env = None if isinstance(env, EnvConfig) else env
+        self._steps = step_counter(self._env)  # the env's step counter: resets it was not told of
         self.model = cfg.model
         self.weights = cfg.weights
         self.action_limit = cfg.action_limit
@@ -168,37 +265,55 @@ class LQTPolicy(ClipCounts):
     ) -> tuple[np.ndarray, Any]:
         """Normalised action(s) for observation(s) of shape (obs_dim,) or (n_envs, obs_dim).
 
-        ``episode_start`` (n_envs,) marks sub-environments whose episode starts with this
-        observation (SB3 passes the previous step's dones); the first call counts as a start.
-        The analytic policies are deterministic; ``deterministic`` is accepted and ignored.
+        ``episode_start`` (n_envs,) booleans mark sub-environments whose episode starts with this
+        observation (SB3 passes the previous step's dones); the first call counts as a start. At a
+        start the controller is designed for the episode's reference, read from the env.
+
+        A policy built from an env also reads the env's step counter at each call: a
+        sub-environment reset without ``episode_start`` (e.g. ``env.reset(seed=...)`` between
+        episodes) is started all the same, on its new reference, so the action is the one a
+        fresh policy would give; a sub-environment at another step than the calls the policy has
+        seen (a step taken without ``predict``, a repeated call) is refused. A policy started
+        on an episode under way takes it up at the env's step. A policy built from an
+        :class:`EnvConfig` cannot see the env: call :meth:`reset` at episode starts. The analytic
+        policies are deterministic; ``deterministic`` is accepted and ignored.
+
+        Raises:
+            ValueError: an observation of the wrong shape or with NaN/inf entries; an
+                ``episode_start`` that is not (n_envs,) booleans.
+            RuntimeError: a sub-environment at another step than the policy (above), or past the
+                episode's end without ``episode_start``; a policy built from an
+                :class:`EnvConfig` at an episode start without :meth:`reset`.
         """
         obs2, batched = self.reader.read(observation)
+        check_observation(obs2)
         n = obs2.shape[0]
+        given = check_episode_start(episode_start, n, batched)
         fresh = self._law is None or self._k.size != n
-        if episode_start is None:
-            starts = np.ones(n, dtype=bool) if fresh else np.zeros(n, dtype=bool)
+        if fresh:
+            starts = np.ones(n, dtype=bool)
         else:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if starts.shape != (n,):
-                raise ValueError(f"episode_start must have shape ({n},), got {np.shape(episode_start)}")
-            if fresh:
-                starts = np.ones(n, dtype=bool)
+            starts = np.zeros(n, dtype=bool) if given is None else given
+        env_k = env_steps(self._steps, n)
+        if not fresh:
+            starts = resync_starts(self._k, starts, env_k)
         if starts.any():
             if self._env is None and fresh:
                 raise RuntimeError(
                     "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
                 )
+            rows = np.flatnonzero(starts)
             if fresh:
                 self._law = self.law([episode_reference(self._env, i) for i in range(n)])
                 self._k = np.zeros(n, dtype=np.int64)
             else:
-                for i in np.flatnonzero(starts):
+                for i in rows:
                     if self._env is None:
                         raise RuntimeError(
                             "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
                         )
                     self._law.set_row(int(i), self.design(episode_reference(self._env, int(i))))
-                    self._k[i] = 0
+            self._k[rows] = start_steps(env_k, rows, self._law.N)
         if self._k.max() >= self._law.N:
             i = int(np.argmax(self._k))
             raise RuntimeError(

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from gymnasium import spaces
 
+from controllers.policy import check_episode_start, check_observation
 from ema_env import ENV_ID
 from ema_env.config import EnvConfig, env_config, make_config
 
@@ -303,25 +304,40 @@ class TrainedAgent:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        """Action(s) in ``[-1, 1]`` for RAW observation(s) of shape (obs_dim,) or (n, obs_dim); with
-        ``frame_stack > 1`` the stack of the last frames is kept here (reset where
-        ``episode_start`` is true, and at the first call)."""
+        """Action(s) in ``[-1, 1]`` for RAW observation(s) of shape (obs_dim,) or (n, obs_dim).
+
+        A plain agent acts on each observation alone. With ``frame_stack > 1`` the stack of the
+        last frames is kept here, and a residual agent's base controller keeps its own state:
+        both start again where ``episode_start`` ((n,) booleans) is true and at the first call.
+        The agent does not see the env: pass ``episode_start`` at every reset (SB3's
+        ``evaluate_policy`` does).
+
+        Raises:
+            ValueError: an observation of the wrong shape or with NaN/inf entries; an
+                ``episode_start`` that is not (n,) booleans.
+        """
         obs = np.asarray(observation)
         if obs.ndim not in (1, 2) or obs.shape[-1] != self._obs_dim:
             raise ValueError(
                 f"agent {self.name!r} takes observations of shape ({self._obs_dim},) or (n, {self._obs_dim}) "
                 f"(trained with preview_steps={self.preview_steps}), got {obs.shape}"
             )
-        if self.frame_stack == 1 and self.residual is None:
-            return self.model.predict(self.normalize_obs(obs), state=state, episode_start=episode_start,
-                                      deterministic=deterministic)
         rows = obs.reshape(-1, self._obs_dim)
         n = rows.shape[0]
+        if rows.dtype.kind not in "fiub":
+            raise ValueError(f"agent {self.name!r}: observation must be real numbers, got dtype {rows.dtype.name}")
+        try:
+            check_observation(rows)
+        except ValueError as exc:
+            raise ValueError(f"agent {self.name!r}: {exc}") from None
+        given = check_episode_start(episode_start, n, obs.ndim == 2)
+        if self.frame_stack == 1 and self.residual is None:
+            return self.model.predict(self.normalize_obs(obs), state=state, episode_start=given,
+                                      deterministic=deterministic)
         fresh = self._stack is None or self._stack.shape[0] != n
         if fresh:
             self._stack = np.zeros((n, self.frame_stack * self._frame), dtype=np.float64)
-            episode_start = np.ones(n, dtype=bool)
-        starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n)
+        starts = np.ones(n, dtype=bool) if fresh else (np.zeros(n, dtype=bool) if given is None else given)
         self._stack[starts] = 0.0
         frame = rows.astype(np.float64)
         if self.residual is not None:  # the base controller's action, designed for the trained env
