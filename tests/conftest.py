@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 # pytest -n 2 on two cores: a multi-threaded OpenBLAS per worker oversubscribes the cores, and its
 # busy-waiting makes small products (the batched expm of the "abs" model) 10-100x slower. Set
@@ -31,3 +32,18 @@ def make_env():
     for env in envs:
         env.close()
 
+
+@pytest.fixture
+def run_cli(capsys, monkeypatch):
+    """The console script in this process: ``sys.argv`` set as the shell sets it (the commands
+    record it as provenance), then ``train.cli.main()``. Returns ``(exit status, stdout, stderr)``."""
+    from train.cli import main
+
+    def _run(*args):
+        capsys.readouterr()  # what the test printed before is not the command's
+        monkeypatch.setattr(sys, "argv", ["ema-degradation", *map(str, args)])
+        code = main()
+        out, err = capsys.readouterr()
+        return code, out, err
+
+    return _run
