@@ -10,7 +10,7 @@ that the episode's heating consumes beyond ageing at ambient temperature: Montsi
 class F at a 40 °C ambient, :mod:`train.evaluation.insulation`), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
 (1 if the episode terminated before N) and ``steps``; for a policy that estimates the state
 (``observation="output"``) ``est_rmse_<state>``, the RMSE of ``ẑ_{k|k} − z_k`` per component. :func:`ratio` divides two costs and says
-``None`` (undefined) when the denominator is zero (``|J*| <= ZERO_COST``) or either is not finite;
+``None`` (undefined) when the denominator is zero (``J* <= ZERO_COST``) or either is not finite;
 :func:`undefined_ratio` says why.
 """
 
@@ -105,9 +105,9 @@ ZERO_COST = 1e-12
 
 def ratio(num: float | None, den: float | None) -> float | None:
     """``num / den`` of two costs (``J / J*``), or ``None`` (undefined) if either is missing or not
-    finite, or ``den`` is zero (``|den| <= ZERO_COST``: the optimum costs nothing, and no ratio
-    measures a distance from it)."""
-    if num is None or den is None or not (np.isfinite(den) and np.isfinite(num)) or abs(den) <= ZERO_COST:
+    finite, or ``den`` is zero (``den <= ZERO_COST``: the optimum costs nothing, and no ratio
+    measures a distance from it; no cost is negative)."""
+    if num is None or den is None or not (np.isfinite(den) and np.isfinite(num)) or den <= ZERO_COST:
         return None
     return float(num) / float(den)
 
@@ -118,8 +118,8 @@ def undefined_ratio(J: float | None, J_star: float | None) -> str:
         return ""
     if not (np.isfinite(J) and np.isfinite(J_star)):
         return f"J = {J!r}, J* = {J_star!r} not finite"
-    if abs(J_star) <= ZERO_COST:
-        return f"J* = 0 (the optimum costs nothing; this policy's J = {J:.4g}): ratio undefined"
+    if J_star <= ZERO_COST:
+        return f"J* = {max(J_star, 0.0):.3g} (the optimum costs nothing; this policy's J = {J:.4g}): ratio undefined"
     return ""
 
 
