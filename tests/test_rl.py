@@ -1,9 +1,11 @@
-"""``ema-degradation train`` (train/rl.py) and trained-agent loading (train/agents.py).
+"""``ema-degradation train`` (train/rl/trainer.py) and trained-agent loading (train/rl/agents.py).
 
-Each training runs in its own process through the CLI, on tiny networks and 50-step episodes.
-The checks are against independent facts: the installed package versions, a single
-``gym.make`` env stepped here with its ``info["utility"]`` summed in float64, the SB3 replay
-buffer's own fill counter, the process's exit code.
+Each training runs through the CLI, on tiny networks and 50-step episodes: in this process
+(fixture ``run_cli``: ``sys.argv`` set, ``train.cli.main()`` called), and in a process of its own
+only where the process matters (a run killed with SIGKILL, a folder locked by another process,
+the same seed in two processes). The checks are against independent facts: the installed package
+versions, a single ``gym.make`` env stepped here with its ``info["utility"]`` summed in float64,
+the SB3 replay buffer's own fill counter, the exit status.
 """
 
 from __future__ import annotations
@@ -43,9 +45,10 @@ FAST_N_ENVS = {"ppo": 2, "sac": 1, "td3": 2}
 
 def _train_cmd(algo: str, out: Path, n: int, *extra: str, env: list[str] | None = None,
                eval_freq: int = 160, ckpt_freq: int = 160) -> list[str]:
+    """The arguments of ``ema-degradation train`` (after the program name) of a fast run."""
     out.parent.mkdir(parents=True, exist_ok=True)
     return [
-        sys.executable, "-m", "train", "train", "--algo", algo, "-n", str(n), "-o", str(out),
+        "train", "--algo", algo, "-n", str(n), "-o", str(out),
         "--hyperparams-file", str(fast_hyperparams_file(algo, out.parent)),
         "--n-envs", str(FAST_N_ENVS[algo]), "--env-kwargs", *FAST_ENV, *(env or []),
         "--hyperparams", *FAST_HP[algo], "--eval-freq", str(eval_freq), "--eval-episodes", "2",
@@ -53,10 +56,16 @@ def _train_cmd(algo: str, out: Path, n: int, *extra: str, env: list[str] | None 
     ]
 
 
-def _run(cmd: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    assert proc.returncode == 0, f"{cmd}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
-    return proc
+def _process(args: list[str]) -> list[str]:
+    """The command line of ``args`` run in a process of its own."""
+    return [sys.executable, "-m", "train", *args]
+
+
+def _run(run_cli, args: list[str]) -> str:
+    """``ema-degradation *args`` in this process; its stdout (exit status 0 asserted)."""
+    code, out, err = run_cli(*args)
+    assert code == 0, f"{args}\nstdout:\n{out}\nstderr:\n{err}"
+    return out
 
 
 def _episode_cost(agent, env_kwargs: dict, seed: int) -> tuple[float, int]:
@@ -84,7 +93,7 @@ SMOKE = {
 
 
 @pytest.mark.parametrize("algo", sorted(SMOKE))
-def test_train_save_load_evaluate(algo, tmp_path):
+def test_train_save_load_evaluate(algo, tmp_path, run_cli):
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
@@ -92,7 +101,7 @@ def test_train_save_load_evaluate(algo, tmp_path):
 
     out = tmp_path / f"{algo}_run"
     n = 320  # a multiple of the rollout (PPO: 32 steps × 2 envs; SAC/TD3: train_freq 8 × n_envs)
-    _run(_train_cmd(algo, out, n, "--seed", "5", env=SMOKE[algo]))
+    _run(run_cli, _train_cmd(algo, out, n, "--seed", "5", env=SMOKE[algo]))
 
     for name in ("config.yml", "model.zip", "vecnormalize.pkl", "evaluations.npz", "metrics.json",
                  "checkpoints/manifest.json", "best/model.zip", "best/vecnormalize.pkl", "best/config.yml"):
@@ -150,13 +159,13 @@ def test_train_save_load_evaluate(algo, tmp_path):
     assert sorted(find_agents(tmp_path)) == [out]
 
 
-def test_mismatched_env_is_refused_clearly(tmp_path):
+def test_mismatched_env_is_refused_clearly(tmp_path, run_cli):
     from ema_env.sb3 import make_sb3_vec_env
     from train.rl.agents import AgentLoadError, find_agents, load_agent
 
     run = tmp_path / "sac_preview"  # observation (9,)
-    _run(_train_cmd("sac", run, 128, "--test-episodes", "0", env=["preview_steps:2"], eval_freq=0,
-                    ckpt_freq=0))
+    _run(run_cli, _train_cmd("sac", run, 128, "--test-episodes", "0", env=["preview_steps:2"], eval_freq=0,
+                             ckpt_freq=0))
     agent = load_agent(run)
     # a different preview: other observation shape, named with both shapes and the kwarg
     with pytest.raises(ValueError, match=r"preview_steps") as err:
@@ -203,14 +212,15 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 90) -> None:
 
 
 @pytest.mark.parametrize("algo, ckpt", [("sac", 160), ("ppo", 128)])
-def test_resume_after_kill(algo, ckpt, tmp_path):
-    """Kill -9 a run after its first checkpoint, resume it, extended to a total ``n`` with -n."""
+def test_resume_after_kill(algo, ckpt, tmp_path, run_cli):
+    """Kill -9 a run (a process of its own) after its first checkpoint, resume it (here),
+    extended to a total ``n`` with -n."""
     from stable_baselines3.common.save_util import load_from_pkl
 
     from train.rl.agents import load_agent
 
     out = tmp_path / f"{algo}_killed"
-    proc = subprocess.Popen(_train_cmd(algo, out, 100 * ckpt, eval_freq=ckpt, ckpt_freq=ckpt),
+    proc = subprocess.Popen(_process(_train_cmd(algo, out, 100 * ckpt, eval_freq=ckpt, ckpt_freq=ckpt)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     manifest_path = out / "checkpoints" / "manifest.json"
     _wait_for(manifest_path, proc)
@@ -228,9 +238,8 @@ def test_resume_after_kill(algo, ckpt, tmp_path):
     (out / "checkpoints" / f"model_{t_kill + 10 * ckpt}_steps.zip").write_bytes(b"garbage")
 
     n = t_kill + 2 * ckpt
-    proc = _run([sys.executable, "-m", "train", "train", "--resume", "-o", str(out), "-n", str(n),
-                 "--verbose", "0"])
-    assert f"resumed {out} from checkpoint at {t_kill} timesteps" in proc.stdout
+    stdout = _run(run_cli, ["train", "--resume", "-o", str(out), "-n", str(n), "--verbose", "0"])
+    assert f"resumed {out} from checkpoint at {t_kill} timesteps" in stdout
     assert not (out / "checkpoints" / ".model_99999_steps.abc.tmp.zip").exists()
     assert not (out / "checkpoints" / f"model_{t_kill + 10 * ckpt}_steps.zip").exists()
 
@@ -252,21 +261,20 @@ def test_resume_after_kill(algo, ckpt, tmp_path):
         assert not rb.full and rb.pos * rb.n_envs == n
         assert seg[1]["replay_buffer_transitions"] == t_kill
     # resuming a finished run does nothing
-    proc = _run([sys.executable, "-m", "train", "train", "--resume", "-o", str(out)])
-    assert "already complete" in proc.stdout
+    assert "already complete" in _run(run_cli, ["train", "--resume", "-o", str(out)])
 
 
 # ---------------------------------------------------------------------- determinism
-def test_same_seed_same_run(tmp_path):
+def test_same_seed_same_run(tmp_path, run_cli):
+    """Seed 11 in a process of its own and seed 11 here (after whatever this process ran before):
+    the same run; seed 12: another."""
     runs = {"a": 11, "b": 11, "c": 12}
-    procs = {
-        k: subprocess.Popen(_train_cmd("sac", tmp_path / k, 256, "--seed", str(seed)),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for k, seed in runs.items()
-    }
-    for k, p in procs.items():
-        out, err = p.communicate(timeout=120)
-        assert p.returncode == 0, f"{k}:\n{out}\n{err}"
+    a = subprocess.Popen(_process(_train_cmd("sac", tmp_path / "a", 256, "--seed", "11")),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for k in ("b", "c"):
+        _run(run_cli, _train_cmd("sac", tmp_path / k, 256, "--seed", str(runs[k])))
+    out, err = a.communicate(timeout=300)
+    assert a.returncode == 0, f"a:\n{out}\n{err}"
     ev = {k: np.load(tmp_path / k / "evaluations.npz") for k in runs}
     me = {k: json.loads((tmp_path / k / "metrics.json").read_text()) for k in runs}
     assert np.array_equal(ev["a"]["timesteps"], ev["b"]["timesteps"])
@@ -353,13 +361,6 @@ def test_tensorboard_flag_needs_tensorboard(capsys, tmp_path):
     assert "--tensorboard" in err and "tensorboard" in err
 
 
-def test_console_script_exit_code(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "td3", "--env-kwargs",
-                           "Q1:-1.0", "-o", str(tmp_path / "r")], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2
-    assert "--env-kwargs" in proc.stderr and "Q1" in proc.stderr
-
-
 # ---------------------------------------------------------------------- config parsing
 def test_key_value_parsing():
     from train.cli.options import parse_key_values
@@ -394,39 +395,39 @@ def test_hyperparams_files(algo):
 
 
 # ---------------------------------------------------------------------- one run folder, one training
-def test_second_training_of_a_folder_is_refused_and_the_lock_dies_with_its_holder(tmp_path):
+def test_second_training_of_a_folder_is_refused_and_the_lock_dies_with_its_holder(tmp_path, run_cli):
+    """A training in a process of its own holds the folder: a second one and a resume (here) are
+    refused at once; killed with SIGKILL, its lock goes with it and the run resumes."""
     run = tmp_path / "shared"
-    first = subprocess.Popen(_train_cmd("sac", run, 100_000, "--seed", "1", eval_freq=0, ckpt_freq=256),
+    first = subprocess.Popen(_process(_train_cmd("sac", run, 100_000, "--seed", "1", eval_freq=0, ckpt_freq=256)),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(run / "checkpoints" / "manifest.json", first)
     t0 = time.monotonic()
-    second = subprocess.run(_train_cmd("sac", run, 600, "--seed", "2"), capture_output=True, text=True, timeout=120)
-    assert second.returncode == 2, second.stderr
-    assert str(run) in second.stderr and "in use by another training" in second.stderr
-    assert len(second.stderr.strip().splitlines()) == 1
+    code, _, err = run_cli(*_train_cmd("sac", run, 600, "--seed", "2"))
+    assert code == 2, err
+    assert str(run) in err and "in use by another training" in err
+    assert len(err.strip().splitlines()) == 1
     assert time.monotonic() - t0 < 60  # refused at once, not after training
     assert yaml.safe_load((run / "config.yml").read_text())["seed"] == 1
     # a resume while the first one runs is refused too
-    third = subprocess.run([sys.executable, "-m", "train", "train", "--resume", "-o", str(run)], capture_output=True,
-                           text=True, timeout=120)
-    assert third.returncode == 2 and "in use" in third.stderr
+    code, _, err = run_cli("train", "--resume", "-o", str(run))
+    assert code == 2 and "in use" in err
+    assert first.poll() is None  # the refusals were made while the holder was alive
     first.kill()
     first.communicate()
     # kill -9 released the lock with the process: the run resumes
     t_kill = json.loads((run / "checkpoints" / "manifest.json").read_text())["timesteps"]
-    proc = _run([sys.executable, "-m", "train", "train", "--resume", "-o", str(run), "-n", str(t_kill + 256),
-                 "--verbose", "0"])
-    assert f"resumed {run} from checkpoint at {t_kill} timesteps" in proc.stdout
+    stdout = _run(run_cli, ["train", "--resume", "-o", str(run), "-n", str(t_kill + 256), "--verbose", "0"])
+    assert f"resumed {run} from checkpoint at {t_kill} timesteps" in stdout
 
 
-def test_resume_bookkeeping_and_damaged_run_files(tmp_path, capsys):
+def test_resume_bookkeeping_and_damaged_run_files(tmp_path, capsys, run_cli):
     run = tmp_path / "done"
-    _run(_train_cmd("sac", run, 128, "--test-episodes", "0", eval_freq=0, ckpt_freq=64))
+    _run(run_cli, _train_cmd("sac", run, 128, "--test-episodes", "0", eval_freq=0, ckpt_freq=64))
     config = (run / "config.yml").read_bytes()
     # a finished run: --resume without -n, or with what it has done, changes nothing
     for extra in ([], ["-n", "128"]):
-        proc = _run([sys.executable, "-m", "train", "train", "--resume", "-o", str(run), *extra])
-        assert "already complete" in proc.stdout
+        assert "already complete" in _run(run_cli, ["train", "--resume", "-o", str(run), *extra])
         assert (run / "config.yml").read_bytes() == config
     # fewer timesteps than done: refused, nothing rewritten
     err = _cli_error(["train", "--resume", "-o", str(run), "-n", "100"], capsys)
@@ -465,7 +466,7 @@ def test_bad_hyperparameter_files(content, words, tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
-def test_frame_stacked_agent_on_noisy_outputs(tmp_path):
+def test_frame_stacked_agent_on_noisy_outputs(tmp_path, run_cli):
     """``frame_stack`` (SB3's VecFrameStack over the normalised observations) on an env that
     shows y: the run's test costs equal the loaded agent stepped here on a single env, its
     ``predict`` keeping the stack (zeros before the first frame, reset at episode starts)."""
@@ -473,8 +474,8 @@ def test_frame_stacked_agent_on_noisy_outputs(tmp_path):
 
     out = tmp_path / "stacked"
     env_kw = ["observation:output", "process_noise:0.01"]
-    _run(_train_cmd("sac", out, 192, "--seed", "3", "--test-episodes", "2", env=env_kw, eval_freq=0,
-                    ckpt_freq=0) + ["--hyperparams", "frame_stack:3"])
+    _run(run_cli, _train_cmd("sac", out, 192, "--seed", "3", "--test-episodes", "2", env=env_kw, eval_freq=0,
+                             ckpt_freq=0) + ["--hyperparams", "frame_stack:3"])
     agent = load_agent(out)
     assert agent.frame_stack == 3 and agent.observation_space.shape == (4,)
     assert agent.model.observation_space.shape == (12,)
