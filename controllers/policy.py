@@ -8,7 +8,8 @@ or any SB3 ``VecEnv`` over ``EMADegradation-v0``). At each episode start it desi
 for the episode's reference — read from the environment, or given to :meth:`LQTPolicy.reset` when
 the policy was built from a configuration — and from then on acts on the observation alone by the
 affine law of :mod:`controllers.law`, ``u_k = −K_k z_k + f_k`` with ``z_k = obs[:6]`` (the causal
-LQT uses the observed reference window instead of ``f_k``). It returns the normalised action
+LQT uses the observed reference window instead of ``f_k``). Built from an env, it also reads the
+env's step counter, so a reset without ``episode_start`` is not missed (:meth:`LQTPolicy.predict`). It returns the normalised action
 ``u / action_limit`` clipped to ``[-1, 1]``; ``clip_fraction`` says how often it had to clip.
 
 Methods (``task="regulate"`` gives the corresponding LQR):
