@@ -107,7 +107,8 @@ def limit_mpc(policies: Sequence[PolicyEntry], max_steps: int) -> None:
 def design_policies(entries: Sequence[PolicyEntry], config: EnvConfig) -> tuple[list[LQTPolicy | None], dict[str, str]]:
     """The analytic policies of ``entries`` built for ``config``; those that cannot be designed
     for it (an infinite-horizon Riccati equation without an accurate stabilising solution, a
-    recursion that does not converge) are returned as ``{name: reason}`` instead."""
+    recursion that does not converge, a design whose arrays do not fit in memory, such as the causal LQT's
+    ``H × H`` reference generator of a huge ``preview_steps``) are returned as ``{name: reason}`` instead."""
     from controllers import DAREError
 
     policies: list[LQTPolicy | None] = []
@@ -119,7 +120,7 @@ def design_policies(entries: Sequence[PolicyEntry], config: EnvConfig) -> tuple[
         try:
             policies.append(LQTPolicy(config, method=p.spec[0], horizon=p.spec[1],
                                       estimator="kalman" if config.observation == "output" else None))
-        except (DAREError, RuntimeError, FloatingPointError, ZeroDivisionError) as exc:
+        except (DAREError, RuntimeError, FloatingPointError, ZeroDivisionError, MemoryError) as exc:
             failed[p.name] = f"{type(exc).__name__}: {exc}"
     return policies, failed
 
