@@ -44,7 +44,7 @@ INT_TYPES = (int, np.integer)
 #: rest of ``J``, so ``J − J_degradation`` (the tracking and input cost of the Pareto front) keeps
 #: fewer digits (a policy that ignores ``Q1`` loses ``log10(3e-7·Q1)`` of float64's 16: 10 remain at
 #: 1e12, none at 1e23), and the certified optimum's QP agrees with the exact LQT to 5e-12 at 1e12
-#: but only to 3e-7 at 1e14. At 1e308 the reward is −inf.
+#: but on some episodes only to 3e-7 at 1e14. At 1e308 the reward is −inf.
 MAX_WEIGHT = 1e12
 
 
