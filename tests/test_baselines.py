@@ -12,7 +12,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from fast_training import fast_hyperparams_file
+from fast_training import fast_hyperparams_file, run_in_process
 from gymnasium.utils import seeding
 from rollout import episode_cost
 
@@ -49,12 +49,13 @@ def test_q1_draw_is_seeded_and_observed():
 
 
 def _train(algo: str, out: Path, n: int, *hp: str, env: tuple[str, ...] = (), eval_freq: int = 0) -> None:
-    cmd = [sys.executable, "-m", "train", "train", "--algo", algo, "-n", str(n), "-o", str(out),
-           "--hyperparams-file", str(fast_hyperparams_file(algo, out.parent)), "--env-kwargs", "episode_steps:40", *env,
-           "--eval-freq", str(eval_freq), "--eval-episodes", "2", "--test-episodes", "2", "--checkpoint-freq", "0",
-           "--verbose", "0", "--hyperparams", *hp]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0, p.stdout + p.stderr
+    """A fast ``ema-degradation train`` of ``algo`` into ``out``, in this process."""
+    code, stdout, stderr = run_in_process(
+        "train", "--algo", algo, "-n", str(n), "-o", str(out),
+        "--hyperparams-file", str(fast_hyperparams_file(algo, out.parent)), "--env-kwargs", "episode_steps:40", *env,
+        "--eval-freq", str(eval_freq), "--eval-episodes", "2", "--test-episodes", "2", "--checkpoint-freq", "0",
+        "--verbose", "0", "--hyperparams", *hp)
+    assert code == 0, stdout + stderr
 
 
 def _held_out_costs_and_numpy_actor_are_the_agents(out: Path, agent, **env_kwargs) -> None:
@@ -442,9 +443,10 @@ def test_batched_ars_candidates_in_rows_are_sb3_contribs_sequential_candidates()
 
 
 def test_ars_n_envs_must_match_its_candidates(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "ars", "-n", "10", "-o", str(tmp_path / "r"),
-                        "--n-envs", "6", "--hyperparams", "n_delta:4"], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 2 and "n_envs must be 1" in p.stderr and "2 × n_delta = 8" in p.stderr, p.stderr
+    code, _, err = run_in_process("train", "--algo", "ars", "-n", "10", "-o", str(tmp_path / "r"), "--n-envs", "6",
+                                  "--hyperparams", "n_delta:4")
+    assert code == 2 and "n_envs must be 1" in err and "2 × n_delta = 8" in err, err
+    assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()
 
 

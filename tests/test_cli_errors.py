@@ -184,7 +184,8 @@ def test_unusable_output_folder_fails_before_any_work(cmd, target, capsys, tmp_p
 
 
 # ------------------------------------------------------------------ a killed compare
-def test_killed_compare_leaves_the_old_folder_and_no_mix(tmp_path):
+def test_killed_compare_leaves_the_old_folder_and_no_mix(tmp_path, run_cli):
+    """A compare killed with SIGKILL (a process of its own) mid-write, then a compare here."""
     out = tmp_path / "c"
     out.mkdir()
     (out / "results.csv").write_text("old results\n")  # an earlier compare's output (its marker says so)
@@ -205,9 +206,9 @@ def test_killed_compare_leaves_the_old_folder_and_no_mix(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == [".ema-degradation-output.json", "results.csv"]
     assert (out / "results.csv").read_text() == "old results\n"
     # the next run replaces the folder as a whole and removes the debris
-    p = subprocess.run([sys.executable, "-m", "train", "compare", "--suite", "fig2", "--horizon", "50", "--no-agents",
-                        "--no-plots", "--no-progress", "-o", str(out)], capture_output=True, text=True, env=env)
-    assert p.returncode == 0, p.stderr
+    code, _, err = run_cli("compare", "--suite", "fig2", "--horizon", "50", "--no-agents", "--no-plots",
+                           "--no-progress", "-o", str(out))
+    assert code == 0, err
     assert not list(tmp_path.glob(".c.*"))
     assert {"results.csv", "summary.csv", "results.json", "timing.json", ".ema-degradation-output.json"} == {
         q.name for q in out.iterdir()}

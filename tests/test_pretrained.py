@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -89,16 +87,14 @@ def test_shipped_agents_reproduce_documented_numbers(thermal):
         assert re.search(rf"\b{re.escape(name)}\b[^\n]*\b{value:.3f}\b", text), (name, f"{value:.3f}")
 
 
-def test_compare_picks_up_the_shipped_agents(tmp_path):
+def test_compare_picks_up_the_shipped_agents(tmp_path, run_cli):
     """``compare`` evaluates the linear-model agents and says it skips the abs-model ones."""
     out = tmp_path / "c"
-    p = subprocess.run(
-        [sys.executable, "-m", "train", "compare", "--scenarios", "heldout_random_steps_00", "--policy", "exact",
-         "--horizon", "300", "--no-plots", "--no-progress", "--out", str(out)],
-        capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr
+    code, stdout, err = run_cli("compare", "--scenarios", "heldout_random_steps_00", "--policy", "exact",
+                                "--horizon", "300", "--no-plots", "--no-progress", "--out", str(out))
+    assert code == 0, err
     record = json.loads((out / "results.json").read_text())
     linear, abs_ = {_name(f) for f in _shipped("linear")}, {f.name for f in _shipped("abs")}
     assert set(record["policies"]) == {"exact"} | linear
     for name in abs_:
-        assert f"skipping agent {name}" in p.stdout
+        assert f"skipping agent {name}" in stdout

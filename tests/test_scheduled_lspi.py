@@ -4,9 +4,6 @@ and the trained agent through the trainer and ``load_agent``."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -164,16 +161,14 @@ def test_lspi_q1_trains_and_loads(tmp_path):
     assert numpy_actor(agent).__name__ == "fast"  # the numpy schedule, not agent.predict
 
 
-def test_lspi_q1_needs_q1_range(tmp_path):
+def test_lspi_q1_needs_q1_range(tmp_path, run_cli):
     for env in ("q1_range:None", "terminal_cost:True"):
-        p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "lspi_q1", "-n", "10", "-o",
-                            str(tmp_path / "r"), "--env-kwargs", *env.split()], capture_output=True, text=True,
-                           timeout=120)
-        assert p.returncode == 2 and "lspi_q1 needs q1_range" in p.stderr, p.stderr
-    p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "lspi_q1", "-n", "10", "-o",
-                        str(tmp_path / "r"), "--hyperparams", "q1_nodes:[3.0,2.0]"], capture_output=True, text=True,
-                       timeout=120)
-    assert p.returncode == 2 and "q1_nodes must be strictly increasing" in p.stderr, p.stderr
+        code, _, err = run_cli("train", "--algo", "lspi_q1", "-n", "10", "-o", str(tmp_path / "r"), "--env-kwargs", env)
+        assert code == 2 and "lspi_q1 needs q1_range" in err, err
+        assert len(err.strip().splitlines()) == 1
+    code, _, err = run_cli("train", "--algo", "lspi_q1", "-n", "10", "-o", str(tmp_path / "r"), "--hyperparams",
+                           "q1_nodes:[3.0,2.0]")
+    assert code == 2 and "q1_nodes must be strictly increasing" in err, err
     assert not (tmp_path / "r").exists()
 
 
