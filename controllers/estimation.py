@@ -721,11 +721,6 @@ class KalmanFilter:
         return self._z.copy()
 
     @property
-    def is_posterior(self) -> bool:
-        """Whether :attr:`estimate` and :attr:`P` are a-posteriori (``k|k``)."""
-        return self._posterior
-
-    @property
     def P(self) -> np.ndarray:
         """Error covariance (6, 6) of :attr:`estimate`, shared by all rows."""
         self._need_reset()

@@ -565,7 +565,7 @@ class MPCController:
 
     # ------------------------------------------------------------------ statistics
     def step_times(self) -> dict[str, np.ndarray]:
-        """Per-step records of :meth:`control` since the last :meth:`reset_stats`: ``wall`` and
+        """Per-step records of :meth:`control` since the controller was made: ``wall`` and
         ``cpu`` (thread CPU) times in s and OSQP ``iterations``, for pooling over episodes."""
         return {"wall": np.array(self._times), "cpu": np.array(self._cpu), "iterations": np.array(self._iters)}
 
@@ -592,9 +592,6 @@ class MPCController:
             "capped_steps": int(self._capped),
             "failed_steps": int(self._failed),
         }
-
-    def reset_stats(self) -> None:
-        self._times, self._cpu, self._iters, self._capped, self._failed = [], [], [], 0, 0
 
     def __repr__(self) -> str:
         return (f"MPCController(horizon={self.horizon}, thermal_model={self.thermal_model!r}, "

@@ -23,7 +23,7 @@ from .envelope import observation_bounds, operating_envelope
 from .model import EMAModel
 from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
-from .sensors import DEFAULT_SENSORS, SENSOR_NAMES, check_sensors, output_matrix, sensor_std
+from .sensors import DEFAULT_SENSORS, SENSOR_NAMES, check_sensors, sensor_std
 from .validate import (
     MAX_WEIGHT,
     boolean,
@@ -118,11 +118,6 @@ class EnvConfig:
         if low == high:
             return float(low)
         return float(10.0 ** rng.uniform(np.log10(low), np.log10(high)))
-
-    @property
-    def output_matrix(self) -> np.ndarray:
-        """``C`` (p × 6) of the measured output ``y = C z + v`` (observation="output")."""
-        return output_matrix(self.sensors)
 
     @property
     def noise_per_step(self) -> int:

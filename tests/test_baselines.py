@@ -1,12 +1,10 @@
-"""The learned baselines of the trade-off: Q1-conditioned episodes, ARS with a linear policy, and
-residual RL over the causal LQT — checked against the env's documented draws, a single-env
-rollout summed here, and the base controller's own episode."""
+"""The learned baselines of the trade-off: Q1-conditioned episodes and ARS with a linear policy —
+checked against the env's documented draws and a single-env rollout summed here (residual RL over
+the causal LQT: tests/test_residual.py)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -86,97 +84,6 @@ def test_ars_linear_policy_trains_and_loads(tmp_path):
     _held_out_costs_and_numpy_actor_are_the_agents(out, agent)
 
 
-def test_zero_residual_is_the_base_controller_bit_for_bit(tmp_path):
-    """A residual agent whose network outputs exactly zero: its episode is the causal LQT's."""
-    import torch
-
-    from train.evaluation import Scenario, evaluate, make_policies
-    from train.rl.agents import load_agent
-
-    out = tmp_path / "res"
-    _train("residual", out, 96, "learning_starts:32", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")
-    agent = load_agent(out)
-    assert agent.residual == ("causal", 0.2, None)
-    assert agent.model.observation_space.shape == (8,) and agent.observation_space.shape == (7,)
-    with torch.no_grad():
-        agent.model.actor.mu.weight.zero_()
-        agent.model.actor.mu.bias.zero_()
-    kw = dict(episode_steps=300, initial_state="random", reference="random_steps", terminal_cost=True)
-    scen = [Scenario("s", "t", kw, 7)]
-    base = evaluate(scen, make_policies(["causal"]), keep_trajectories=["s"], optimum=False)
-    pols = make_policies([])
-    from train.evaluation.policies import PolicyEntry
-
-    res = evaluate(scen, pols + [PolicyEntry("residual", "agent", agent)], keep_trajectories=["s"], optimum=False)
-    np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].Z, base["trajectories"]["s"]["causal"].Z)
-    np.testing.assert_array_equal(res["trajectories"]["s"]["residual"].U, base["trajectories"]["s"]["causal"].U)
-
-
-def test_residual_over_a_shorter_base_window_is_that_causal_lqt(tmp_path):
-    """``base_preview_steps``: an agent with a 6-step window over the causal LQT of a 2-step
-    window; zeroed, its episode is the one of the causal LQT run on an env with a 2-step window."""
-    from train.evaluation import Scenario, evaluate, make_policies
-    from train.evaluation.policies import PolicyEntry
-    from train.rl.agents import load_agent
-    from train.rl.residual import zero_residual
-
-    out = tmp_path / "res"
-    _train("residual", out, 40, "learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])",
-           "base_preview_steps:2", env=("preview_steps:6",))
-    agent = load_agent(out)
-    assert agent.residual == ("causal", 0.2, 2)
-    assert agent.observation_space.shape == (6 + 7,)
-    zero_residual(agent.model)
-    kw = dict(episode_steps=300, initial_state="random", reference="sine", terminal_cost=True)  # moves every step
-    scen = [Scenario("s", "t", kw, 7)]
-    base = evaluate(scen, make_policies(["causal"]), env_overrides={"preview_steps": 2}, keep_trajectories=["s"],
-                    optimum=False)["trajectories"]["s"]["causal"]
-    six = evaluate(scen, make_policies(["causal"]), env_overrides={"preview_steps": 6}, keep_trajectories=["s"],
-                   optimum=False)["trajectories"]["s"]["causal"]
-    res = evaluate(scen, [PolicyEntry("residual", "agent", agent)], keep_trajectories=["s"],
-                   optimum=False)["trajectories"]["s"]["residual"]
-    # the base's K_w is zero-padded to the agent's window: the same sums up to their order
-    np.testing.assert_allclose(res.U, base.U, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(res.Z, base.Z, rtol=1e-12, atol=1e-12)
-    assert np.max(np.abs(six.U - base.U)) > 1e-6  # a 6-step causal LQT acts otherwise: the base is not it
-
-
-@pytest.mark.parametrize("hp, env, message", [
-    (("base_preview_steps:7",), ("preview_steps:6",), "base_preview_steps (7) must be <= env_kwargs preview_steps (6)"),
-    (("base_preview_steps:-1",), ("preview_steps:6",), "base_preview_steps must be"),
-    (("base:mpc", "base_preview_steps:2"), ("preview_steps:6",), "applies to the causal bases"),
-])
-def test_residual_base_window_is_refused_when_it_cannot_be_read(tmp_path, hp, env, message):
-    cmd = [sys.executable, "-m", "train", "train", "--algo", "residual", "-n", "8", "-o", str(tmp_path / "x"),
-           "--env-kwargs", "episode_steps:40", *env, "--hyperparams", *hp]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert p.returncode == 2, p.stdout + p.stderr
-    assert message in p.stderr and "Traceback" not in p.stderr
-    assert not (tmp_path / "x").exists()
-
-
-def test_zero_init_residual_agent_starts_as_its_base_controller(tmp_path):
-    """With ``zero_init`` (the default) a residual agent before its first gradient step acts as
-    the causal LQT, bit for bit; with ``zero_init:False`` its actor's output layer is SB3's random
-    initialisation."""
-    from train.evaluation import Scenario, evaluate, make_policies
-    from train.evaluation.policies import PolicyEntry
-    from train.rl.agents import load_agent
-
-    hp = ("learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")  # no update in 64 steps
-    _train("residual", tmp_path / "zero", 64, *hp)
-    _train("residual", tmp_path / "rand", 64, *hp, "zero_init:False")
-    zero, rand = load_agent(tmp_path / "zero"), load_agent(tmp_path / "rand")
-    assert not rand.model.actor.mu.weight.detach().abs().sum() == 0
-    kw = dict(episode_steps=300, initial_state="random", reference="random_steps", terminal_cost=True)
-    scen = [Scenario("s", "t", kw, 11)]
-    base = evaluate(scen, make_policies(["causal"]), keep_trajectories=["s"], optimum=False)
-    res = evaluate(scen, [PolicyEntry("zero", "agent", zero), PolicyEntry("rand", "agent", rand)],
-                   keep_trajectories=["s"], optimum=False)
-    np.testing.assert_array_equal(res["trajectories"]["s"]["zero"].U, base["trajectories"]["s"]["causal"].U)
-    assert not np.array_equal(res["trajectories"]["s"]["rand"].U, base["trajectories"]["s"]["causal"].U)
-
-
 def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
     """An agent trained with q1_range runs a scenario with q1_range = (Q1, Q1) of the scenario: the
     evaluation's J is a single env's episode at that Q1 (observing log10 Q1), whose cost is the
@@ -218,130 +125,6 @@ def test_q1_conditioned_agent_is_evaluated_at_the_scenarios_q1(tmp_path):
         assert row["J"] == pytest.approx(total, rel=1e-5) and total == pytest.approx(plain_total, rel=1e-12)
         actions.append(U)
     assert not np.allclose(actions[0], actions[1])  # the agent acted on each scenario's Q1
-
-
-def test_critic_burn_in_freezes_the_actor_only():
-    """``critic_burn_in`` (Silver et al.'s burn-in): before it every actor parameter is exactly
-    its initial value (the zero residual stays zero) while the critic and the entropy coefficient
-    learn; after it the actor learns too, at ``actor_learning_rate``. Parameters compared with a
-    copy taken before training."""
-    import torch
-
-    from ema_env.sb3 import make_sb3_vec_env
-    from train.rl.residual import ResidualAction, ResidualSAC, zero_residual_output
-
-    venv = make_sb3_vec_env(n_envs=1, seed=0, episode_steps=40, preview_steps=5)
-    env = ResidualAction(venv, venv.config, "causal", 0.2)
-    model = ResidualSAC("MlpPolicy", env, critic_burn_in=200, actor_learning_rate=1e-5, learning_rate=3e-4,
-                        learning_starts=40, batch_size=16, train_freq=4,
-                        gradient_steps=4, policy_kwargs=dict(net_arch=[8]), seed=0, device="cpu")
-    zero_residual_output(model)
-
-    def snapshot(module: torch.nn.Module) -> dict[str, torch.Tensor]:
-        return {k: v.detach().clone() for k, v in module.state_dict().items()}
-
-    actor0, critic0, alpha0 = snapshot(model.actor), snapshot(model.critic), model.log_ent_coef.item()
-    model.learn(160)
-    assert model.num_timesteps == 160 < model.critic_burn_in
-    for k, v in model.actor.state_dict().items():
-        assert torch.equal(v, actor0[k]), k
-    assert any(not torch.equal(v, critic0[k]) for k, v in model.critic.state_dict().items())
-    assert model.log_ent_coef.item() != alpha0
-    model.learn(120, reset_num_timesteps=False)
-    assert model.num_timesteps == 280
-    assert model.actor.mu.weight.abs().sum().item() > 0  # the residual left zero after the burn-in
-    assert [g["lr"] for g in model.actor.optimizer.param_groups] == [1e-5]
-    assert [g["lr"] for g in model.critic.optimizer.param_groups] == [3e-4]
-    with pytest.raises(ValueError, match="critic_burn_in"):
-        ResidualSAC("MlpPolicy", env, critic_burn_in=-1)
-    with pytest.raises(ValueError, match="actor_learning_rate"):
-        ResidualSAC("MlpPolicy", env, actor_learning_rate=0.0)
-
-
-@pytest.mark.parametrize("algo, hp", [
-    ("residual", ("learning_starts:1000", "batch_size:16", "policy_kwargs:dict(net_arch=[8])")),
-    ("residual_ars", ("n_delta:1", "n_top:1", "n_envs:2")),
-])
-def test_residual_is_validated_before_training_as_its_base_controller(tmp_path, algo, hp):
-    """A residual run's first validation is at 0 steps, and (SAC's zero_init, ARS's zero policy)
-    its costs are the causal LQT's on the same validation episodes, each rolled out here on a
-    single env."""
-    import yaml
-
-    from controllers import LQTPolicy
-    from train.rl.agents import load_agent
-
-    out = tmp_path / "res0"
-    _train(algo, out, 80, *hp, eval_freq=40)
-    assert load_agent(out).residual == ("causal", 0.2, None)
-    ev = np.load(out / "evaluations.npz")
-    assert ev["timesteps"][0] == 0 and ev["timesteps"][-1] == 80
-    cfg = yaml.safe_load((out / "config.yml").read_text())
-    kw, seed0 = cfg["eval_env_kwargs"], cfg["eval"]["seed"]
-    J = []
-    for i in range(ev["results"].shape[1]):
-        env = gym.make(ENV_ID, **kw)
-        J.append(episode_cost(env, LQTPolicy(env, method="causal"), seed0 + i))
-    np.testing.assert_allclose(-ev["results"][0], J, rtol=1e-7)  # float32 actions in the single env
-    best = json.loads((out / "best" / "best.json").read_text())
-    assert best["J_mean"] <= -float(ev["results"][0].mean())  # the best model is never worse than the base
-
-
-def test_q1_cost_scale_is_the_optimum_cost_per_step():
-    """The scale at a grid point is the exact LQT's cost per step on the scale's episodes, here
-    the env's own accounting of the exact LQT's episodes (reset with the scale's seeds; an action
-    bound the exact LQT never reaches, terminal cost on)."""
-    from controllers import LQTPolicy
-    from train.rl.q1_scale import SCALE_SEED, q1_cost_scale
-
-    kw = dict(episode_steps=200, initial_state="random", action_limit=1e4, terminal_cost=True)
-    scale = q1_cost_scale(make_config(q1_range=(1e2, 1e9), **kw), episodes=2)
-    np.testing.assert_allclose(scale.log10_q1, np.arange(2.0, 9.5))
-    for q in (1e2, 1e8):
-        J = []
-        for e in range(2):
-            env = gym.make(ENV_ID, Q1=q, **kw)
-            J.append(episode_cost(env, LQTPolicy(env, method="exact"), SCALE_SEED + e))
-        assert scale(np.array([np.log10(q)]))[0] == pytest.approx(np.mean(J) / 200, rel=1e-6)
-    assert scale(np.array([8.5]))[0] == pytest.approx(np.sqrt(scale.cost_per_step[6] * scale.cost_per_step[7]))
-    with pytest.raises(ValueError, match="q1_range"):
-        q1_cost_scale(make_config(**kw))
-
-
-def test_q1_reward_scale_divides_each_episode_by_its_own_scale():
-    """Q1RewardScale's rewards = the raw env's rewards / c(Q1 of that episode), Q1 taken from the
-    raw env's reset infos (a second env with the same seed), across automatic resets."""
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    from ema_env.sb3 import make_sb3_vec_env
-    from train.rl.q1_scale import Q1CostScale, Q1RewardScale
-
-    kw = dict(q1_range=(1e2, 1e10), episode_steps=30)
-    scale = Q1CostScale(np.array([2.0, 6.0, 10.0]), np.array([1.0, 10.0, 1000.0]))
-    raw = make_sb3_vec_env(n_envs=2, seed=5, **kw)
-    column = raw.config.observation_space().shape[0] - 1
-    wrapped = Q1RewardScale(VecMonitor(make_sb3_vec_env(n_envs=2, seed=5, **kw)), scale, column)
-    wrapped.reset()
-    raw.reset()
-    q1 = np.array([info["Q1"] for info in raw.reset_infos])
-    rng, resets = np.random.default_rng(0), 0
-    for _ in range(70):
-        a = rng.uniform(-1, 1, size=(2, 1)).astype(np.float32)
-        _, r_raw, d_raw, _ = raw.step(a)
-        _, r, d, _ = wrapped.step(a)
-        np.testing.assert_array_equal(d, d_raw)
-        np.testing.assert_allclose(r, r_raw / scale(np.log10(q1)), rtol=1e-5)
-        for i in np.flatnonzero(d_raw):
-            q1[i] = raw.reset_infos[i]["Q1"]
-            resets += 1
-    assert resets == 4  # two episode ends per env in 70 steps of 30-step episodes
-
-
-def test_q1_reward_scale_without_q1_range_is_refused(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "train", "train", "--algo", "sac", "-n", "10", "-o", str(tmp_path / "r"),
-                        "--hyperparams", "q1_reward_scale:True"], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 2 and "q1_reward_scale needs env_kwargs with q1_range" in p.stderr, p.stderr
-    assert not (tmp_path / "r").exists()
 
 
 def test_common_episodes_give_every_ars_candidate_of_an_iteration_the_same_episode():

@@ -10,7 +10,6 @@ import os
 import socket
 import time
 
-import numpy as np
 import pytest
 
 from train.cli import main
@@ -97,21 +96,20 @@ def test_an_existing_file_as_output_is_refused(tmp_path, capsys, command):
 
 
 def test_replay_buffer_estimate_is_sb3s_allocation():
-    """The estimate against the bytes of a real ``ReplayBuffer`` of the same spaces (SAC, and the
-    residual agent's observation with the base's action)."""
+    """The estimate against the bytes of a real ``ReplayBuffer`` of the same spaces (SAC, with and
+    without stacked frames)."""
     from stable_baselines3.common.buffers import ReplayBuffer
 
     from train.rl.run_config import replay_buffer_bytes, resolve_config
 
-    for algo, hp, n_envs in (("sac", {"buffer_size": 1000}, 1), ("sac", {"buffer_size": 1001, "frame_stack": 2}, 2),
-                             ("residual", {"buffer_size": 1000}, 1)):
+    for algo, hp, n_envs in (("sac", {"buffer_size": 1000}, 1), ("sac", {"buffer_size": 1001, "frame_stack": 2}, 2)):
         cfg = resolve_config(algo, hyperparams=hp, n_envs=n_envs, timesteps=64)
         from ema_env.config import make_config
 
         env_cfg = make_config(**cfg["env_kwargs"])
         obs = env_cfg.observation_space()
-        dim = obs.shape[0] * hp.get("frame_stack", 1) + (1 if algo == "residual" else 0)
-        dtype = np.float32 if algo == "residual" else obs.dtype
+        dim = obs.shape[0] * hp.get("frame_stack", 1)
+        dtype = obs.dtype
         from gymnasium import spaces
 
         space = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=dtype)

@@ -134,7 +134,7 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
             if base is None:  # not a residual agent
                 continue
             env = infos[str(r)]["env_kwargs"]
-            H_base = base_window(base, infos[str(r)]["base_preview_steps"], int(env.get("preview_steps", 0)))
+            H_base = base_window(infos[str(r)]["base_preview_steps"], int(env.get("preview_steps", 0)))
             key = (base, H_base, *(repr(env.get(k)) for k in AGENT_INTERFACE_KEYS))
             if key not in seen:
                 name = f"base_{base}_preview{H_base}"

@@ -228,8 +228,6 @@ class AgentRows:
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         self._stack = None
-        if self._base is not None:
-            self._base.start(np.arange(self.rows), list(references))
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
         if self._frames == 1 and self._base is None:

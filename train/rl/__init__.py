@@ -5,8 +5,7 @@
 - :mod:`~train.rl.run_config` — a run's configuration, resolved once and recorded
 - :mod:`~train.rl.trainer` — training and resuming in a run folder (checkpoints, validation, lock)
 - :mod:`~train.rl.callbacks`, :mod:`~train.rl.wrappers` — the SB3 callbacks and VecEnv wrappers it uses
-- :mod:`~train.rl.residual`, :mod:`~train.rl.q1_scale` — residual RL over a base controller; rewards
-  in units of the optimum's cost at the episode's ``Q1``
+- :mod:`~train.rl.residual` — residual RL over a base controller
 - :mod:`~train.rl.batched_ars` — ARS with an iteration's candidates in the rows of one env
 - :mod:`~train.rl.lspi` — least-squares policy iteration (model-free LQ control from data)
 - :mod:`~train.rl.search_space` — what ``tune`` searches, per algorithm

@@ -345,8 +345,6 @@ class TrainedAgent:
 
             if fresh or self._base is None or self._base.rows != n:
                 self._base = BaseController(self.trained_config, self.residual.base, n, self.residual.base_preview_steps)
-            if starts.any():
-                self._base.start(np.flatnonzero(starts))
             a_base = self._base.act(frame)
             frame = np.concatenate([frame, a_base[:, None]], axis=1)
         self._stack = push_frame(self._stack, frame)

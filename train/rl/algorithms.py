@@ -6,15 +6,13 @@ from a name to a Stable-Baselines3 class).
   ``LinearPolicy`` a static linear policy: near-optimal on linear-quadratic problems. The class is
   :class:`~train.rl.batched_ars.BatchedARS`: with ``n_envs = 2 · n_delta`` the candidates of an
   iteration run as the rows of one vectorised env; with ``n_envs = 1`` sb3-contrib's ARS as it is.
-- ``residual``: SAC learning a residual on top of a model-based controller (Silver et al. 2018;
-  Johannink et al. 2019): the env's action is ``clip(a_base + scale · a_residual)``, with the base
-  controller's action in the observation, and a critic burn-in (:mod:`train.rl.residual`).
-- ``residual_ars``: the same residual, learned by ARS with a linear policy (zero at the start:
-  the base controller), usually with ``common_episodes``.
 - ``lspi``: least-squares policy iteration with a quadratic Q-function and an affine policy
   (Bradtke, Ydstie & Barto 1994; Lagoudakis & Parr 2003; Kiumarsi et al. 2014 for tracking):
   model-free LQR/LQT from transitions (:mod:`train.rl.lspi`).
-- ``residual_lspi``: the same residual, learned by LSPI (zero at the start: the base controller).
+- ``residual_lspi``: LSPI learning a residual on top of a model-based controller (Silver et al.
+  2018; Johannink et al. 2019): the env's action is ``clip(a_base + scale · a_residual)``, with the
+  base controller's action in the observation (:mod:`train.rl.residual`); zero at the start: the
+  base controller.
 - ``lspi_q1``: the same, conditioned on the trade-off (env option ``q1_range``): one affine
   policy per ``Q1`` node from every transition with its cost relabelled to that node,
   interpolated in ``log10 Q1`` (:mod:`train.rl.scheduled_lspi`).
@@ -24,11 +22,11 @@ from __future__ import annotations
 
 __all__ = ["ALGOS", "OFF_POLICY", "RESIDUAL", "algorithm_class"]
 
-ALGOS = ("ppo", "sac", "td3", "ars", "residual", "residual_ars", "lspi", "lspi_q1", "residual_lspi")
+ALGOS = ("ppo", "sac", "td3", "ars", "lspi", "lspi_q1", "residual_lspi")
 #: Algorithms with a replay buffer (checkpointed with the model).
-OFF_POLICY = ("sac", "td3", "residual")
+OFF_POLICY = ("sac", "td3")
 #: Algorithms whose action is a residual on top of a base controller (:mod:`train.rl.residual`).
-RESIDUAL = ("residual", "residual_ars", "residual_lspi")
+RESIDUAL = ("residual_lspi",)
 
 
 def algorithm_class(algo: str) -> type:
@@ -36,11 +34,7 @@ def algorithm_class(algo: str) -> type:
     from stable_baselines3 import PPO, SAC, TD3
 
     classes = {"ppo": PPO, "sac": SAC, "td3": TD3}
-    if algo == "residual":
-        from .residual import ResidualSAC
-
-        return ResidualSAC
-    if algo in ("ars", "residual_ars"):
+    if algo == "ars":
         from .batched_ars import BatchedARS
 
         return BatchedARS

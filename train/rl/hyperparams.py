@@ -8,12 +8,9 @@ string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``n
 ``noise_std`` for TD3/SAC, ``frame_stack`` (SB3's ``VecFrameStack`` over the normalised
 observations, as the zoo), any keyword of the algorithm's constructor, and two extensions:
 ``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``),
-``q1_reward_scale`` (with ``q1_range``: rewards divided by the optimum's cost scale at the
-episode's ``Q1``, :mod:`train.rl.q1_scale`), for ``--algo ars|residual_ars`` ``common_episodes``
-(all candidates of an iteration on the same episodes, :class:`train.rl.wrappers.CommonEpisodes`),
-for ``--algo residual|residual_ars|residual_lspi`` ``base``, ``residual_scale`` and
-``base_preview_steps``, and for ``--algo residual``
-``zero_init`` (:mod:`train.rl.residual`).
+for ``--algo ars`` ``common_episodes`` (all candidates of an iteration on the same episodes,
+:class:`train.rl.wrappers.CommonEpisodes`), and for ``--algo residual_lspi`` ``base``,
+``residual_scale`` and ``base_preview_steps`` (:mod:`train.rl.residual`).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
 ``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
@@ -54,7 +51,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
             "noise_type", "noise_std", "reward_scale", "reward_clip", "frame_stack", "base", "residual_scale",
-            "base_preview_steps", "zero_init", "q1_reward_scale", "common_episodes")
+            "base_preview_steps", "common_episodes")
 _NOT_HYPERPARAMS = ("self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "_init_setup_model")
 _SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf", "delta_std")  # delta_std: ARS
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
@@ -66,7 +63,6 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
     "gae_lambda": ("real", 0.0, 1.0, True),
     "tau": ("real", 0.0, 1.0, False),
     "learning_rate": ("real", 0.0, None, False),
-    "actor_learning_rate": ("real", 0.0, None, False),
     "clip_range": ("real", 0.0, None, False),
     "clip_range_vf": ("real", 0.0, None, False),
     "ent_coef": ("real", 0.0, None, True),
@@ -85,7 +81,6 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
     "n_epochs": ("int", 1, None, True),
     "buffer_size": ("int", 1, None, True),
     "learning_starts": ("int", 0, None, True),
-    "critic_burn_in": ("int", 0, None, True),
     "policy_delay": ("int", 1, None, True),
     "target_update_interval": ("int", 1, None, True),
     "n_envs": ("int", 1, None, True),
@@ -118,7 +113,7 @@ def load_hyperparams(algo: str, path: str | Path | None = None, env_id: str = EN
 
 def _constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:
     """The named parameters of ``cls``'s constructor; a subclass that passes ``**kwargs`` on
-    (:class:`train.rl.residual.ResidualSAC`) has its own and its base classes' (first wins)."""
+    has its own and its base classes' (first wins)."""
     params: dict[str, inspect.Parameter] = {}
     for klass in cls.__mro__:
         if "__init__" not in vars(klass):
@@ -138,8 +133,7 @@ def accepted_hyperparams(algo: str) -> list[str]:
     keys = [k for k in params if k not in _NOT_HYPERPARAMS]
     zoo = [k for k in ZOO_KEYS if (algo in OFF_POLICY or not k.startswith("noise_"))
            and (algo in RESIDUAL or k not in ("base", "residual_scale", "base_preview_steps"))
-           and (algo == "residual" or k != "zero_init")
-           and (algo in ("ars", "residual_ars") or k != "common_episodes")]
+           and (algo == "ars" or k != "common_episodes")]
     return sorted(set(keys) | set(zoo))
 
 
@@ -398,7 +392,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue
-        if key in ("zero_init", "q1_reward_scale", "common_episodes"):
+        if key == "common_episodes":
             try:
                 boolean(key, value)
             except ValueError as exc:
@@ -414,14 +408,14 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
 
 
 def check_candidate_rows(algo: str, n_envs: int, hp: dict[str, Any], source: str) -> None:
-    """For ``ars``/``residual_ars`` (:class:`~train.rl.batched_ars.BatchedARS`): ``n_envs`` must be 1
+    """For ``ars`` (:class:`~train.rl.batched_ars.BatchedARS`): ``n_envs`` must be 1
     (candidates one after the other) or ``2 · n_delta`` (one row per candidate); ``hp`` is the
     merged hyperparameters of a run. Other algorithms: nothing to check.
 
     Raises:
         UsageError: naming ``source``, ``n_envs`` and ``n_delta``.
     """
-    if algo not in ("ars", "residual_ars"):
+    if algo != "ars":
         return
     n_delta = hp.get("n_delta", _algo_default(algo, "n_delta", 8))
     if n_envs not in (1, 2 * n_delta):

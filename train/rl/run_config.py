@@ -133,17 +133,16 @@ def _physical_memory() -> int | None:
 
 def replay_buffer_bytes(algo: str, hp: dict[str, Any], train_config: Any, envs: int) -> int:
     """Bytes of Stable-Baselines3's ``ReplayBuffer`` of an off-policy run (0 otherwise): per
-    transition the observation and the next one (the env's observation dtype; one more entry for
-    ``residual``, the base's action, times ``frame_stack``), the action (float32) and reward, done
-    and timeout (float32 each)."""
+    transition the observation and the next one (the env's observation dtype, times
+    ``frame_stack``), the action (float32) and reward, done and timeout (float32 each)."""
     if algo not in OFF_POLICY:
         return 0
     from .hyperparams import _algo_default
 
     size = int(float(hp.get("buffer_size", _algo_default(algo, "buffer_size", 1_000_000))))
     rows = max(size // envs, 1) * envs
-    obs_dim = (train_config.obs_dim + (1 if algo in RESIDUAL else 0)) * int(hp.get("frame_stack", 1))
-    obs_item = 4 if algo in RESIDUAL else np.dtype(train_config.observation_dtype).itemsize
+    obs_dim = train_config.obs_dim * int(hp.get("frame_stack", 1))
+    obs_item = np.dtype(train_config.observation_dtype).itemsize
     return rows * (2 * obs_dim * obs_item + 4 + 3 * 4)
 
 
@@ -232,7 +231,7 @@ def resolve_config(
 
         try:
             settings = residual_settings(hp)
-            base_window(settings.base, settings.base_preview_steps, train_config.preview_steps)
+            base_window(settings.base_preview_steps, train_config.preview_steps)
         except ValueError as exc:
             raise UsageError(f"{yml_name} / --hyperparams: {exc}") from None
     hp.setdefault("policy", "MlpPolicy")
@@ -240,9 +239,6 @@ def resolve_config(
     norm = normalize_kwargs(algo, hp)
     algo_kwargs(algo, hp)  # validates schedules, policy_kwargs, noise
     reward_scaling(hp.get("reward_scale"), hp.get("reward_clip"))
-    if hp.get("q1_reward_scale") and train_config.q1_range is None:
-        raise UsageError(f"{yml_name} / --hyperparams: q1_reward_scale needs env_kwargs with q1_range "
-                         "(Q1 drawn per episode), e.g. --env-kwargs 'q1_range:(1e2,1e10)'")
     if algo == "lspi_q1" and (train_config.q1_range is None or train_config.terminal_cost):
         raise UsageError(f"--env-kwargs or env_kwargs ({yml_name}): lspi_q1 needs q1_range (Q1 drawn per "
                          "episode, e.g. 'q1_range:(1e2,1e10)') and terminal_cost false (its costs are "

@@ -49,9 +49,7 @@ SEARCH_SPACES: dict[str, dict[str, tuple[str, Any]]] = {
     },
     "sac": dict(_OFF_POLICY),
     "td3": {**_OFF_POLICY, "noise_std": ("float", (0.01, 0.5))},
-    "residual": {**_OFF_POLICY, "residual_scale": ("float", (0.05, 0.5))},
     "ars": _ARS,
-    "residual_ars": {**_ARS, "residual_scale": ("float", (0.05, 0.5))},
     "lspi": {
         "gamma": ("cat", [0.95, 0.98, 0.99, 0.995]),
         "exploration_std": ("log", (0.02, 1.0)),

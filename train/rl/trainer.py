@@ -4,12 +4,12 @@ from its latest checkpoint after a kill, in the conventions of rl-baselines3-zoo
 Training env: the batched ``ema_env.sb3.make_sb3_vec_env(n_envs, seed, **env_kwargs)`` (under
 :class:`~train.rl.wrappers.CommonEpisodes` with ``common_episodes``, under
 :class:`~train.rl.residual.ResidualAction` for a residual algorithm) in ``VecMonitor`` (and
-:class:`~train.rl.q1_scale.Q1RewardScale`, :class:`~train.rl.wrappers.ScaledReward` if configured)
+:class:`~train.rl.wrappers.ScaledReward` if configured)
 and ``VecNormalize`` (observations; rewards too, with the algorithm's ``gamma``). Validation: the policy on raw
 observations through the frozen normalisation, one episode per seed of ``eval_env_kwargs``
 (seeds ``20000…``), every ``eval_freq`` steps, through the project's rollout engine
 (:func:`train.evaluation.simulate`, the same that ``compare`` uses); the best model is kept. A
-residual agent is also validated before training (at 0 steps; with ``zero_init`` that is its base
+residual agent is also validated before training (at 0 steps: its zero residual is its base
 controller), so the best model is never worse than the base on the validation episodes. At
 the end the held-out seeds ``10000…`` for the final and the best model. ``J = −return`` is the
 paper's cost ``Σ U_k``.
@@ -55,8 +55,7 @@ from .agents import FINGERPRINT_KEY, TrainedAgent, load_normalizer, normalizer_f
 from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 from .callbacks import BoundaryCallback, CommonEpisodesCallback
 from .hyperparams import algo_kwargs, reward_scaling
-from .q1_scale import Q1RewardScale, q1_cost_scale
-from .residual import ResidualAction, residual_settings, zero_init_setting, zero_residual_output
+from .residual import ResidualAction, residual_settings
 from .run_config import dump_config, now, read_run_config
 from .wrappers import CommonEpisodes, ScaledReward
 
@@ -194,8 +193,6 @@ class Trainer:
             base, scale, base_preview = residual_settings(hp)
             venv = ResidualAction(venv, config, base, scale, base_preview)
         venv = VecMonitor(venv)
-        if hp.get("q1_reward_scale"):  # rewards in units of the optimum's cost at the episode's Q1
-            venv = Q1RewardScale(venv, q1_cost_scale(config), column=config.observation_space().shape[0] - 1)
         if hp.get("reward_scale") is not None or hp.get("reward_clip") is not None:
             venv = ScaledReward(venv, *reward_scaling(hp.get("reward_scale"), hp.get("reward_clip")))
         stack = int(hp.get("frame_stack", 1))
@@ -220,8 +217,6 @@ class Trainer:
         except (TypeError, ValueError, AssertionError, KeyError) as exc:
             raise UsageError(f"invalid hyperparameters for {self.algo} ({self.cfg['hyperparams_file']} / "
                              f"--hyperparams): {exc}") from None
-        if self.algo == "residual" and zero_init_setting(self.cfg["hyperparams"]):
-            zero_residual_output(self.model)  # the untrained agent acts as the base controller
         self.segments = [{"start": 0, "resumed_from": None}]
 
     def build_resumed(self, manifest: dict[str, Any]) -> None:
@@ -422,7 +417,7 @@ class Trainer:
             return
         log_interval = 1 if self.algo == "ppo" else 4
         if self.model.num_timesteps == 0 and self.cfg["eval"]["freq"] > 0 and self.algo in RESIDUAL:
-            self.do_eval(0)  # the untrained residual (with zero_init: the base controller) is a candidate too
+            self.do_eval(0)  # the untrained residual (zero: the base controller) is a candidate too
         self._learning = True
         try:
             self._learn(remaining, log_interval)
