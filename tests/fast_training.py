@@ -21,6 +21,7 @@ def fast_hyperparams_file(algo: str, folder: Path) -> Path:
     data = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
     for key in ("env_kwargs", "eval_env_kwargs"):
         data[ENV_ID].pop(key, None)
+        (data.get("ema-degradation") or {}).pop(key, None)  # the project's own entry
     path = Path(folder) / f"{algo}_fast.yml"
     path.write_text(yaml.safe_dump(data))
     return path

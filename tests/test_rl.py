@@ -378,15 +378,15 @@ def test_key_value_parsing():
 
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
 def test_hyperparams_files(algo):
-    """The shipped YAML files are zoo-format entries whose keys the algorithm accepts."""
+    """The shipped YAML files are zoo-format entries whose keys the algorithm or the zoo accepts (the
+    project's own keys stand in the ``ema-degradation`` entry, which the zoo does not read)."""
     import stable_baselines3 as sb3
 
     data = yaml.safe_load((HYPERPARAMS / f"{algo}.yml").read_text())
     hp = data[ENV_ID]
     cls = getattr(sb3, algo.upper())
     ctor = set(inspect.signature(cls.__init__).parameters)
-    zoo = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs", "reward_scale",
-           "reward_clip"}
+    zoo = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "vec_env_wrapper"}
     if algo != "ppo":
         zoo |= {"noise_type", "noise_std"}
     assert set(hp) <= ctor | zoo, set(hp) - ctor - zoo

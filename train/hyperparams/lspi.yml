@@ -1,8 +1,9 @@
 # Least-squares policy iteration (train/rl/lspi.py): quadratic Q-function fitted by LSTD-Q, affine
 # policy a = W x + b on the raw observation (normalize: false; the algorithm scales internally).
-# `ema-degradation train --algo lspi`. gamma 0.99: with 0.999 (the causal LQT's discount) the
-# least-squares evaluation on 16k transitions gave a Q-function that was not convex in the action
-# (docs/results.md); n_steps x n_envs = 16000 transitions per policy improvement.
+# `ema-degradation train --algo lspi`. How these were chosen: docs/learned.md.
+# gamma 0.99 rather than the causal LQT's 0.999: at 0.999 the least-squares evaluation of one batch
+# does not give a Q-function that is convex in the action. n_steps x n_envs = 16000 transitions per
+# policy improvement.
 EMADegradation-v0:
   n_envs: 16
   n_timesteps: !!float 2e5

@@ -1,20 +1,17 @@
 # Gain-scheduled least-squares policy iteration (train/rl/scheduled_lspi.py): one affine policy per
 # Q1 node (log10 Q1 = 2 ... 9), every transition's cost relabelled to each node, the policies
 # interpolated in log10 Q1 (the observation's last entry with q1_range).
-# `ema-degradation train --algo lspi_q1`. Settings that differ from lspi.yml, and why
-# (docs/results.md, "A Q1-conditioned agent"):
-# - preview_steps 60: with 20 samples of the reference even the causal LQT, re-designed at
-#   Q1 = 1e9, is 1.21x the optimum on the held-out episodes (1.35x on Fig. 2); with 60, 1.02x (1.11x).
+# `ema-degradation train --algo lspi_q1`. How these were chosen: docs/learned.md. Settings that
+# differ from lspi.yml:
+# - preview_steps 60: with 20 samples of the reference even the causal LQT, re-designed at each
+#   Q1, stays far from the optimum on the held-out episodes; with 60 it comes close.
 # - action_limit 50 rad, the env's default and the bound J* is computed with: at Q1 = 1e2 the
-#   optimum commands up to ~49 rad; clipped at 10 rad LSPI reached 1.94x there (at 60 rad, a
-#   pilot: 1.025x; a bound above J*'s would let an agent "beat" the optimum, J/J* < 1).
-#   exploration_std 0.04 keeps sigma at 2 rad (lspi.yml: 0.2 x 10 rad).
-# - q1_range up to 1e9, not 1e10: with nodes up to 1e10 (seed 1) the 1e10 node's policy became
-#   unstable (closed-loop spectral radius 1.0056 at 96k steps, 1.29 at 128k; a gamma = 0.99 fit
-#   only has to keep sqrt(gamma) x that below 1), its episodes flooded the shared data and the
-#   1e8 node diverged next; validation cost 4e9.
-# - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; with 64k
-#   transitions per fit an iteration took about a minute here (48-72 s, beside other jobs).
+#   optimum commands nearly all of it, and a bound above J*'s would let an agent "beat" the
+#   optimum (J/J* < 1). exploration_std 0.04 keeps sigma at 2 rad (lspi.yml: 0.2 x 10 rad).
+# - q1_range up to 1e9, not 1e10: a node at 1e10 can become closed-loop unstable during training,
+#   and its episodes then flood the data all nodes share.
+# - buffer_size 64000: the quadratic of a 67-entry observation has 2415 monomials; 64k transitions
+#   per fit.
 EMADegradation-v0:
   n_envs: 16
   n_timesteps: !!float 1.6e5

@@ -8,7 +8,8 @@
 # over an affine base is an affine policy of the same observation).
 # base_preview_steps (not set: the env's preview_steps) designs the base for a shorter window than
 # the agent's, e.g. `--env-kwargs preview_steps:60 --hyperparams base_preview_steps:20`: a residual
-# that sees 60 samples of the reference over the 20-step causal LQT (docs/results.md).
+# that sees 60 samples of the reference over the 20-step causal LQT. How these were chosen:
+# docs/learned.md.
 EMADegradation-v0:
   n_envs: 16
   n_timesteps: !!float 2e5

@@ -1,5 +1,6 @@
-# SAC on EMADegradation-v0 (rl-baselines3-zoo format). How these were chosen: docs/results.md
-# (tuning log) and docs/rl_tuning.md. Shipped agent: `ema-degradation train --algo sac --seed S`.
+# SAC on EMADegradation-v0, in rl-baselines3-zoo's format: `ema-degradation train --algo sac --seed S`,
+# or the zoo itself: `python -m rl_zoo3.train --algo sac --env EMADegradation-v0 --gym-packages ema_env
+# -conf train/hyperparams/sac.yml`. How these were chosen: docs/learned.md.
 EMADegradation-v0:
   n_envs: 1
   n_timesteps: !!float 1e5

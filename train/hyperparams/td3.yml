@@ -1,13 +1,17 @@
-# TD3 on EMADegradation-v0 (rl-baselines3-zoo format). How these were chosen: docs/results.md
-# (tuning log) and docs/rl_tuning.md. Shipped agent: `ema-degradation train --algo td3 --seed S`.
+# TD3 on EMADegradation-v0, in rl-baselines3-zoo's format: `ema-degradation train --algo td3 --seed S`,
+# or the zoo itself: `python -m rl_zoo3.train --algo td3 --env EMADegradation-v0 --gym-packages ema_env
+# -conf train/hyperparams/td3.yml`. How these were chosen: docs/learned.md.
 EMADegradation-v0:
   n_envs: 1
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
-  # TD3 diverged with normalised rewards (J ~ 1.2e6); a fixed reward scale works better.
+  # observations normalised, rewards not: they are scaled by a fixed 0.01 and clipped to +-100
+  # instead (train.rl.wrappers.ScaledReward, a wrapper of the vectorised env, below VecNormalize)
   normalize: "dict(norm_obs=True, norm_reward=False)"
-  reward_scale: 0.01
-  reward_clip: 100.0
+  vec_env_wrapper:
+    - train.rl.wrappers.ScaledReward:
+        scale: 0.01
+        clip: 100.0
   env_kwargs:
     preview_steps: 20
     action_limit: 10.0

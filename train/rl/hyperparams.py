@@ -5,12 +5,19 @@ A file ``train/hyperparams/<algo>.yml`` maps an env id to a mapping of: ``n_envs
 ``n_timesteps``, ``policy``, ``normalize`` (bool, a mapping or a ``"dict(...)"`` string of
 ``VecNormalize`` keywords), ``env_kwargs``, ``eval_env_kwargs``, ``policy_kwargs`` (a mapping or a
 string such as ``"dict(net_arch=[64, 64])"``), ``lin_<x>`` linear schedules, ``noise_type`` /
-``noise_std`` for TD3/SAC, ``frame_stack`` (SB3's ``VecFrameStack`` over the normalised
-observations, as the zoo), any keyword of the algorithm's constructor, and two extensions:
+``noise_std`` for TD3/SAC, ``frame_stack`` (SB3's ``VecFrameStack`` of the raw observations, then
+normalised; the zoo normalises each frame, then stacks), ``vec_env_wrapper`` (the zoo's key; only
+``train.rl.wrappers.ScaledReward`` with ``scale``/``clip``, read as ``reward_scale``/``reward_clip``),
+any keyword of the algorithm's constructor, and extensions:
 ``reward_scale`` and ``reward_clip`` (training reward ``clip(scale · r, ±clip)``),
 for ``--algo ars`` ``common_episodes`` (all candidates of an iteration on the same episodes,
 :class:`train.rl.wrappers.CommonEpisodes`), and for ``--algo residual_lspi`` ``base``,
 ``residual_scale`` and ``base_preview_steps`` (:mod:`train.rl.residual`).
+
+The keys rl-baselines3-zoo does not know may stand in a second top-level entry,
+``ema-degradation:`` (:data:`PROJECT_SECTION`), which the zoo ignores (it reads only the env id's
+entry): ``python -m rl_zoo3.train ... -conf train/hyperparams/<algo>.yml`` then trains from the
+same file. :func:`load_hyperparams` merges the two entries (a key in both is refused).
 
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
 ``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
@@ -35,6 +42,8 @@ from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 
 __all__ = [
     "HYPERPARAMS_DIR",
+    "PROJECT_SECTION",
+    "SCALED_REWARD",
     "ZOO_KEYS",
     "RANGES",
     "load_hyperparams",
@@ -47,6 +56,12 @@ __all__ = [
 ]
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
+
+#: The top-level entry of a hyperparameters file with the settings rl-baselines3-zoo does not read.
+PROJECT_SECTION = "ema-degradation"
+#: The one ``vec_env_wrapper`` read (as ``reward_scale``/``reward_clip``), by the path the zoo imports.
+SCALED_REWARD = "train.rl.wrappers.ScaledReward"
+_WRAPPER_KEYS = {"scale": "reward_scale", "clip": "reward_clip"}
 
 #: Zoo keys handled here rather than passed to the algorithm's constructor.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "eval_env_kwargs",
@@ -91,11 +106,15 @@ RANGES: dict[str, tuple[str, float | None, float | None, bool]] = {
 
 
 def load_hyperparams(algo: str, path: str | Path | None = None, env_id: str = ENV_ID) -> dict[str, Any]:
-    """The hyperparameters of ``env_id`` in the zoo-format YAML file of ``algo``.
+    """The hyperparameters of ``env_id`` in the zoo-format YAML file of ``algo``: its entry merged
+    with the file's :data:`PROJECT_SECTION` entry, and a ``vec_env_wrapper`` of
+    :data:`SCALED_REWARD` read as ``reward_scale``/``reward_clip``.
 
     Raises:
         UsageError: the file cannot be read, is not YAML (or not text), has no mapping for
-            ``env_id``, or its ``env_kwargs``/``eval_env_kwargs`` are not mappings.
+            ``env_id``, its ``ema-degradation`` entry is not a mapping or repeats a key of the
+            ``env_id`` entry, its ``env_kwargs``/``eval_env_kwargs`` are not mappings, or its
+            ``vec_env_wrapper`` is not :data:`SCALED_REWARD` (with ``scale``/``clip`` only).
     """
     path = Path(path) if path is not None else HYPERPARAMS_DIR / f"{algo}.yml"
     data = read_yaml(path, "hyperparameters file")
@@ -105,10 +124,48 @@ def load_hyperparams(algo: str, path: str | Path | None = None, env_id: str = EN
     hp = data[env_id] or {}
     if not isinstance(hp, dict):
         raise UsageError(f"{path}: the entry for {env_id!r} must be a mapping, got {type(hp).__name__}")
+    own = data.get(PROJECT_SECTION) or {}
+    if not isinstance(own, dict):
+        raise UsageError(f"{path}: the entry {PROJECT_SECTION!r} must be a mapping of hyperparameters, got "
+                         f"{type(own).__name__}")
+    both = sorted(set(hp) & set(own))
+    if both:
+        raise UsageError(f"{path}: {both} given both under {env_id!r} and under {PROJECT_SECTION!r}; give each once")
+    hp = {**hp, **own}
+    if "vec_env_wrapper" in hp:  # its keys in its place (the order config.yml records)
+        scaling = _scaled_reward(hp["vec_env_wrapper"], hp, f"{path}: vec_env_wrapper")
+        hp = {k2: v2 for k, v in hp.items() for k2, v2 in (scaling.items() if k == "vec_env_wrapper" else [(k, v)])}
     for key in ("env_kwargs", "eval_env_kwargs"):
         if key in hp and hp[key] is not None and not isinstance(hp[key], dict):
             raise UsageError(f"{path}: {key} must be a mapping of env keyword arguments, got {hp[key]!r}")
     return dict(hp)
+
+
+def _scaled_reward(value: Any, hp: dict[str, Any], what: str) -> dict[str, Any]:
+    """``{reward_scale, reward_clip}`` of a zoo ``vec_env_wrapper`` entry: :data:`SCALED_REWARD`, alone
+    or as ``{SCALED_REWARD: {scale: s, clip: c}}``, or a list of that one entry (or nothing: null).
+
+    Raises:
+        UsageError: naming ``what``: another wrapper, other keywords, or ``reward_scale``/``reward_clip``
+            given beside it.
+    """
+    items = value if isinstance(value, list) else ([] if value is None else [value])
+    accepted = f"accepted: {SCALED_REWARD} with keywords scale and clip (e.g. '- {SCALED_REWARD}: {{scale: 0.01}}')"
+    if len(items) > 1:
+        raise UsageError(f"{what}: one wrapper is read, got {len(items)}; {accepted}")
+    if not items:
+        return {}
+    item = items[0]
+    name, kwargs = (next(iter(item.items())) if isinstance(item, dict) and len(item) == 1 else (item, {}))
+    if name != SCALED_REWARD or not isinstance(kwargs, dict):
+        raise UsageError(f"{what}: {item!r} is not read by ema-degradation train; {accepted}")
+    bad = sorted(set(kwargs) - set(_WRAPPER_KEYS))
+    if bad:
+        raise UsageError(f"{what}: unknown keyword(s) {bad} of {SCALED_REWARD}; {accepted}")
+    given = sorted(k for k in _WRAPPER_KEYS.values() if k in hp)
+    if given:
+        raise UsageError(f"{what}: {SCALED_REWARD} and {given} both set the reward scaling; give one")
+    return {_WRAPPER_KEYS[k]: v for k, v in kwargs.items()}
 
 
 def _constructor_parameters(cls: type) -> dict[str, inspect.Parameter]:

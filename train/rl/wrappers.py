@@ -12,10 +12,19 @@ __all__ = ["CommonEpisodes", "ScaledReward"]
 class ScaledReward(VecEnvWrapper):
     """Training rewards ``clip(scale · r, −clip, clip)`` (``clip`` None: no clipping).
 
-    Placed above ``VecMonitor``, so the monitor still records the raw returns.
+    Placed above ``VecMonitor`` (``ema-degradation train``) or the zoo's ``Monitor``, so the monitor
+    still records the raw returns. rl-baselines3-zoo builds it from a hyperparameters file's
+    ``vec_env_wrapper: [train.rl.wrappers.ScaledReward: {scale: s, clip: c}]``.
+
+    Raises:
+        ValueError: ``scale`` or ``clip`` not a positive finite number.
     """
 
     def __init__(self, venv: VecEnv, scale: float = 1.0, clip: float | None = None) -> None:
+        for name, value in (("scale", scale), ("clip", clip)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not np.isfinite(value) or value <= 0):
+                raise ValueError(f"ScaledReward: {name} must be a positive number, got {value!r}")
         super().__init__(venv)
         self.scale = float(scale)
         self.clip = None if clip is None else float(clip)
