@@ -327,3 +327,259 @@ def paper_recursion(A1, A2, A3, A4, B1, Qx, Q1, R, S_N, P_N, q, v_N, Kx, Kd, ff)
                 P[i, j] = P_new[i, j]
             v[i, 0] = v_new[i, 0]
     return S, P, v[:, 0].copy()
+
+
+
+@nb.njit(cache=True)
+def _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi):  # pragma: no cover
+    """One backward Riccati pass and one forward rollout of the horizon QP of :func:`mpc_plan`.
+
+    Stage ``j``: ``A_j = A0`` with row 5 replaced by ``e_5ᵀ + E[j]``, ``B_j = B0`` with
+    ``B_j[5] = b[j]``; cost ``zᵀQc z − 2qc[j]ᵀz + R u² + Q1 (E[j]ᵀz + b[j] u)²``. The input of a
+    stage is free (``act[j] = 0``), held at ``act[j]·umax`` (``act[j] = ±1``) or given by the law
+    ``u = −Kh[j]ᵀz`` (``act[j] = 2``: a node group's current held at zero). Writes the value
+    functions ``V_j = zᵀPs[j]z − 2vs[j]ᵀz`` (``j = h`` the terminal), the laws (``u = −Ks[j]ᵀz +
+    fs[j]``), the plan ``U``, ``Z``, the gradient ``g[j] = ∂J/∂u_j`` and the heat price
+    ``pi[j] = ∂J/∂heat_j`` (the later inputs on their laws: envelope theorem).
+    """
+    h = U.size
+    n = 6
+    At = np.empty((n, n))
+    Bt = np.empty(n)
+    PA = np.empty((n, n))
+    PB = np.empty(n)
+    G = np.empty(n)
+    for i in range(n):
+        vs[h, i] = pf[i]
+        for c in range(n):
+            Ps[h, i, c] = Pf[i, c]
+    for j in range(h - 1, -1, -1):
+        for i in range(5):
+            for c in range(n):
+                At[i, c] = A0[i, c]
+            Bt[i] = B0[i]
+        for c in range(n):
+            At[5, c] = E[j, c]
+        At[5, 5] += 1.0
+        Bt[5] = b[j]
+        bj = b[j]
+        P1 = Ps[j + 1]
+        v1 = vs[j + 1]
+        aj = act[j]
+        Ru = R + Q1 * bj * bj
+        if aj == 2:  # closed-loop stage: A_cl = A − B Khᵀ, u = −Khᵀz
+            for i in range(n):
+                for c in range(n):
+                    At[i, c] -= Bt[i] * Kh[j, c]
+        for i in range(n):
+            s = 0.0
+            for l in range(n):
+                s += P1[i, l] * Bt[l]
+            PB[i] = s
+            for c in range(n):
+                s = 0.0
+                for l in range(n):
+                    s += P1[i, l] * At[l, c]
+                PA[i, c] = s
+        Btv = 0.0
+        BtPB = 0.0
+        for l in range(n):
+            Btv += Bt[l] * v1[l]
+            BtPB += Bt[l] * PB[l]
+        for i in range(n):  # G = AᵀP'B + N (N = Q1 E b); A the closed loop's on a law stage
+            s = Q1 * E[j, i] * bj
+            for l in range(n):
+                s += At[l, i] * PB[l]
+            G[i] = s
+        if aj == 0:
+            M = Ru + BtPB
+            f = Btv / M
+            for i in range(n):
+                Ks[j, i] = G[i] / M
+        elif aj == 2:
+            f = 0.0
+            for i in range(n):
+                Ks[j, i] = Kh[j, i]
+        else:
+            f = aj * umax
+            for i in range(n):
+                Ks[j, i] = 0.0
+        fs[j] = f
+        for i in range(n):
+            s = qc[j, i] - G[i] * f
+            for l in range(n):
+                s += At[l, i] * v1[l]
+            vs[j, i] = s
+        for i in range(n):
+            for c in range(i, n):
+                s = Qc[i, c] + Q1 * E[j, i] * E[j, c]
+                for l in range(n):
+                    s += At[l, i] * PA[l, c]
+                if aj == 0:
+                    s -= G[i] * Ks[j, c]
+                elif aj == 2:  # − N Khᵀ − Kh Nᵀ + Ru Kh Khᵀ
+                    s += -Q1 * bj * (E[j, i] * Kh[j, c] + Kh[j, i] * E[j, c]) + Ru * Kh[j, i] * Kh[j, c]
+                Ps[j, i, c] = s
+                Ps[j, c, i] = s
+    for i in range(n):
+        Z[0, i] = z0[i]
+    for j in range(h):
+        u = fs[j]
+        for i in range(n):
+            u -= Ks[j, i] * Z[j, i]
+        U[j] = u
+        dd = b[j] * u
+        for c in range(n):
+            dd += E[j, c] * Z[j, c]
+        for i in range(5):
+            s = B0[i] * u
+            for c in range(n):
+                s += A0[i, c] * Z[j, c]
+            Z[j + 1, i] = s
+        Z[j + 1, 5] = Z[j, 5] + dd
+        P1 = Ps[j + 1]
+        v1 = vs[j + 1]
+        s = R * u + Q1 * b[j] * dd
+        for i in range(5):
+            lam = -v1[i]
+            for c in range(n):
+                lam += P1[i, c] * Z[j + 1, c]
+            s += B0[i] * lam
+        lam = -v1[5]
+        for c in range(n):
+            lam += P1[5, c] * Z[j + 1, c]
+        s += b[j] * lam
+        g[j] = 2.0 * s
+        pi[j] = 2.0 * (Q1 * dd + lam)
+
+
+@nb.njit(cache=True)
+def _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b):  # pragma: no cover - compiled
+    """``Δd_j = E[j]ᵀz + b[j]u``: the linear model's row, or the abs model's groups with signs
+    ``sig`` (0: a group held at zero current, which adds no heat)."""
+    h = b.size
+    for j in range(h):
+        if plan_abs:
+            for c in range(5):
+                s = 0.0
+                for p in range(Gg.shape[0]):
+                    s += sig[j, p] * Gg[p, c]
+                E[j, c] = s
+            s = 0.0
+            for p in range(Gg.shape[0]):
+                s += sig[j, p] * hg[p]
+            b[j] = s
+            E[j, 5] = a4m1
+        else:
+            for c in range(6):
+                E[j, c] = e_lin[c]
+            b[j] = b_lin
+
+
+@nb.njit(cache=True)
+def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf, z0, umax, act, sig,
+             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi):  # pragma: no cover - compiled
+    """The horizon QP of :class:`controllers.mpc.MPCController` (``h = U.size`` stages, one input)
+    by Riccati passes (:func:`_mpc_pass`) inside an active-set loop.
+
+    Each stage's input is free, at a bound ``±umax`` (``act[j] = ±1``) or, on the abs model,
+    holds one node group's current at zero (``act[j] = 2``, the group ``p`` with ``sig[j, p] =
+    0``: the kink of ``|i|``); the other groups are planned with the sign ``sig[j, p] = ±1``.
+    ``act`` and ``sig`` are the first guess (the previous plan shifted) and are updated in place
+    after each pass, all stages at once (primal-dual active set):
+
+    - a free input beyond a bound goes to that bound; a bound whose multiplier has the wrong
+      sign (``g_j > 0`` at ``+umax``, ``< 0`` at ``−umax``) is released, and so is a kink stage
+      whose law leaves the bounds;
+    - a group current of the other sign than planned is held at zero (a free stage) or flipped;
+      a group held at zero is released to the side its multiplier points to unless
+      ``|g_j| ≤ pi_j |h_p|`` (the subgradient condition of ``pi_j Σ|s|``, ``pi_j`` the heat price).
+
+    Returns ``(passes, converged)``: converged when a pass changes nothing. A group held at zero
+    is released at most 4 times per call (then it stays at zero: a feasible, consistent plan
+    whose heat is exact) and a sign flipped at most 4 times: this ends cycles.
+    """
+    h = U.size
+    P = Gg.shape[0]
+    changes = np.zeros((h, P), dtype=np.int64)
+    releases = np.zeros(h, dtype=np.int64)
+    it = 0
+    converged = False
+    tol = 1e-12 * umax
+    for j in range(h):
+        if act[j] == 2:
+            for p in range(P):
+                if sig[j, p] == 0.0:
+                    for c in range(5):
+                        Kh[j, c] = Gg[p, c] / hg[p]
+                    Kh[j, 5] = 0.0
+    while it < max_it:
+        it += 1
+        _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b)
+        _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi)
+        changed = False
+        stuck_bound = False
+        for j in range(h):
+            a = act[j]
+            if a == 0 or a == 2:
+                if U[j] > umax + tol or U[j] < -umax - tol:
+                    if a == 2:  # the kink law leaves the bounds: the group takes the sign it has there
+                        for p in range(P):
+                            if sig[j, p] == 0.0:
+                                sig[j, p] = 1.0 if hg[p] * (1.0 if U[j] > 0 else -1.0) > 0 else -1.0
+                    act[j] = 1 if U[j] > 0 else -1
+                    changed = True
+            elif a * g[j] > 0.0:
+                if releases[j] < 4:
+                    act[j] = 0
+                    releases[j] += 1
+                    changed = True
+                else:
+                    stuck_bound = True
+        bad = stuck_bound
+        if plan_abs:
+            smax = 0.0
+            for j in range(h):
+                for p in range(P):
+                    s = hg[p] * U[j]
+                    for c in range(5):
+                        s += Gg[p, c] * Z[j, c]
+                    smax = max(smax, abs(s))
+            stol = sign_tol * smax
+            for j in range(h):
+                a = act[j]
+                for p in range(P):
+                    sp = sig[j, p]
+                    if sp == 0.0:  # held at zero: keep or release by the multiplier
+                        if abs(g[j]) > pi[j] * abs(hg[p]):
+                            if changes[j, p] < 4:
+                                up = g[j] < 0.0
+                                sig[j, p] = 1.0 if (hg[p] > 0) == up else -1.0
+                                act[j] = 0
+                                changes[j, p] += 1
+                                changed = True
+                            else:
+                                bad = True
+                        continue
+                    s = hg[p] * U[j]
+                    for c in range(5):
+                        s += Gg[p, c] * Z[j, c]
+                    if s * sp < -stol:
+                        if a == 0 and hg[p] != 0.0:
+                            sig[j, p] = 0.0
+                            act[j] = 2
+                            a = 2
+                            for c in range(5):
+                                Kh[j, c] = Gg[p, c] / hg[p]
+                            Kh[j, 5] = 0.0
+                            changed = True
+                        elif changes[j, p] < 4:
+                            sig[j, p] = -sp
+                            changes[j, p] += 1
+                            changed = True
+                        else:
+                            bad = True
+        if not changed:
+            converged = not bad
+            break
+    return it, converged

@@ -63,7 +63,7 @@ import scipy.sparse as sp
 from ema_env.config import env_config
 from ema_env.model import abs_quadrature
 
-from . import _qp
+from . import _kernels, _qp
 from ._qp import COO
 from .dare import solve_dare
 from .env_access import episode_reference
@@ -78,11 +78,30 @@ from .policy import (
 )
 from .problem import augmented_lq
 
-__all__ = ["MPCController", "MPCPolicy", "TERMINALS", "DEFAULT_HORIZON", "DEFAULT_PANELS"]
+__all__ = ["MPCController", "MPCPolicy", "TERMINALS", "SOLVERS", "DEFAULT_HORIZON", "DEFAULT_PANELS", "horizon_for"]
 
-TERMINALS = ("auto", "dare", "dare_plant", "env", "none")
+TERMINALS = ("auto", "dare", "dare_plant", "env", "none", "tail")
+SOLVERS = ("riccati", "osqp")
+#: Riccati solver, abs plan: a node group's current within SIGN_TOL × (the plan's largest group
+#: current) of zero on the other side than planned counts as consistent (its heat is then off by
+#: at most 2 × that); without it the active set can cycle between two plans that differ by that.
+SIGN_TOL = 1e-4
+#: Riccati solver: passes (one Riccati recursion each, ~20 µs at H = 50) before a step is handed
+#: to OSQP. On the held-out abs episodes at Q1 = 1e8 ~97 % of the steps settle within 3 passes.
+MAX_PASSES = 12
 #: Default horizon (samples): see NOTES / ``controllers.bench.bench_mpc`` (cost vs H vs time).
 DEFAULT_HORIZON = 50
+
+
+def horizon_for(q1: float) -> int:
+    """The default horizon at degradation weight ``Q1``: :data:`DEFAULT_HORIZON` up to ``Q1 =
+    1e8``, doubled per decade above (100 at 1e9, 200 at 1e10; at most 1600). The thermal costate
+    is slow: measured on held-out linear episodes, H = 50 / 100 / 200 at Q1 = 1e10 cost 1.27 /
+    1.09 / 1.011 × J* with the ``"tail"`` terminal, and Fig. 2 at 1e9 1.035 / 1.0012 at 50 / 100."""
+    q1 = float(q1)
+    if not np.isfinite(q1) or q1 <= 1e8:
+        return DEFAULT_HORIZON
+    return int(min(1600, round(DEFAULT_HORIZON * 2.0 ** np.log10(q1 / 1e8))))
 DEFAULT_PANELS = 6
 _S = _qp.D_SCALE
 _MAX_ITER = 7  # OSQP_MAX_ITER_REACHED
@@ -239,6 +258,9 @@ class _Row:
         self.solvers: dict[tuple[int, str], Any] = {}
         self.reference: np.ndarray | None = None
         self.last: tuple[int, np.ndarray, np.ndarray] | None = None  # (h, x, y)
+        # Riccati solver: the previous plan's bound activity (h,) and group signs (h, P)
+        self.act: np.ndarray | None = None
+        self.sig: np.ndarray | None = None
 
 
 class MPCController:
@@ -247,7 +269,7 @@ class MPCController:
     Args:
         config: an :class:`ema_env.config.EnvConfig` (or an env whose ``.unwrapped.config`` is
             one): model, weights, ``action_limit``, ``terminal_cost``, ``N = episode_steps``.
-        horizon: ``H`` ≥ 1 samples (default :data:`DEFAULT_HORIZON`).
+        horizon: ``H`` ≥ 1 samples; None (default): :func:`horizon_for` the config's ``Q1``.
         thermal_model: the model the controller plans with: ``"abs"`` (default) or ``"linear"``.
         panels: node groups per sample of the ``"abs"`` plan (1 ≤ panels ≤ 800; default :data:`DEFAULT_PANELS`).
         terminal: ``"auto"`` | ``"dare"`` | ``"dare_plant"`` | ``"env"`` | ``"none"`` (module
@@ -267,7 +289,7 @@ class MPCController:
     def __init__(
         self,
         config: Any,
-        horizon: int = DEFAULT_HORIZON,
+        horizon: int | None = None,
         thermal_model: str = "abs",
         panels: int = DEFAULT_PANELS,
         terminal: str = "auto",
@@ -275,8 +297,13 @@ class MPCController:
         warm_start: bool = True,
         max_iter: int = 200,
         osqp_settings: dict[str, Any] | None = None,
+        solver: str = "riccati",
     ) -> None:
         cfg = env_config(config, "config")
+        if horizon is None:
+            horizon = horizon_for(float(cfg.weights.Q1[0, 0]))
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         for name, val, lo in (("horizon", horizon, 1), ("panels", panels, 1), ("max_iter", max_iter, 1)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {val!r}")
@@ -284,6 +311,8 @@ class MPCController:
             raise ValueError(f"thermal_model must be 'abs' or 'linear', got {thermal_model!r}")
         if terminal not in TERMINALS:
             raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
+        if terminal == "tail" and solver == "osqp":
+            raise ValueError("terminal='tail' needs solver='riccati' (its terminal weight changes every step)")
         for name, val in (("shrink", shrink), ("warm_start", warm_start)):
             if not isinstance(val, (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {val!r}")
@@ -300,7 +329,10 @@ class MPCController:
         self.thermal_model = thermal_model
         self.plan_abs = thermal_model == "abs"
         if terminal == "auto":  # measured: see the module docstring
-            terminal = "dare" if cfg.task == "track" else "dare_plant"
+            if thermal_model == "linear" and solver == "riccati":
+                terminal = "tail"
+            else:
+                terminal = "dare" if cfg.task == "track" else "dare_plant"
         self.terminal = terminal
         self.shrink = bool(shrink)
         self.warm = bool(warm_start)
@@ -354,12 +386,16 @@ class MPCController:
         # objective scale: a per-stage tracking cost of a 0.1-rad error, times H (conditioning only)
         self.cost_scale = max(1.0, float(np.max(np.abs(cfg.weights.Q))) * 0.01 * self.horizon)
         self.settings = {**_DEFAULT_OSQP, "max_iter": int(max_iter), **(osqp_settings or {})}
+        self.solver = solver
+        self._riccati_setup(lq)
         self._structures: dict[tuple[int, str], _Structure] = {}
         self._rows: list[_Row] = []
         self._times: list[float] = []
         self._cpu: list[float] = []
         self._iters: list[int] = []
         self._capped = 0
+        self._fallbacks = 0
+        self.terminal_fallback = "dare" if cfg.task == "track" else "dare_plant"
         self._failed = 0
 
     # ------------------------------------------------------------------ set-up
@@ -379,6 +415,114 @@ class MPCController:
             solver.setup(st.P, np.zeros(st.n), st.A, st.l.copy(), st.u.copy(), **self.settings)
             row.solvers[key] = solver
         return row.solvers[key]
+
+    def _riccati_setup(self, lq: Any) -> None:
+        """Matrices of the Riccati solver (original coordinates ``z = [x; d]``, kelvin)."""
+        model, w = self.model, self.weights
+        self._A0 = np.ascontiguousarray(model.A, dtype=np.float64)
+        self._B0 = np.ascontiguousarray(model.B[:, 0], dtype=np.float64)
+        Cz = lq.Cy
+        self._Qc = np.ascontiguousarray(Cz.T @ lq.Qy @ Cz)
+        self._qc_unit = (Cz.T @ lq.Qy)[:, 0].copy() if self.config.task == "track" else np.zeros(6)
+        self._R = float(w.R[0, 0])
+        self._Q1 = float(w.Q1[0, 0])
+        self._e_lin = np.ascontiguousarray(model.E[0], dtype=np.float64)
+        self._b_lin = float(model.B2[0, 0])
+        self._a4m1 = float(model.A4[0, 0]) - 1.0
+        if self.plan_abs:
+            self._Gg = np.ascontiguousarray(self.G @ self.T)  # back to x coordinates
+            self._hg = np.ascontiguousarray(self.hg, dtype=np.float64)
+        else:
+            self._Gg = np.zeros((1, 5))
+            self._hg = np.zeros(1)
+        x_ss = self.Ti @ self.x_ss_unit  # plant steady state per unit reference, x coordinates
+        self._x_ss = x_ss
+        self._term: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # kind -> (Pf, pf per unit target)
+        for kind in ("dare", "dare_plant"):
+            Pf = np.zeros((6, 6))
+            Pxx = self.T.T @ self.P_terminal[kind] @ self.T
+            Pf[:5, :5] = Pxx
+            pf = np.zeros(6)
+            pf[:5] = Pxx @ x_ss
+            self._term[kind] = (Pf, pf)
+        Sv = (Cz.T @ lq.Sy_N)[:, 0].copy() if self.config.task == "track" else np.zeros(6)
+        self._term["env"] = (np.ascontiguousarray(lq.P_N), Sv)
+        self._term["none"] = (np.zeros((6, 6)), np.zeros(6))
+        self._work: dict[int, tuple[np.ndarray, ...]] = {}
+        self._tail: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _tail_values(self) -> tuple[np.ndarray, np.ndarray]:
+        """``P_j`` (N+1, 6, 6) and ``w_j`` (N+1, 6) of the whole episode's exact value function
+        on the linear model, ``V_j(z) = zᵀP_j z − 2 r w_jᵀz + const`` for a reference held at
+        ``r`` from ``j`` to ``N`` (the env's terminal term ``Φ_N`` at ``N``). Computed once."""
+        if self._tail is None:
+            N = self.N
+            Ps, vs = np.empty((N + 1, 6, 6)), np.empty((N + 1, 6))
+            qc = np.repeat(self._qc_unit[None, :], N, axis=0)
+            E = np.repeat(self._e_lin[None, :], N, axis=0)
+            b = np.full(N, self._b_lin)
+            Pf, pf = self._term["env"] if self.config.terminal_cost else self._term["none"]
+            _kernels._mpc_pass(self._A0, self._B0, self._Qc, qc, self._R, self._Q1, E, b, Pf, pf, np.zeros(6),
+                               self.u_max, np.zeros(N, dtype=np.int64), np.zeros((N, 6)), Ps, vs, np.empty((N, 6)),
+                               np.empty(N), np.empty(N), np.empty((N + 1, 6)), np.empty(N), np.empty(N))
+            self._tail = (Ps, vs)
+        return self._tail
+
+    def _workspace(self, h: int) -> tuple[np.ndarray, ...]:
+        if h not in self._work:
+            self._work[h] = (np.empty((h + 1, 6, 6)), np.empty((h + 1, 6)), np.empty((h, 6)), np.empty(h),
+                             np.empty(h), np.empty((h + 1, 6)), np.empty(h), np.empty((h, 6)), np.empty(h),
+                             np.empty((h, 6)), np.zeros((h, 6)), np.empty(h))
+        return self._work[h]
+
+    def _control_row_riccati(self, row: _Row, k: int, h: int, kind: str, rr: np.ndarray, z: np.ndarray
+                             ) -> tuple[float, int, bool]:
+        """The horizon QP by :func:`controllers._kernels.mpc_plan`: ``(u_0, passes, converged)``."""
+        Ps, vs, Ks, fs, U, Z, g, E, b, qc, Kh, pi = self._workspace(h)
+        np.multiply(rr[:h, None], self._qc_unit[None, :], out=qc)
+        if kind == "tail":
+            Pt, vt = self._tail_values()
+            Pf, pf = Pt[k + h], vt[k + h] * rr[h]
+        else:
+            Pf, pf_unit = self._term[kind]
+            pf = pf_unit * rr[h]
+        P = self._Gg.shape[0]
+        act, sig = row.act, row.sig
+        if self.warm and act is not None:
+            hp = act.size
+            a = np.zeros(h, dtype=np.int64)
+            sg = np.ones((h, P))
+            m = min(h, hp - 1)
+            a[:m] = act[1 : m + 1]
+            sg[:m] = sig[1 : m + 1]
+            if m < h:
+                a[m:] = act[-1]
+                sg[m:] = sig[-1]
+        else:
+            a = np.zeros(h, dtype=np.int64)
+            sg = np.ones((h, P))
+        it, conv = _kernels.mpc_plan(
+            self._A0, self._B0, self._Qc, qc, self._R, self._Q1, self.plan_abs, self._e_lin, self._b_lin,
+            self._Gg, self._hg, self._a4m1, Pf, pf, z, self.u_max, a, sg, MAX_PASSES,
+            SIGN_TOL, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi,
+        )
+        row.act, row.sig = a, sg
+        row.plan = U
+        return float(min(max(U[0], -self.u_max), self.u_max)), int(it), bool(conv)
+
+    def _adopt_plan(self, row: _Row, st: _Structure, x: np.ndarray) -> None:
+        """Bound activity and group signs of an OSQP plan, as the Riccati solver's next first guess."""
+        stages = x[: st.h * st.nv].reshape(st.h, st.nv)
+        u = stages[:, 6]
+        act = np.zeros(st.h, dtype=np.int64)
+        act[u >= self.u_max * (1 - 1e-6)] = 1
+        act[u <= -self.u_max * (1 - 1e-6)] = -1
+        if self.plan_abs:
+            s = stages[:, :5] @ self.G.T + u[:, None] * self.hg[None, :]
+            sig = np.where(s < 0, -1.0, 1.0)
+        else:
+            sig = np.ones((st.h, 1))
+        row.act, row.sig = act, sig
 
     def reset(self, reference: Any = None, z0: Any = None) -> None:
         """Start episode(s): ``reference`` ``r_0 … r_N`` (≥ N + 1 samples, shape (L,) for one
@@ -427,6 +571,12 @@ class MPCController:
         while len(self._rows) <= i:
             self._rows.append(_Row())
         row = self._rows[i]
+        if self.solver == "riccati":  # the OSQP fallback of the full horizon (abs plan), set up now
+            if self.terminal == "tail":
+                self._tail_values()
+            if self.plan_abs and self.horizon < self.N:
+                self._solver(row, self.horizon, self.terminal if self.terminal != "tail" else self.terminal_fallback)
+            return
         h_max = min(self.horizon, self.N)
         if self.horizon < self.N or not self.shrink:
             self._solver(row, self.horizon, self.terminal)
@@ -445,6 +595,7 @@ class MPCController:
         row = self._rows[i]
         row.reference = np.zeros(self.N + 1) if self.config.task == "regulate" else r[: self.N + 1].copy()
         row.last = None
+        row.act = row.sig = None
 
     # ------------------------------------------------------------------ control
     def control(self, k: int, z: np.ndarray) -> np.ndarray | float:
@@ -469,6 +620,10 @@ class MPCController:
         out = np.array([self._control_row(i, int(k), Z2[i]) for i in range(Z2.shape[0])])
         return float(out[0]) if single else out
 
+    def drop_rows(self) -> None:
+        """Forget every row's episode (and its warm starts): rows start again with :meth:`reset_row`."""
+        self._rows = []
+
     def control_row(self, i: int, k: int, z: np.ndarray) -> float:
         """Input ``u_k`` (rad) of row ``i`` at its own step ``k`` (rows may be at different steps,
         e.g. sub-environments that reset at different times; see :meth:`reset_row`)."""
@@ -490,10 +645,23 @@ class MPCController:
         else:
             h = self.horizon
             kind = self.terminal
-        st = self._structure(h, kind)
-        solver = self._solver(row, h, kind)
         idx = np.minimum(np.arange(k, k + h + 1), N)
         rr = r[idx]
+        if self.solver == "riccati":
+            uk, it, conv = self._control_row_riccati(row, k, h, kind, rr, z)
+            if conv:
+                if record:
+                    self._times.append(time.perf_counter() - t0)
+                    self._cpu.append(time.thread_time() - c0)
+                    self._iters.append(it)
+                row.last = None
+                return uk
+            # the active set did not settle: this step is solved by OSQP (the same plan model)
+            self._fallbacks += record
+            if kind == "tail":
+                kind = self.terminal_fallback
+        st = self._structure(h, kind)
+        solver = self._solver(row, h, kind)
         if kind in ("dare", "dare_plant"):
             target = self.x_ss_unit * rr[h]
         elif kind == "env":
@@ -520,6 +688,8 @@ class MPCController:
         if ok:
             uk = float(np.clip(x[st.u_idx[0]], -self.u_max, self.u_max))
             row.last = (h, np.array(x), np.array(y))
+            if self.solver == "riccati":  # the next Riccati step starts from this plan
+                self._adopt_plan(row, st, x)
         else:  # fall back to the previous plan's next input (or zero)
             uk = 0.0
             if row.last is not None and row.last[0] > 1:
@@ -591,6 +761,7 @@ class MPCController:
             "iterations_max": int(it.max()),
             "capped_steps": int(self._capped),
             "failed_steps": int(self._failed),
+            "osqp_fallback_steps": int(self._fallbacks),
         }
 
     def __repr__(self) -> str:
@@ -660,7 +831,7 @@ class MPCPolicy(ClipCounts):
         if self._k.size != n:
             self._k = np.zeros(n, dtype=np.int64)
             starts = np.ones(n, dtype=bool)
-            ctl._rows = []
+            ctl.drop_rows()
         else:
             starts = resync_starts(self._k, np.zeros(n, dtype=bool) if given is None else given, env_k)
         rows = np.flatnonzero(starts)
@@ -678,7 +849,7 @@ class MPCPolicy(ClipCounts):
                     f"sub-environment {i} is at step {k} but episodes have N = {ctl.N} steps; "
                     "pass episode_start at resets"
                 )
-            u[i] = ctl._control_row(i, k, states[i])
+            u[i] = ctl.control_row(i, k, states[i])
         self._k += 1
         return self.reader.act(u, batched), None
 
