@@ -36,8 +36,8 @@ def _shipped(thermal: str) -> list[Path]:
 
 
 def _name(folder: Path) -> str:
-    """The name an agent has in compare's tables: the run name in its config."""
-    return yaml.safe_load((folder / "config.yml").read_text())["name"]
+    """The name an agent has in compare's tables: its folder's."""
+    return folder.name
 
 
 @pytest.mark.parametrize("thermal", sorted(RECORDS))

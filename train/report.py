@@ -98,9 +98,11 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
     for tm in sorted({i["thermal_model"] for i in infos.values()}):
         mine = [r for r in runs if infos[str(r)]["thermal_model"] == tm]
         pols = make_policies(list(ANALYTIC_IN_REPORT), [str(r) for r in mine])
-        names = {}  # agents by their run's name (load_agent's), so that seeds stay apart
+        # agents by the run name their config.yml records (a run's best/ folder has its run's), else
+        # by their folder (load_agent's name): the seeds' identifiers, so that they stay apart
+        names = {}
         for p, r in zip(pols[len(ANALYTIC_IN_REPORT):], mine):
-            p.name = names[str(r)] = f"{infos[str(r)]['algo']}:{p.name}"
+            p.name = names[str(r)] = f"{infos[str(r)]['algo']}:{p.spec.run_name or p.name}"
         res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress)
         rows = list(res["rows"])
         # the causal LQT with each agent's interface (preview window and action bound): the same

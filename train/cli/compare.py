@@ -86,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         "scenarios": [s.as_dict() for s in scen],
         "policies": [p.name for p in policies],
         "agents": [portable_path(a, out) for a in agents],
+        "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"},
         "env_overrides": overrides,
     }
     inputs = [*agents, *([agent_dir] if args.agents is not None else [])]

@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
                 "scenarios": [s.as_dict() for s in scen],
                 "policies": [p.name for p in policies],
                 "agents": [portable_path(p.spec.path, Path(args.out)) for p in policies if p.kind == "agent"],
+                "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"},
                 "env_overrides": overrides,
             }
             paths = write_results(stage.path, result, record)

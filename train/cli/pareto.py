@@ -95,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         thermal = overrides.get("thermal_model", "linear")
         record = {"command": command_line(), "q1_grid": list(grid), "episodes": [s.as_dict() for s in episodes],
                   "policies": [p.name for p in policies], "env_overrides": overrides,
-                  "agents": [portable_path(p.spec.path, out) for p in policies if p.kind == "agent"]}
+                  "agents": [portable_path(p.spec.path, out) for p in policies if p.kind == "agent"],
+                  "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"}}
         paths = write_points(stage.path, points, record)
         paths.append(plot_pareto(stage.path / "pareto.png", points,
                                  f"thermal_model={thermal!r}: {len(episodes)} held-out episodes, Q1 = "

@@ -15,7 +15,7 @@ from ..evaluation.scenarios import SUITES
 from ..io import StagedDir, atomic_write_text, write_json
 from ..provenance import command_line
 from ..report import report, to_markdown
-from ..rl.agents import read_agent_config
+from ..rl.agents import agent_files, read_agent_config
 from .options import positive_int
 
 __all__ = ["register", "run"]
@@ -34,9 +34,10 @@ def register(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     for r in args.runs:
-        if not (r / "model.zip").is_file():
-            raise UsageError(f"runs: {r} has no model.zip")
         with user_input("runs"):
+            model = agent_files(r).model  # a run or agent folder, or a zoo log folder
+            if not model.is_file():
+                raise UsageError(f"{r} has no {model.name}")
             read_agent_config(r)
     with StagedDir(args.out, "--out", command="report", inputs=args.runs) as stage:
         rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty() and not args.no_progress)

@@ -2,7 +2,17 @@
 
 An agent folder (a run folder written by ``ema-degradation train``, its ``best/`` sub-folder, or a
 shipped ``train/pretrained/<name>/``) holds ``model.zip``, ``vecnormalize.pkl`` (the frozen
-observation normalisation) and ``config.yml`` (algorithm and env kwargs it was trained with)::
+observation normalisation) and ``config.yml`` (algorithm and env kwargs it was trained with).
+A log folder of rl-baselines3-zoo (``logs/<algo>/EMADegradation-v0_<n>/``, written by
+``python -m rl_zoo3.train``) is an agent folder too: its ``EMADegradation-v0.zip`` (or, named as a
+file, its ``best_model.zip``), ``EMADegradation-v0/vecnormalize.pkl`` (absent when trained without
+``normalize``) and ``EMADegradation-v0/config.yml``/``args.yml`` (the zoo's hyperparameters and
+command-line arguments: the algorithm, and the env kwargs, those of ``args.yml`` replacing those of
+``config.yml`` when given, as the zoo does) are read into the same :class:`TrainedAgent`
+(:func:`agent_files` says which layout a folder has). An agent is named by its folder
+(``train/pretrained/sac`` is ``sac``, a run's ``best/`` is ``<run>-best``, a zoo folder
+``<algo>_EMADegradation-v0_<n>``); the run name its ``config.yml`` records is kept as
+:attr:`TrainedAgent.run_name`::
 
     from train.rl.agents import load_agent, find_agents
     agent = load_agent("train/pretrained/sac", env_kwargs={"episode_steps": 3000, "preview_steps": 20,
@@ -29,10 +39,12 @@ load agent folders from sources you trust, as with any Stable-Baselines3 model.
 from __future__ import annotations
 
 import pickle
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import yaml
 from gymnasium import spaces
 
 from controllers.policy import check_episode_start, check_observation
@@ -48,6 +60,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AGENT_FILES",
+    "ZOO_MODEL",
+    "ZOO_BEST_MODEL",
+    "AgentFiles",
+    "agent_files",
     "TASK_KWARGS",
     "PRETRAINED_DIR",
     "AgentLoadError",
@@ -58,12 +74,19 @@ __all__ = [
     "normalizer_fingerprint",
     "FINGERPRINT_KEY",
     "find_agents",
+    "is_agent_folder",
+    "read_zoo_yaml",
     "agent_thermal_model",
     "read_agent_config",
 ]
 
 #: Files of an agent folder.
 AGENT_FILES = ("model.zip", "vecnormalize.pkl", "config.yml")
+#: The final model of an rl-baselines3-zoo log folder, and the best one (with its EvalCallback).
+ZOO_MODEL = f"{ENV_ID}.zip"
+ZOO_BEST_MODEL = "best_model.zip"
+#: rl-baselines3-zoo's sub-folder of a log folder with vecnormalize.pkl, config.yml and args.yml.
+ZOO_PARAMS = ENV_ID
 PRETRAINED_DIR = Path(__file__).resolve().parent.parent / "pretrained"
 
 #: Env kwargs that set the task or the episode distribution but neither space nor the action
@@ -147,7 +170,10 @@ class TrainedAgent:
 
     Attributes:
         algo: ``"ppo"`` | ``"sac"`` | ``"td3"``.
-        name: the agent's name (its folder's name, ``<run>-best`` for a run's best model).
+        name: the agent's name (its folder's name, ``<run>-best`` for a run's best model,
+            ``<algo>_<folder>`` for an rl-baselines3-zoo log folder).
+        run_name: the run name ``config.yml`` records (``ema-degradation train``'s ``name``), None
+            if it records none (a zoo folder).
         path: the folder it was loaded from (None for an in-memory agent).
         env_kwargs: the env kwargs it was trained with.
         config: the run's resolved configuration (``config.yml``).
@@ -175,6 +201,7 @@ class TrainedAgent:
         self.algo: str = str(config.get("algo", type(model).__name__.lower()))
         self.env_kwargs: dict[str, Any] = dict(config.get("env_kwargs") or {})
         self.name = name
+        self.run_name: str | None = None if config.get("name") is None else str(config["name"])
         self.path = path
         hp = config.get("hyperparams") or {}
         self.frame_stack = int(hp.get("frame_stack", 1))
@@ -368,13 +395,156 @@ def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- loading
-def read_agent_config(folder: str | Path) -> dict[str, Any]:
-    """The ``config.yml`` of an agent folder, checked (:class:`AgentLoadError` naming what is wrong)."""
-    path = Path(folder) / "config.yml"
+@dataclass(frozen=True)
+class AgentFiles:
+    """Where the files of an agent folder are (:func:`agent_files`; nothing is read yet).
+
+    Attributes:
+        folder: the agent folder.
+        layout: ``"project"`` (``ema-degradation train``'s) or ``"zoo"`` (an rl-baselines3-zoo log folder).
+        model: the model zip (``model.zip``; the zoo's ``EMADegradation-v0.zip`` or ``best_model.zip``).
+        vecnormalize: the ``VecNormalize`` statistics.
+        config: the configuration (``config.yml``; the zoo's ``EMADegradation-v0/config.yml``).
+        args: the zoo's ``EMADegradation-v0/args.yml`` (None for the project's layout).
+    """
+
+    folder: Path
+    layout: str
+    model: Path
+    vecnormalize: Path
+    config: Path
+    args: Path | None = None
+
+
+def _is_zoo_folder(folder: Path) -> bool:
+    """``folder`` has rl-baselines3-zoo's layout (its model zip or its ``EMADegradation-v0/``), not the project's."""
+    return not (folder / "config.yml").is_file() and ((folder / ZOO_MODEL).is_file() or (folder / ZOO_PARAMS).is_dir())
+
+
+def agent_files(path: str | Path) -> AgentFiles:
+    """The files of the agent at ``path``, in either layout (module docstring): an agent folder, a
+    bare name (a folder of ``train/pretrained/``), a model zip (its folder; the zoo's
+    ``best_model.zip``: that model) or the zoo's ``EMADegradation-v0/`` sub-folder (its log folder).
+
+    Raises:
+        AgentLoadError: the folder does not exist, or a file that is not an agent's model zip.
+    """
+    folder, model = Path(path), None
+    if not folder.exists() and not folder.is_absolute() and len(folder.parts) == 1:
+        if (PRETRAINED_DIR / folder).is_dir():
+            folder = PRETRAINED_DIR / folder
+    if folder.is_file():
+        if folder.name not in ("model.zip", ZOO_MODEL, ZOO_BEST_MODEL):
+            raise AgentLoadError(f"agent {str(path)!r} is a file; accepted: an agent folder, its model.zip, or an "
+                                 f"rl-baselines3-zoo log folder's {ZOO_MODEL} or {ZOO_BEST_MODEL}")
+        folder, model = folder.parent, folder
+    elif folder.name == ZOO_PARAMS and (folder / "args.yml").is_file():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise AgentLoadError(f"agent folder {str(path)!r} does not exist")
+    if _is_zoo_folder(folder):
+        params = folder / ZOO_PARAMS
+        return AgentFiles(folder, "zoo", model or folder / ZOO_MODEL, params / "vecnormalize.pkl",
+                          params / "config.yml", params / "args.yml")
+    return AgentFiles(folder, "project", folder / "model.zip", folder / "vecnormalize.pkl", folder / "config.yml")
+
+
+class _ZooLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that also reads the one Python tag rl-baselines3-zoo writes: an
+    ``OrderedDict`` (a list of ``[key, value]`` pairs), read as a ``dict``. No other tag constructs
+    an object."""
+
+
+def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[Any, Any]:
+    args = loader.construct_sequence(node, deep=True) if isinstance(node, yaml.SequenceNode) else None
+    pairs = args[0] if args and len(args) == 1 else (None if args else [])
+    if not isinstance(pairs, list) or not all(isinstance(kv, list) and len(kv) == 2 for kv in pairs):
+        raise yaml.constructor.ConstructorError(None, None, "an OrderedDict that is not a list of [key, value] pairs",
+                                                node.start_mark)
+    return dict((k, v) for k, v in pairs)
+
+
+_ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+
+
+def read_zoo_yaml(path: str | Path, what: str) -> dict[str, Any]:
+    """A ``config.yml``/``args.yml`` of rl-baselines3-zoo (:class:`_ZooLoader`), as a mapping.
+
+    Raises:
+        AgentLoadError: naming ``what`` and ``path``: it cannot be read, is not YAML, holds another
+            Python tag, or is not a mapping.
+    """
+    path = Path(path)
     try:
-        cfg = read_yaml(path, "agent configuration")
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_ZooLoader)  # noqa: S506 - a SafeLoader
+    except OSError as exc:
+        raise AgentLoadError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise AgentLoadError(f"{what} {path} is not a text (YAML) file") from None
+    except yaml.YAMLError as exc:
+        raise AgentLoadError(f"{what} {path} is not what rl_zoo3.train writes: {' '.join(str(exc).split())}") from None
+    if not isinstance(data, dict):
+        raise AgentLoadError(f"{what} {path} is not a mapping (got {type(data).__name__})")
+    return data
+
+
+#: Keys of the zoo's ``config.yml`` that are not the algorithm's hyperparameters.
+_ZOO_NOT_HYPERPARAMS = ("env_kwargs", "normalize", "n_envs", "n_timesteps")
+
+
+def _zoo_config(files: AgentFiles) -> dict[str, Any]:
+    """The configuration of a zoo log folder in the project's shape (``algo``, ``env_kwargs``,
+    ``hyperparams``, ``normalize``, ``seed``, ``n_timesteps``), with ``zoo_normalize``: whether the
+    zoo normalised (then ``vecnormalize.pkl`` is required).
+
+    Raises:
+        AgentLoadError: ``config.yml`` missing or unreadable; trained on another env; an algorithm
+            this project cannot load; env kwargs that are not a mapping; ``normalize`` that is not
+            what the zoo accepts; ``frame_stack`` > 1 (the zoo normalises each frame, then stacks).
+    """
+    from .hyperparams import normalize_kwargs
+
+    if not files.config.is_file():
+        raise AgentLoadError(f"rl-baselines3-zoo log folder {str(files.folder)!r} lacks {ZOO_PARAMS}/config.yml "
+                             "(the hyperparameters rl_zoo3.train writes beside vecnormalize.pkl)")
+    hp = read_zoo_yaml(files.config, "rl-baselines3-zoo hyperparameters")
+    args = read_zoo_yaml(files.args, "rl-baselines3-zoo arguments") if files.args and files.args.is_file() else {}
+    env = args.get("env", ENV_ID)
+    if env != ENV_ID:
+        raise AgentLoadError(f"{files.args}: the agent was trained on env {env!r}, not {ENV_ID}")
+    algo = args.get("algo") or files.folder.parent.name
+    if algo not in ALGOS:
+        source = files.args if "algo" in args else f"{files.folder} (the algorithm: its parent folder's name)"
+        raise AgentLoadError(f"{source}: algo must be one of {ALGOS}, got {algo!r}")
+    env_kwargs = args.get("env_kwargs") or hp.get("env_kwargs") or {}  # the zoo: the command line's replace the file's
+    if not isinstance(env_kwargs, dict):
+        raise AgentLoadError(f"{files.config}: env_kwargs must be a mapping, got {env_kwargs!r}")
+    stack = hp.get("frame_stack", 1)
+    if stack not in (None, 1):
+        raise AgentLoadError(f"{files.config}: frame_stack {stack!r}: an agent the zoo trained with stacked frames "
+                             "(each frame normalised, then stacked) is not supported; accepted: frame_stack 1")
+    zoo_normalize = hp.get("normalize", False)  # the zoo's default: no VecNormalize
+    gamma = hp.get("gamma")
+    try:
+        norm = normalize_kwargs(algo, {"normalize": zoo_normalize, "gamma": 0.99 if gamma is None else gamma})
     except UsageError as exc:
-        raise AgentLoadError(str(exc)) from None
+        raise AgentLoadError(f"{files.config}: {exc}") from None
+    steps = args.get("n_timesteps")
+    return {
+        "algo": algo,
+        "env_id": ENV_ID,
+        "seed": args.get("seed"),
+        "n_timesteps": steps if isinstance(steps, int) and steps > 0 else hp.get("n_timesteps"),
+        "env_kwargs": dict(env_kwargs),
+        "hyperparams": {k: v for k, v in hp.items() if k not in _ZOO_NOT_HYPERPARAMS},
+        "normalize": norm,
+        "zoo_normalize": bool(zoo_normalize),
+        "layout": "rl-baselines3-zoo",
+    }
+
+
+def _check_config(cfg: Any, path: Path) -> dict[str, Any]:
+    """A project ``config.yml``'s content, checked (``algo`` one of :data:`ALGOS`, ``env_kwargs`` a mapping)."""
     if not isinstance(cfg, dict) or "algo" not in cfg:
         raise AgentLoadError(f"{path} is not an agent configuration (no 'algo' key)")
     if cfg["algo"] not in ALGOS:
@@ -383,6 +553,19 @@ def read_agent_config(folder: str | Path) -> dict[str, Any]:
     if env_kwargs is not None and not isinstance(env_kwargs, dict):
         raise AgentLoadError(f"{path}: env_kwargs must be a mapping, got {env_kwargs!r}")
     return cfg
+
+
+def read_agent_config(folder: str | Path) -> dict[str, Any]:
+    """The configuration of an agent folder (``config.yml``; a zoo log folder's ``config.yml`` and
+    ``args.yml`` in the same shape), checked (:class:`AgentLoadError` naming what is wrong)."""
+    files = agent_files(folder)
+    if files.layout == "zoo":
+        return _zoo_config(files)
+    try:
+        cfg = read_yaml(files.config, "agent configuration")
+    except UsageError as exc:
+        raise AgentLoadError(str(exc)) from None
+    return _check_config(cfg, files.config)
 
 
 #: The ``config.yml`` key holding :func:`normalizer_fingerprint` of the folder's ``vecnormalize.pkl``.
@@ -487,8 +670,9 @@ def load_agent(
     """Load the agent in folder ``path`` (see the module docstring).
 
     Args:
-        path: a run folder, its ``best/`` folder or ``train/pretrained/<name>/``; a bare name is
-            looked up in ``train/pretrained/``.
+        path: a run folder, its ``best/`` folder, ``train/pretrained/<name>/`` or an
+            rl-baselines3-zoo log folder (:func:`agent_files`); a bare name is looked up in
+            ``train/pretrained/``.
         env_kwargs: if given, the kwargs of the env the agent will be evaluated on: checked
             against the spaces it was trained on (``ValueError`` naming what differs).
         device: torch device of the model.
@@ -501,47 +685,50 @@ def load_agent(
             ``vecnormalize_sha256`` fingerprint (:func:`check_normalizer`).
         ValueError: an ``env_kwargs`` env that does not fit.
     """
-    folder = Path(path)
-    if not folder.exists() and not folder.is_absolute() and len(folder.parts) == 1:
-        if (PRETRAINED_DIR / folder).is_dir():
-            folder = PRETRAINED_DIR / folder
-    if folder.is_file() and folder.name == "model.zip":
-        folder = folder.parent
-    if not folder.is_dir():
-        raise AgentLoadError(f"agent folder {str(path)!r} does not exist")
-    missing = [f for f in AGENT_FILES if not (folder / f).is_file()]
-    if missing:
-        hint = ""
-        if (folder / "checkpoints").is_dir() and "model.zip" in missing:
-            hint = (" (the run has not finished: continue it with `ema-degradation train --resume -o "
-                    f"{folder}`)")
-        raise AgentLoadError(f"agent folder {str(folder)!r} lacks {', '.join(missing)}{hint}")
-    config = read_agent_config(folder)
+    files = agent_files(path)
+    folder = files.folder
+    if files.layout == "zoo":
+        config = _zoo_config(files)
+        needed = [files.model, *([files.vecnormalize] if config["zoo_normalize"] else [])]
+        missing = [str(f.relative_to(folder)) for f in needed if not f.is_file()]
+        if missing:
+            raise AgentLoadError(f"rl-baselines3-zoo log folder {str(folder)!r} lacks {', '.join(missing)}")
+        name = f"{config['algo']}_{folder.name}" + ("-best" if files.model.name == ZOO_BEST_MODEL else "")
+    else:
+        missing = [f for f in AGENT_FILES if not (folder / f).is_file()]
+        if missing:
+            hint = ""
+            if (folder / "checkpoints").is_dir() and "model.zip" in missing:
+                hint = (" (the run has not finished: continue it with `ema-degradation train --resume -o "
+                        f"{folder}`)")
+            raise AgentLoadError(f"agent folder {str(folder)!r} lacks {', '.join(missing)}{hint}")
+        config = read_agent_config(folder)
+        name = f"{folder.parent.name}-best" if folder.name == "best" else folder.name
     env_kw = dict(config.get("env_kwargs") or {})
     try:
         trained = make_config(**env_kw)
     except (TypeError, ValueError) as exc:
-        raise AgentLoadError(f"{folder / 'config.yml'}: its env_kwargs are not valid for this env: {exc}") from None
+        raise AgentLoadError(f"{files.config}: its env_kwargs are not valid for this env: {exc}") from None
     try:
-        model = algorithm_class(config["algo"]).load(folder / "model.zip", device=device)
+        model = algorithm_class(config["algo"]).load(files.model, device=device)
     except Exception as exc:  # noqa: BLE001 - a damaged zip/pickle raises almost anything
-        raise AgentLoadError(f"{folder / 'model.zip'} is not a loadable {config['algo']} model "
+        raise AgentLoadError(f"{files.model} is not a loadable {config['algo']} model "
                              f"({type(exc).__name__}: {exc})") from None
-    normalizer = load_normalizer(folder / "vecnormalize.pkl", config)
+    normalizer = load_normalizer(files.vecnormalize, config) if files.vecnormalize.is_file() else None
     stack = int((config.get("hyperparams") or {}).get("frame_stack", 1))
     obs_shape = ((trained.observation_space().shape[0] + (1 if config["algo"] in RESIDUAL else 0)) * stack,)
     if model.observation_space.shape != obs_shape:
         raise AgentLoadError(
-            f"{folder}: model.zip takes observations of shape {model.observation_space.shape}, but config.yml's "
-            f"env_kwargs give {obs_shape} (preview_steps={trained.preview_steps}): the files do not belong together"
+            f"{folder}: {files.model.name} takes observations of shape {model.observation_space.shape}, but "
+            f"{files.config.name}'s env_kwargs give {obs_shape} (preview_steps={trained.preview_steps}): the files "
+            "do not belong together"
         )
-    if normalizer.norm_obs and np.shape(normalizer.obs_rms.mean) != obs_shape:
+    if normalizer is not None and normalizer.norm_obs and np.shape(normalizer.obs_rms.mean) != obs_shape:
         raise AgentLoadError(
-            f"{folder / 'vecnormalize.pkl'}: statistics of shape {np.shape(normalizer.obs_rms.mean)}, the model "
+            f"{files.vecnormalize}: statistics of shape {np.shape(normalizer.obs_rms.mean)}, the model "
             f"takes {obs_shape}: the files do not belong together"
         )
-    name = config.get("name") or (f"{folder.parent.name}-best" if folder.name == "best" else folder.name)
-    agent = TrainedAgent(model, normalizer, config, name=str(name), path=folder, trained_config=trained)
+    agent = TrainedAgent(model, normalizer, config, name=name, path=folder, trained_config=trained)
     if env_kwargs is not None:
         agent.check_env_kwargs(env_kwargs)
     return agent
@@ -552,10 +739,30 @@ def agent_thermal_model(folder: str | Path) -> str:
     return str((read_agent_config(Path(folder)).get("env_kwargs") or {}).get("thermal_model", "linear"))
 
 
+def is_agent_folder(folder: str | Path) -> bool:
+    """``folder`` holds an agent: the project's three files, or an rl-baselines3-zoo log folder's
+    model zip and ``EMADegradation-v0/config.yml``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return False
+    if _is_zoo_folder(folder):
+        return (folder / ZOO_MODEL).is_file() and (folder / ZOO_PARAMS / "config.yml").is_file()
+    return all((folder / f).is_file() for f in AGENT_FILES)
+
+
 def find_agents(folder: str | Path = PRETRAINED_DIR) -> list[Path]:
-    """Agent folders (holding model.zip, vecnormalize.pkl and config.yml) directly under ``folder``,
-    sorted by name; ``[]`` if ``folder`` does not exist."""
+    """Agent folders (:func:`is_agent_folder`, either layout) directly under ``folder``, and those of a
+    zoo's log folder ``logs/<algo>/EMADegradation-v0_<n>/`` given as ``logs`` or ``logs/<algo>``,
+    sorted by path; ``[folder]`` if it is an agent folder itself; ``[]`` if it does not exist."""
     root = Path(folder)
     if not root.is_dir():
         return []
-    return sorted(p for p in root.iterdir() if p.is_dir() and all((p / f).is_file() for f in AGENT_FILES))
+    if is_agent_folder(root):
+        return [root]
+    found = []
+    for p in sorted(root.iterdir()):
+        if is_agent_folder(p):
+            found.append(p)
+        elif p.is_dir() and p.name in ALGOS:  # logs/<algo>/ of the zoo
+            found += [q for q in sorted(p.iterdir()) if _is_zoo_folder(q) and is_agent_folder(q)]
+    return found
