@@ -261,6 +261,7 @@ class _Row:
         # Riccati solver: the previous plan's bound activity (h,) and group signs (h, P)
         self.act: np.ndarray | None = None
         self.sig: np.ndarray | None = None
+        self.plan: np.ndarray | None = None  # the last step's planned inputs (h,)
 
 
 class MPCController:
@@ -507,7 +508,7 @@ class MPCController:
             SIGN_TOL, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi,
         )
         row.act, row.sig = a, sg
-        row.plan = U
+        row.plan = U.copy()
         return float(min(max(U[0], -self.u_max), self.u_max)), int(it), bool(conv)
 
     def _adopt_plan(self, row: _Row, st: _Structure, x: np.ndarray) -> None:
@@ -595,7 +596,7 @@ class MPCController:
         row = self._rows[i]
         row.reference = np.zeros(self.N + 1) if self.config.task == "regulate" else r[: self.N + 1].copy()
         row.last = None
-        row.act = row.sig = None
+        row.act = row.sig = row.plan = None
 
     # ------------------------------------------------------------------ control
     def control(self, k: int, z: np.ndarray) -> np.ndarray | float:
@@ -688,6 +689,7 @@ class MPCController:
         if ok:
             uk = float(np.clip(x[st.u_idx[0]], -self.u_max, self.u_max))
             row.last = (h, np.array(x), np.array(y))
+            row.plan = np.array(x[st.u_idx])
             if self.solver == "riccati":  # the next Riccati step starts from this plan
                 self._adopt_plan(row, st, x)
         else:  # fall back to the previous plan's next input (or zero)
@@ -732,6 +734,16 @@ class MPCController:
             ys[6 : 6 + (hp - 1) * nr] = ycon[1:].ravel()
             ys[6 + (hp - 1) * nr :] = ycon[-1]
         return xs, ys
+
+    def last_plan(self, i: int = 0) -> np.ndarray:
+        """The inputs ``u_0 … u_{h−1}`` (rad) planned at row ``i``'s last step (a copy).
+
+        Raises:
+            RuntimeError: row ``i`` has not been stepped.
+        """
+        if i >= len(self._rows) or self._rows[i].plan is None:
+            raise RuntimeError(f"MPCController: row {i} has no plan yet; call control() first")
+        return self._rows[i].plan.copy()
 
     # ------------------------------------------------------------------ statistics
     def step_times(self) -> dict[str, np.ndarray]:

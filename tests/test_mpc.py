@@ -83,7 +83,8 @@ def test_closed_loop_cost_never_below_certified_lower_bound(thermal):
     opt = solve_optimal(env)
     for kw in (dict(horizon=10), dict(horizon=40, panels=2), dict(horizon=40, thermal_model="linear")):
         J, _ = closed_loop(MPCController(cfg, **kw), cfg, r, z0)
-        assert J >= opt.lower_bound
+        # the linear plan with its "tail" terminal reaches the bound here to round-off (1e-14)
+        assert J >= opt.lower_bound * (1 - 1e-12)
         assert J <= 1.5 * opt.upper_bound  # and it does control the plant
 
 
