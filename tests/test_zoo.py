@@ -248,3 +248,17 @@ def test_shipped_agents_are_named_by_their_folder(tmp_path, capsys):
         run = yaml.safe_load((pretrained / folder / "config.yml").read_text())["name"]
         assert record["agent_runs"][folder] == run and run != folder
     assert {r["policy"] for r in record["rows"]} == {"exact", *folders}
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "ars", "lspi", "lspi_q1", "residual_lspi"])
+def test_zoo_file_writes_what_load_hyperparams_reads(tmp_path, algo):
+    """:func:`zoo_file` (for files a program writes, e.g. ``tune``'s best.yml) gives back the shipped
+    SB3 files' layout, and every file reads back to the same hyperparameters."""
+    from train.rl.hyperparams import load_hyperparams, zoo_file
+
+    hp = load_hyperparams(algo)
+    path = tmp_path / "hp.yml"
+    path.write_text(yaml.safe_dump(zoo_file(hp), sort_keys=False))
+    assert load_hyperparams(algo, path) == hp
+    if algo in ("ppo", "sac", "td3"):
+        assert yaml.safe_load(path.read_text()) == yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())

@@ -43,7 +43,9 @@ from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 __all__ = [
     "HYPERPARAMS_DIR",
     "PROJECT_SECTION",
+    "PROJECT_KEYS",
     "SCALED_REWARD",
+    "zoo_file",
     "ZOO_KEYS",
     "RANGES",
     "load_hyperparams",
@@ -139,6 +141,27 @@ def load_hyperparams(algo: str, path: str | Path | None = None, env_id: str = EN
         if key in hp and hp[key] is not None and not isinstance(hp[key], dict):
             raise UsageError(f"{path}: {key} must be a mapping of env keyword arguments, got {hp[key]!r}")
     return dict(hp)
+
+
+#: Keys of ``ema-degradation train`` that rl-baselines3-zoo does not read (:func:`zoo_file`).
+PROJECT_KEYS = ("eval_env_kwargs", "common_episodes", "base", "residual_scale", "base_preview_steps")
+
+
+def zoo_file(entry: dict[str, Any], env_id: str = ENV_ID) -> dict[str, Any]:
+    """The content of a hyperparameters file for ``entry`` (resolved hyperparameters) that the zoo
+    trains from as well: ``{env_id: the zoo's keys, PROJECT_SECTION: PROJECT_KEYS}``, with
+    ``reward_scale``/``reward_clip`` written as the zoo's ``vec_env_wrapper`` of :data:`SCALED_REWARD`
+    (:func:`load_hyperparams` reads it back to ``entry``)."""
+    zoo: dict[str, Any] = {}
+    for key, value in entry.items():
+        if key in _WRAPPER_KEYS.values():
+            if "vec_env_wrapper" not in zoo:
+                kwargs = {k: entry[v] for k, v in _WRAPPER_KEYS.items() if entry.get(v) is not None}
+                zoo["vec_env_wrapper"] = [{SCALED_REWARD: kwargs}]
+        elif key not in PROJECT_KEYS:
+            zoo[key] = value
+    own = {k: entry[k] for k in PROJECT_KEYS if k in entry}
+    return {env_id: zoo, **({PROJECT_SECTION: own} if own else {})}
 
 
 def _scaled_reward(value: Any, hp: dict[str, Any], what: str) -> dict[str, Any]:
