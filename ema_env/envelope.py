@@ -24,9 +24,26 @@ __all__ = ["ENVELOPE_MARGIN", "operating_envelope", "observation_bounds", "max_t
 ENVELOPE_MARGIN = 2.0
 
 
+#: Envelopes computed so far, by the plant matrices and arguments they depend on (at most
+#: :data:`_CACHE_SIZE`; a run's configurations share a few models, so each is computed once).
+_CACHE: dict[tuple, np.ndarray] = {}
+_CACHE_SIZE = 256
+
+
 def operating_envelope(model: EMAModel, action_limit: float, init: dict[str, float], d_fail: float) -> np.ndarray:
     """Termination bounds on ``z`` (6,): module docstring; ``init`` holds the half-widths
-    ``theta`` and ``omega`` of the random initial state."""
+    ``theta`` and ``omega`` of the random initial state. Computed once per distinct plant
+    (``A1``, ``B1``) and arguments; a new array each call."""
+    key = (model.A1.tobytes(), model.B1.tobytes(), model.params, float(action_limit), float(init["theta"]),
+           float(init["omega"]), float(d_fail))
+    if key not in _CACHE:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = _operating_envelope(model, action_limit, init, d_fail)
+    return _CACHE[key].copy()
+
+
+def _operating_envelope(model: EMAModel, action_limit: float, init: dict[str, float], d_fail: float) -> np.ndarray:
     forced = action_limit * model.impulse_l1_gains()
     p = model.params
     ratio = p.N_cl * p.N_cm  # θ_m = N_cl·N_cm·θ_l: the coupling spring unloaded

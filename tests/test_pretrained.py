@@ -68,7 +68,9 @@ def test_shipped_agents_reproduce_documented_numbers(thermal):
             if s.name.endswith(("_00", "_01")) or s.name == "heldout_random_steps_02"]
     overrides = {"thermal_model": thermal} if thermal != "linear" else {}
     assert record["env_overrides"] == overrides
-    res = evaluate(scen, make_policies(["exact"], [str(f) for f in folders]), env_overrides=overrides,
+    from train.rl.agents import load_agent
+
+    res = evaluate(scen, make_policies(["exact"], [load_agent(f) for f in folders]), env_overrides=overrides,
                    progress=False)
     checked = 0
     for row in res["rows"]:

@@ -16,12 +16,14 @@ and action bound (``causal_preview<H>``, the same information and authority; wit
 window and different bounds, ``causal_preview<H>_limit<L>``), its ``J / J*`` to the same ``J*``,
 and, for residual agents, their base controller (``base_<base>_preview<H>``, ``H`` the base's window,
 the agent's unless ``base_preview_steps`` says otherwise: a run's agent with its residual zeroed,
-which acts as its base bit for bit). Writes ``report.json`` and
+which acts as its base bit for bit). The certified optima are solved in the same on-disk cache
+as ``compare``'s (:func:`train.evaluation.optimum.default_cache_dir`). Writes ``report.json`` and
 ``report.md`` atomically.
 """
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -30,11 +32,12 @@ import numpy as np
 from ema_env.config import DEFAULT_ACTION_LIMIT
 
 from .evaluation.metrics import ratio, summarise
+from .evaluation.optimum import OptimumPool, default_cache_dir
 from .evaluation.policies import make_policies
 from .evaluation.protocol import evaluate
 from .evaluation.scenarios import select_scenarios
 from .provenance import portable_path
-from .rl.agents import agent_thermal_model, read_agent_config
+from .rl.agents import agent_thermal_model, load_agent, read_agent_config
 
 __all__ = ["ANALYTIC_IN_REPORT", "iqm", "iqm_ci", "run_info", "report", "to_markdown"]
 
@@ -89,21 +92,30 @@ def run_info(folder: Path) -> dict[str, Any]:
 
 
 def report(runs: list[Path], suite_name: str = "default", horizon: int | None = None,
-           progress: bool = True) -> dict[str, Any]:
-    """Evaluate the runs and the analytic policies; aggregate per (algo, thermal model)."""
+           progress: bool = True, optimum_pool: OptimumPool | None = None) -> dict[str, Any]:
+    """Evaluate the runs and the analytic policies; aggregate per (algo, thermal model).
+    ``optimum_pool``: where the certified optima are solved (default: one worker with the cache of
+    :func:`train.evaluation.optimum.default_cache_dir`, as ``compare``)."""
+    with contextlib.ExitStack() as stack:
+        pool = optimum_pool or stack.enter_context(OptimumPool(workers=1, cache_dir=default_cache_dir()))
+        return _report(runs, suite_name, horizon, progress, pool)
+
+
+def _report(runs: list[Path], suite_name: str, horizon: int | None, progress: bool,
+            pool: OptimumPool) -> dict[str, Any]:
     infos = {str(r): run_info(r) for r in runs}
     scen = select_scenarios(suite_name, None, horizon)
     out: dict[str, Any] = {"suite": suite_name, "runs": {portable_path(k): v for k, v in infos.items()},
                            "by_thermal_model": {}}
     for tm in sorted({i["thermal_model"] for i in infos.values()}):
         mine = [r for r in runs if infos[str(r)]["thermal_model"] == tm]
-        pols = make_policies(list(ANALYTIC_IN_REPORT), [str(r) for r in mine])
+        pols = make_policies(list(ANALYTIC_IN_REPORT), [load_agent(r) for r in mine])
         # agents by the run name their config.yml records (a run's best/ folder has its run's), else
         # by their folder (load_agent's name): the seeds' identifiers, so that they stay apart
         names = {}
         for p, r in zip(pols[len(ANALYTIC_IN_REPORT):], mine):
             p.name = names[str(r)] = f"{infos[str(r)]['algo']}:{p.spec.run_name or p.name}"
-        res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress)
+        res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress, optimum_pool=pool)
         rows = list(res["rows"])
         # the causal LQT with each agent's interface (preview window and action bound): the same
         # information and authority as that agent; J / J* with the J* of the scenario as above
@@ -143,10 +155,11 @@ def report(runs: list[Path], suite_name: str = "default", horizon: int | None = 
                 seen[key] = name if name not in bases else f"{name}_{len(bases)}"
                 bases[seen[key]] = r
         for name, r in bases.items():
-            entry = make_policies([], [str(r)])[0]
+            entry = make_policies([], [load_agent(r)])[0]
             zero_residual(entry.spec.model)
             entry.name = name
-            rows += evaluate(scen, [entry], env_overrides={"thermal_model": tm}, progress=progress)["rows"]
+            rows += evaluate(scen, [entry], env_overrides={"thermal_model": tm}, progress=progress,
+                             optimum_pool=pool)["rows"]
         summ = summarise(rows)
         per_policy: dict[str, dict[str, Any]] = {}
         for s in summ:

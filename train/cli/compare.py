@@ -17,7 +17,7 @@ from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs, scenario_configs
 from ..io import StagedDir
 from ..provenance import command_line, portable_path
-from ..rl.agents import PRETRAINED_DIR, find_agents
+from ..rl.agents import PRETRAINED_DIR, find_agents, load_agent
 from .options import OnceList, add_evaluation_flags, parse_key_values
 
 __all__ = ["register", "run", "DEFAULT_MPC_STEPS", "QUICK_MPC_STEPS"]
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
                   "comparing the analytic policies only")
     with user_input("--agents"):
         agents, other = split_by_thermal_model(agents, thermal, observation)
-        policies = make_policies(args.policy or list(POLICY_NAMES), [str(a) for a in agents])
+        policies = make_policies(args.policy or list(POLICY_NAMES), [load_agent(a) for a in agents])
     if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
         limit_mpc(policies, QUICK_MPC_STEPS if args.quick else DEFAULT_MPC_STEPS)
     for name, task in other:

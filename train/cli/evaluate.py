@@ -23,7 +23,7 @@ from ..evaluation.protocol import check_inputs
 from ..io import StagedDir, write_json
 from ..provenance import command_line, portable_path
 from .compare import DEFAULT_MPC_STEPS
-from .options import OnceList, add_evaluation_flags, parse_key_values
+from .options import OnceList, add_evaluation_flags, load_agents, parse_key_values
 
 __all__ = ["register", "run"]
 
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if args.agent and "exact" not in names and not args.no_exact:
         names = ["exact", *names]
     with user_input("--agent"):
-        policies = make_policies(names, args.agent or [])
+        policies = make_policies(names, load_agents(args.agent or []))
     if not args.policy:  # by default the MPC runs on the shorter episodes (as in compare)
         limit_mpc(policies, DEFAULT_MPC_STEPS)
     with user_input("--env-kwargs"):

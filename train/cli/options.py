@@ -125,3 +125,17 @@ def add_evaluation_flags(p: argparse.ArgumentParser, suite_help: str = "scenario
     p.add_argument("--per-scenario", action="store_true",
                    help="also print the full table, one row per policy and scenario (always in results.csv)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def load_agents(folders: Sequence[str]) -> list[Any]:
+    """The agents of ``folders`` loaded (:func:`train.rl.agents.load_agent`; torch is imported only
+    when there is one).
+
+    Raises:
+        ValueError: a folder that cannot be loaded (:class:`train.rl.agents.AgentLoadError`).
+    """
+    if not folders:
+        return []
+    from ..rl.agents import load_agent
+
+    return [load_agent(f) for f in folders]

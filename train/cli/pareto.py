@@ -19,7 +19,7 @@ from ..evaluation.scenarios import heldout_scenarios
 from ..io import StagedDir
 from ..pareto import DEFAULT_Q1_GRID, pareto_points, pareto_scenarios, plot_pareto, write_points
 from ..provenance import command_line, portable_path
-from .options import OnceList, accept_negative_numbers, parse_key_values
+from .options import OnceList, accept_negative_numbers, load_agents, parse_key_values
 
 __all__ = ["register", "run"]
 
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if "exact" not in names:
         names.insert(0, "exact")  # the optimum of the linear model (and J/J_exact)
     with user_input("--agent"):
-        policies = make_policies(names, args.agent or [])
+        policies = make_policies(names, load_agents(args.agent or []))
     with user_input("--env-kwargs"):
         check_inputs(pareto_scenarios(episodes, grid), policies, overrides)
     out = Path(args.out)

@@ -3,8 +3,8 @@ the metrics that answer "how do these policies trade tracking against winding we
 
 - :mod:`~train.evaluation.scenarios` — the suite (the paper's Fig. 2 and Fig. 3 at three ``Q1``,
   20 held-out episodes)
-- :mod:`~train.evaluation.policies` — which policies (analytic by name, trained agents by folder)
-  and their adapters to the engine
+- :mod:`~train.evaluation.policies` — which policies (analytic by name, trained agents as loaded
+  by the caller) and their adapters to the engine
 - :mod:`~train.evaluation.rollout` — the one rollout engine (batched, same episodes for all)
 - :mod:`~train.evaluation.metrics` — per-episode metrics and their summaries
 - :mod:`~train.evaluation.protocol` — :func:`evaluate`: every policy on every scenario
@@ -13,7 +13,7 @@ the metrics that answer "how do these policies trade tracking against winding we
 """
 
 from .metrics import METRICS, SUMMARY_METRICS, episode_metrics, ratio, summarise
-from .policies import ANALYTIC, AgentRows, AnalyticRows, PolicyEntry, make_policies
+from .policies import ANALYTIC, Agent, AnalyticRows, PolicyEntry, make_policies
 from .protocol import evaluate, scenario_configs
 from .results import print_tables, write_results
 from .rollout import Episode, simulate
@@ -24,7 +24,7 @@ __all__ = [
     "METRICS",
     "SUITES",
     "SUMMARY_METRICS",
-    "AgentRows",
+    "Agent",
     "AnalyticRows",
     "Episode",
     "PolicyEntry",

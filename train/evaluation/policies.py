@@ -4,19 +4,18 @@ Analytic policies by name (:data:`ANALYTIC`): each :class:`controllers.LQTPolicy
 (``exact``, ``exact_inf``, ``paper``, ``paper_inf``, ``causal``, ``classical``,
 ``classical_inf``), ``zero`` (u = 0), and the receding-horizon controllers of :data:`MPC`
 (``mpc``: :class:`controllers.MPCController` with its defaults, H = 50, planning with the
-thermal model being simulated). Trained agents are loaded from a folder
-(:func:`train.rl.agents.load_agent`, with their frozen observation normalisation); an agent runs
-with the observation layout and action scale it was trained with (``preview_steps``,
-``action_limit``: :data:`AGENT_INTERFACE_KEYS`) and acts through a verified numpy copy of its
-deterministic actor (:mod:`train.rl.fast_actor`).
+thermal model being simulated). Trained agents are loaded by the caller (the commands load them
+from their folders) and given as :class:`Agent` entries: an agent runs with
+the observation layout and action scale it was trained with (``preview_steps``, ``action_limit``:
+:data:`AGENT_INTERFACE_KEYS`) and acts on the rows the evaluation gives it through the row
+controller it makes itself (:meth:`Agent.rows`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -29,10 +28,10 @@ __all__ = [
     "POLICY_NAMES",
     "MPCRows",
     "AGENT_INTERFACE_KEYS",
+    "Agent",
     "PolicyEntry",
     "make_policies",
     "AnalyticRows",
-    "AgentRows",
     "design_policies",
     "limit_mpc",
 ]
@@ -56,23 +55,40 @@ POLICY_NAMES = (*ANALYTIC, *MPC)
 AGENT_INTERFACE_KEYS = ("preview_steps", "action_limit", "observation_dtype", "observation", "sensors")
 
 
+class Agent(Protocol):
+    """What the evaluation needs of a trained agent (a loaded ``TrainedAgent`` is one)."""
+
+    name: str
+    #: The env kwargs it was trained with (its interface, :data:`AGENT_INTERFACE_KEYS`, and
+    #: ``q1_range`` when it is conditioned on the trade-off).
+    env_kwargs: dict[str, Any]
+
+    def check_env(self, env: Any) -> None:
+        """Raise ``ValueError`` unless the :class:`EnvConfig` ``env`` has the spaces it was trained on."""
+
+    def rows(self, config: EnvConfig, n: int) -> Any:
+        """A row controller (:class:`train.evaluation.rollout.RowController`) of it on ``n`` rows of ``config``."""
+
+
 @dataclass
 class PolicyEntry:
     """A policy to evaluate: ``kind`` "analytic" (``spec``: (method, horizon) or None for zero),
-    "mpc" (``spec``: MPCController keyword arguments) or "agent" (``spec``: the loaded
-    :class:`train.rl.agents.TrainedAgent`)."""
+    "mpc" (``spec``: MPCController keyword arguments) or "agent" (``spec``: an :class:`Agent`).
+    ``max_steps``: run it only on episodes of at most that many steps (longer ones are reported
+    as not run; None: every episode)."""
 
     name: str
     kind: str
     spec: Any
+    max_steps: int | None = None
 
 
-def make_policies(names: Sequence[str] = (), agent_paths: Sequence[str | Path] = ()) -> list[PolicyEntry]:
-    """Policy entries for analytic names (see :data:`ANALYTIC`) and agent folders.
+def make_policies(names: Sequence[str] = (), agents: Sequence[Agent] = ()) -> list[PolicyEntry]:
+    """Policy entries for analytic names (see :data:`ANALYTIC`) and loaded agents (:class:`Agent`).
 
     Raises:
-        ValueError: an unknown name, duplicate names, or an agent folder that cannot be loaded
-            (:class:`train.rl.agents.AgentLoadError`, a ``ValueError``).
+        ValueError: an unknown name or duplicate names.
+        TypeError: an agent that is not an :class:`Agent` (e.g. a folder: load it first).
     """
     out = []
     for name in names:
@@ -82,12 +98,10 @@ def make_policies(names: Sequence[str] = (), agent_paths: Sequence[str | Path] =
             out.append(PolicyEntry(name, "mpc", dict(MPC[name])))
         else:
             raise ValueError(f"unknown policy {name!r}; accepted: {list(POLICY_NAMES)}")
-    if agent_paths:
-        from ..rl.agents import load_agent  # heavy (torch): only when agents are evaluated
-
-        for path in agent_paths:
-            agent = load_agent(path)
-            out.append(PolicyEntry(agent.name, "agent", agent))
+    for agent in agents:
+        if not callable(getattr(agent, "rows", None)):
+            raise TypeError(f"agents must be loaded agents (load_agent of the agent folder), got {agent!r}")
+        out.append(PolicyEntry(agent.name, "agent", agent))
     seen = [p.name for p in out]
     dup = sorted({n for n in seen if seen.count(n) > 1})
     if dup:
@@ -101,7 +115,7 @@ def limit_mpc(policies: Sequence[PolicyEntry], max_steps: int) -> None:
     run."""
     for p in policies:
         if p.kind == "mpc":
-            p.spec["max_steps"] = int(max_steps)
+            p.max_steps = int(max_steps)
 
 
 def design_policies(entries: Sequence[PolicyEntry], config: EnvConfig) -> tuple[list[LQTPolicy | None], dict[str, str]]:
@@ -198,52 +212,6 @@ class AnalyticRows:
             return self.law.control(k, obs64) / self.config.action_limit
         a = self.law.control(k, self.estimator.state_observation(obs64)) / self.config.action_limit
         self.estimator.applied(a)
-        return a
-
-
-class AgentRows:
-    """A trained agent on ``rows`` rows, through the numpy copy of its deterministic actor."""
-
-    needs_env_observation = True
-    full_information = False
-
-    def __init__(self, agent: Any, rows: int = 1, config: EnvConfig | None = None) -> None:
-        from ..rl.fast_actor import numpy_actor
-
-        self.rows = rows
-        self._act = numpy_actor(agent)
-        self._frames = getattr(agent, "frame_stack", 1)
-        self._stack: np.ndarray | None = None
-        self._residual = getattr(agent, "residual", None)
-        self._base = None
-        if self._residual is not None:  # the base controller: part of the policy the agent was trained
-            from dataclasses import replace  # as, so designed for its training weights (Q1), as its predict()
-
-            from ..rl.residual import BaseController
-
-            if config is None:
-                raise ValueError("a residual agent needs the configuration it runs on")
-            self._base = BaseController(replace(config, weights=agent.trained_config.weights), self._residual.base, rows,
-                                        self._residual.base_preview_steps)
-
-    def start(self, references: Sequence[np.ndarray]) -> None:
-        self._stack = None
-
-    def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        if self._frames == 1 and self._base is None:
-            return np.asarray(self._act(obs), dtype=np.float64).reshape(-1)
-        from ..rl.agents import push_frame
-
-        frame = np.asarray(obs, dtype=np.float64)
-        if self._base is not None:
-            a_base = self._base.act(obs64)
-            frame = np.concatenate([frame, a_base[:, None]], axis=1)
-        if self._stack is None:  # VecFrameStack: zeros before the episode's first frame
-            self._stack = np.zeros((self.rows, self._frames * frame.shape[1]))
-        self._stack = push_frame(self._stack, frame)
-        a = np.asarray(self._act(self._stack), dtype=np.float64).reshape(-1)
-        if self._base is not None:
-            a = np.clip(a_base + self._residual[1] * a, -1.0, 1.0)
         return a
 
 

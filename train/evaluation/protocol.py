@@ -34,7 +34,7 @@ from ema_env.config import EnvConfig, make_config
 
 from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
-from .policies import AGENT_INTERFACE_KEYS, AgentRows, AnalyticRows, MPCRows, PolicyEntry, design_policies
+from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
 from .rollout import Episode, simulate
 from .scenarios import Scenario
 
@@ -161,7 +161,7 @@ def evaluate(
                 for i in members:
                     aconfig = agent_configs[p.name, scenarios[i].name]
                     if first is None or conditioned:
-                        first = simulate(aconfig, scenarios[i].seed, [AgentRows(p.spec, 1, aconfig)],
+                        first = simulate(aconfig, scenarios[i].seed, [p.spec.rows(aconfig, 1)],
                                          progress=bar.update)[0]
                         episodes[i][p.name] = first
                     else:
@@ -272,14 +272,13 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
                 unavailable[i][FULL_INFORMATION] = f"{type(exc).__name__}: {exc}"
     for i in members:
         for p in mpc:
-            spec = dict(p.spec)
-            budget = spec.pop("max_steps", None)
+            budget = p.max_steps
             if budget is not None and configs[i].episode_steps > budget:
                 unavailable[i][p.name] = (f"not run: N = {configs[i].episode_steps} steps is above its budget of "
                                           f"{budget} (one QP per step); name it with --policy to run it")
                 continue
             try:
-                controllers.append(MPCRows(configs[i], **spec))
+                controllers.append(MPCRows(configs[i], **p.spec))
                 owners.append((i, p.name))
             except (ValueError, RuntimeError) as exc:
                 unavailable[i][p.name] = f"{type(exc).__name__}: {exc}"

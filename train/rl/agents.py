@@ -220,11 +220,10 @@ class TrainedAgent:
             stacked if d == frame and self.frame_stack == 1 else
             spaces.Box(stacked.low[:: self.frame_stack][:d], stacked.high[:: self.frame_stack][:d],
                        dtype=stacked.dtype))
-        self._frame = frame
-        self._base: Any = None
         self.action_space: spaces.Box = model.action_space
         self._obs_dim = d
-        self._stack: np.ndarray | None = None
+        self._rows: Any = None  # predict's AgentRows (its frame stacks, its base)
+        self._deterministic = True
         self._trained_config: EnvConfig | None = trained_config
 
     # ------------------------------------------------------------------ interface
@@ -358,40 +357,25 @@ class TrainedAgent:
         except ValueError as exc:
             raise ValueError(f"agent {self.name!r}: {exc}") from None
         given = check_episode_start(episode_start, n, obs.ndim == 2)
-        if self.frame_stack == 1 and self.residual is None:
-            return self.model.predict(self.normalize_obs(obs), state=state, episode_start=given,
-                                      deterministic=deterministic)
-        fresh = self._stack is None or self._stack.shape[0] != n
-        if fresh:
-            self._stack = np.zeros((n, self.frame_stack * self._frame), dtype=np.float64)
-        starts = np.ones(n, dtype=bool) if fresh else (np.zeros(n, dtype=bool) if given is None else given)
-        self._stack[starts] = 0.0
-        frame = rows.astype(np.float64)
-        if self.residual is not None:  # the base controller's action, designed for the trained env
-            from .residual import BaseController
+        self._deterministic = deterministic
+        if self._rows is None or self._rows.rows != n:  # the acting path of the evaluation, with SB3's model
+            from .agent_rows import AgentRows
 
-            if fresh or self._base is None or self._base.rows != n:
-                self._base = BaseController(self.trained_config, self.residual.base, n, self.residual.base_preview_steps)
-            a_base = self._base.act(frame)
-            frame = np.concatenate([frame, a_base[:, None]], axis=1)
-        self._stack = push_frame(self._stack, frame)
-        action = np.asarray(self.act_stacked(self._stack, deterministic=deterministic), dtype=np.float64)
-        if self.residual is not None:
-            action = np.clip(a_base[:, None] + self.residual.scale * action, -1.0, 1.0).astype(np.float32)
+            self._rows = AgentRows(self, n, actor=lambda x: self.act_stacked(x, deterministic=self._deterministic))
+        elif given is not None and given.any():
+            self._rows.start(rows=np.flatnonzero(given))
+        action = np.asarray(self._rows.actions(rows.astype(np.float64), rows), dtype=np.float32)
         return (action if obs.ndim == 2 else action[0]), state
+
+    def rows(self, config: EnvConfig | None = None, n: int = 1) -> Any:
+        """This agent on ``n`` rows of ``config`` for the rollout engine
+        (:class:`train.rl.agent_rows.AgentRows`, through the numpy copy of its actor)."""
+        from .agent_rows import AgentRows
+
+        return AgentRows(self, n, config)
 
     def __repr__(self) -> str:
         return f"TrainedAgent(name={self.name!r}, algo={self.algo!r}, env_kwargs={self.env_kwargs!r})"
-
-
-def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
-    """The stack (n, k·d) with its oldest frame dropped and ``frame`` (n, d) appended (SB3's
-    ``VecFrameStack`` order: oldest first)."""
-    d = frame.shape[1]
-    out = np.empty_like(stack)
-    out[:, :-d] = stack[:, d:]
-    out[:, -d:] = frame
-    return out
 
 
 # ---------------------------------------------------------------------- loading

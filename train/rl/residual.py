@@ -35,7 +35,7 @@ from ema_env.config import EnvConfig
 from ema_env.validate import integer
 
 __all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSettings", "base_window",
-           "residual_settings", "zero_residual"]
+           "residual_action", "residual_settings", "zero_residual"]
 
 BASES = ("causal", "classical")
 DEFAULT_SCALE = 0.2
@@ -87,6 +87,11 @@ def base_window(base_preview_steps: int | None, preview_steps: int) -> int:
         raise ValueError(f"base_preview_steps ({preview}) must be <= env_kwargs preview_steps ({preview_steps}): "
                          "the base reads the agent's window")
     return preview
+
+
+def residual_action(a_base: np.ndarray, scale: float, residual: np.ndarray) -> np.ndarray:
+    """The env's normalised action ``clip(a_base + scale · residual, −1, 1)`` (module docstring)."""
+    return np.clip(a_base + scale * residual, -1.0, 1.0)
 
 
 def zero_residual(model: Any) -> None:
@@ -164,7 +169,7 @@ class ResidualAction(VecEnvWrapper):
 
     def step_async(self, actions: np.ndarray) -> None:
         self._residual = np.asarray(actions, dtype=np.float64).reshape(self.num_envs)
-        a = np.clip(self._a_base + self.scale * self._residual, -1.0, 1.0)
+        a = residual_action(self._a_base, self.scale, self._residual)
         self.venv.step_async(a[:, None].astype(np.float32))
 
     def step_wait(self) -> VecEnvStepReturn:

@@ -47,7 +47,6 @@ from ema_env import ENV_ID
 from ema_env.config import make_config
 
 from ..errors import UsageError
-from ..evaluation.policies import AgentRows
 from ..evaluation.rollout import simulate
 from ..io import RunLock, atomic_save, atomic_write_text, write_json
 from ..provenance import command_line, versions
@@ -327,7 +326,7 @@ class Trainer:
         if self._eval_config is None:
             self._eval_config = make_config(**self.cfg["eval_env_kwargs"])
         seeds = [int(s) for s in seeds]
-        episodes = simulate(self._eval_config, seeds, [AgentRows(agent or self.agent(), len(seeds), self._eval_config)])
+        episodes = simulate(self._eval_config, seeds, [(agent or self.agent()).rows(self._eval_config, len(seeds))])
         return np.array([-ep.J for ep in episodes]), np.array([ep.steps for ep in episodes], dtype=np.int64)
 
     def on_boundary(self) -> None:
