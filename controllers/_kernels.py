@@ -478,7 +478,7 @@ def _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b):  # pragma: no c
 
 @nb.njit(cache=True)
 def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf, z0, umax, act, sig,
-             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi):  # pragma: no cover - compiled
+             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, LIM=4):  # pragma: no cover - compiled
     """The horizon QP of :class:`controllers.mpc.MPCController` (``h = U.size`` stages, one input)
     by Riccati passes (:func:`_mpc_pass`) inside an active-set loop.
 
@@ -530,7 +530,7 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
                     act[j] = 1 if U[j] > 0 else -1
                     changed = True
             elif a * g[j] > 0.0:
-                if releases[j] < 4:
+                if releases[j] < LIM:
                     act[j] = 0
                     releases[j] += 1
                     changed = True
@@ -552,7 +552,7 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
                     sp = sig[j, p]
                     if sp == 0.0:  # held at zero: keep or release by the multiplier
                         if abs(g[j]) > pi[j] * abs(hg[p]):
-                            if changes[j, p] < 4:
+                            if changes[j, p] < LIM:
                                 up = g[j] < 0.0
                                 sig[j, p] = 1.0 if (hg[p] > 0) == up else -1.0
                                 act[j] = 0
@@ -573,7 +573,7 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
                                 Kh[j, c] = Gg[p, c] / hg[p]
                             Kh[j, 5] = 0.0
                             changed = True
-                        elif changes[j, p] < 4:
+                        elif changes[j, p] < LIM:
                             sig[j, p] = -sp
                             changes[j, p] += 1
                             changed = True

@@ -748,8 +748,10 @@ class MPCController:
     # ------------------------------------------------------------------ statistics
     def step_times(self) -> dict[str, np.ndarray]:
         """Per-step records of :meth:`control` since the controller was made: ``wall`` and
-        ``cpu`` (thread CPU) times in s and OSQP ``iterations``, for pooling over episodes."""
-        return {"wall": np.array(self._times), "cpu": np.array(self._cpu), "iterations": np.array(self._iters)}
+        ``cpu`` (thread CPU) times in s and ``iterations`` (Riccati passes, or OSQP iterations on
+        the steps OSQP solved), for pooling over episodes; ``osqp_fallback_steps`` (a count)."""
+        return {"wall": np.array(self._times), "cpu": np.array(self._cpu), "iterations": np.array(self._iters),
+                "osqp_fallback_steps": np.array(self._fallbacks)}
 
     def stats(self) -> dict[str, float]:
         """Per-step wall times of :meth:`control` (s: median, p99, max), the same in CPU time of

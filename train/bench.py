@@ -14,9 +14,11 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
   < 2 GB), the paper's Fig. 2 (N = 30000; < 60 s) and Fig. 3 (N = 300000; < 10 min and < 12 GB),
   each paper case in a fresh process (its peak RSS); and the exact LQT's and the paper recursion's
   cost over the optimum on the same episodes.
-- ``bench mpc``: the receding-horizon MPC (:class:`controllers.MPCController`, defaults) on the
-  held-out episodes of the ``abs`` model at ``Q1 = 1e8``: step time (median, 99th percentile; goals
-  < 1 ms and < 5 ms) and ``J / J*`` (goal ≤ 1.01), and the horizon study that chose ``H``.
+- ``bench mpc``: the receding-horizon MPC (:class:`controllers.MPCController`, defaults: the
+  Riccati active-set solver) on the held-out episodes of the ``abs`` model at ``Q1 = 1e8``: step
+  time (median, 99th percentile; goals ≤ 0.1 ms and ≤ 1 ms) and ``J / J*`` (goals: mean ≤ 1.002,
+  max ≤ 1.01), against the OSQP path (``solver="osqp"``) on the same episodes in the same run
+  (``baseline_osqp``: its times, its ``J / J*`` and the ratios), and the horizon study.
 - ``bench sweep``: a grid of 8 tiny training runs (PPO, 4096 steps each) through ``ema-degradation
   sweep`` on a local Ray with 2 CPUs, Ray's start included, against the same 8 ``train`` commands
   run two at a time by hand (a pool of 2 subprocesses); goal ≤ 1.3× the by-hand wall time.
@@ -297,6 +299,10 @@ def bench_mpc(quick: bool = False) -> dict[str, Any]:
                                                    or c not in main]
     for (name, kw, seed), H in tqdm(todo, desc="bench mpc", unit="episode", leave=False):
         records[name, H] = _mpc_run(kw, seed, {"horizon": H})
+    base = {c[0]: _mpc_run(c[1], c[2], {"horizon": DEFAULT_HORIZON, "solver": "osqp"})
+            for c in tqdm(main, desc="bench mpc (osqp)", unit="episode", leave=False)}
+    bt = np.concatenate([base[c[0]][1]["wall"] for c in main]) * 1e3
+    base_ratio = {c[0]: base[c[0]][0] / J_star[c[0]] for c in main}
     main_times = {k: np.concatenate([records[c[0], DEFAULT_HORIZON][1][k] for c in main]) for k in ("wall", "cpu",
                                                                                                     "iterations")}
     ratio_ep = {c[0]: records[c[0], DEFAULT_HORIZON][0] / J_star[c[0]] for c in main}
@@ -308,7 +314,15 @@ def bench_mpc(quick: bool = False) -> dict[str, Any]:
                            "step_ms_median": float(np.median(tt)), "step_ms_p99": float(np.percentile(tt, 99))})
     t, c = main_times["wall"] * 1e3, main_times["cpu"] * 1e3
     ratios = {"step_ms_median": float(np.median(t)), "step_ms_p99": float(np.percentile(t, 99)),
+              "J_over_optimum_mean": float(np.mean(list(ratio_ep.values()))),
               "J_over_optimum_max": float(max(ratio_ep.values()))}
+    fallback = sum(int(records[c[0], DEFAULT_HORIZON][1]["osqp_fallback_steps"]) for c in main)
+    baseline = {"step_ms_median": float(np.median(bt)), "step_ms_p99": float(np.percentile(bt, 99)),
+                "J_over_optimum_mean": float(np.mean(list(base_ratio.values()))),
+                "J_over_optimum_max": float(max(base_ratio.values())),
+                "speedup_median": float(np.median(bt) / np.median(t)),
+                "speedup_p99": float(np.percentile(bt, 99) / np.percentile(t, 99)),
+                "J_ratio_to_osqp_mean": float(np.mean([ratio_ep[k] / base_ratio[k] for k in base_ratio]))}
     return {
         "horizon": DEFAULT_HORIZON, "J_over_optimum": ratio_ep,
         "J_over_optimum_mean": float(np.mean(list(ratio_ep.values()))),
@@ -316,9 +330,10 @@ def bench_mpc(quick: bool = False) -> dict[str, Any]:
         "cpu_step_ms_p99": float(np.percentile(c, 99)),
         "osqp_iterations_median": float(np.median(main_times["iterations"])),
         "osqp_iterations_max": int(main_times["iterations"].max()), "steps": int(t.size),
+        "osqp_fallback_steps": int(fallback), "baseline_osqp": baseline,
         "horizon_study": study_rows, "ratios": ratios,
-        "goals": {"step_ms_median": 1.0, "step_ms_p99": 5.0, "J_over_optimum_max": 1.01},
-        "lower_is_better": ("step_ms_median", "step_ms_p99", "J_over_optimum_max"),
+        "goals": {"step_ms_median": 0.1, "step_ms_p99": 1.0, "J_over_optimum_mean": 1.002, "J_over_optimum_max": 1.01},
+        "lower_is_better": ("step_ms_median", "step_ms_p99", "J_over_optimum_mean", "J_over_optimum_max"),
     }
 
 
@@ -443,7 +458,8 @@ def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
     if which in ("mpc", "all"):
         report["mpc"] = bench_mpc(quick=quick)
         print_report("MPC on the abs model, Q1 = 1e8", {k: v for k, v in report["mpc"].items()
-                                                        if k not in ("J_over_optimum", "horizon_study")})
+                                                        if k not in ("J_over_optimum", "horizon_study", "baseline_osqp")})
+        print_report("  the OSQP path on the same episodes (same run)", report["mpc"]["baseline_osqp"])
         for row in report["mpc"]["horizon_study"]:
             print(f"  H = {row['H']:3d}: J/J* mean {row['J_over_optimum_mean']:.4f} max {row['J_over_optimum_max']:.4f}"
                   f", step median {row['step_ms_median']:.2f} ms, p99 {row['step_ms_p99']:.2f} ms")
