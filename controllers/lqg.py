@@ -42,6 +42,7 @@ from ema_env.model import EMAModel
 from .dare import solve_dare
 from .estimation import Estimator, KalmanFilter
 from .exact import LQDesign
+from .observation import KalmanLoop
 from .problem import augmented_lq
 
 __all__ = ["LQGController", "LQGCost", "lqg_regulator_cost", "regulator_gain"]
@@ -70,7 +71,9 @@ class LQGController:
             ...
 
     ``act`` feeds the previous input to ``estimator.predict`` before the update; by default
-    that is the input it returned, :meth:`applied` replaces it by the one really applied.
+    that is the input it returned, :meth:`applied` replaces it by the one really applied. The
+    estimate and the time update are those of the certainty-equivalent loop
+    :class:`controllers.observation.KalmanLoop` (the inputs in the plant's units, not clipped).
 
     Raises
     ------
@@ -95,8 +98,7 @@ class LQGController:
                 ff = np.array(f, dtype=np.float64).reshape(-1, K.shape[1])
                 if not np.all(np.isfinite(ff)):
                     raise ValueError("f must be finite")
-        if not all(callable(getattr(type(estimator), a, None)) for a in ("reset", "update", "predict")):
-            raise ValueError(f"estimator must provide reset/update/predict/estimate, got {type(estimator).__name__}")
+        self.loop = KalmanLoop(estimator)
         self.K = K
         self.f = ff
         self.m = K.shape[1]
@@ -114,7 +116,7 @@ class LQGController:
 
     def reset(self, z0_mean: Any = None, n_rows: int | None = None) -> None:
         """Start an episode per row at ``k = 0`` (``estimator.reset(z0_mean, n_rows)``)."""
-        self.estimator.reset(z0_mean, n_rows)
+        self.loop.start(n_rows, z0_mean)
         self.k = 0
         self._pending = None
         self._started = True
@@ -133,8 +135,8 @@ class LQGController:
         if N is not None and self.k >= N:
             raise RuntimeError(f"the design covers N = {N} samples; step {self.k} is past it")
         if self._pending is not None:
-            self.estimator.predict(self._pending[:, 0] if self.m == 1 else self._pending)
-        zhat = np.asarray(self.estimator.update(y))
+            self.loop.time_update(self._pending[:, 0] if self.m == 1 else self._pending)
+        zhat = self.loop.measure(y)
         one = zhat.ndim == 1
         Z = zhat[None] if one else zhat
         Kk = self.K[0 if self.K.shape[0] == 1 else self.k]

@@ -1,14 +1,21 @@
 """From an observation to what a model-based policy acts on, and from its command to the action.
 
-Shared by :class:`controllers.LQTPolicy` and :class:`controllers.MPCPolicy` (one copy of each
-step):
+:class:`KalmanLoop` is the certainty-equivalent loop, written once: on a batch of rows
+``[y_k, rest]`` that start together, the measurement update on ``y_k`` gives the rows
+``[ẑ_{k|k}, rest]`` (``rest``: e.g. the reference window), the caller's feedback acts on them,
+and the time update takes the input the env applies, ``clip(a, −1, 1) · action_limit``. The
+LQG (:class:`controllers.LQGController`), the policies' :class:`ObservationReader` and the
+evaluation's batched rows (:mod:`train.evaluation.policies`) act through it.
+
+:class:`ObservationReader` is shared by :class:`controllers.LQTPolicy` and
+:class:`controllers.MPCPolicy` (one copy of each step):
 
 - :meth:`ObservationReader.read`: checks the shape (``(obs_dim,)`` or ``(n_envs, obs_dim)``),
   undoes an SB3 ``VecNormalize`` and returns float64 rows;
 - :meth:`ObservationReader.estimate`: with ``estimator="kalman"`` (an env with
   ``observation="output"``), replaces the measured outputs ``y_k`` (the first ``p`` entries) by
-  the Kalman estimate ``ẑ_{k|k}`` of :func:`controllers.estimation.kalman_filter_for` (one filter
-  per sub-environment, reset at episode starts): certainty equivalence, the separation principle's
+  the Kalman estimate ``ẑ_{k|k}`` of :func:`controllers.estimation.kalman_filter_for` (one
+  :class:`KalmanLoop` per sub-environment, restarted at its episode starts): certainty equivalence, the separation principle's
   LQG; without an estimator the rows are returned as they are (the state comes first);
 - :meth:`ObservationReader.act`: the normalised action ``u / action_limit`` clipped to ``[-1, 1]``
   (counted), then the filters' time update with the input the env applies.
@@ -16,6 +23,7 @@ step):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -23,11 +31,95 @@ import numpy as np
 from ema_env.config import EnvConfig
 
 from .env_access import observation_normalizer
-from .estimation import initial_state_prior, kalman_filter_for
+from .estimation import Estimator, initial_state_prior, kalman_filter_for
 
-__all__ = ["ObservationReader", "ClipCounts"]
+__all__ = ["KalmanLoop", "ObservationReader", "ClipCounts"]
 
 ESTIMATORS = (None, "kalman")
+
+
+class KalmanLoop:
+    """The certainty-equivalent loop (module docstring) on a batch of rows that start together.
+
+    Per sample ``k``: :meth:`measure` (``[y_k, rest]`` → ``[ẑ_{k|k}, rest]``), the caller's
+    feedback on those rows, then :meth:`applied` with the normalised action it chose (the time
+    update with ``clip(a, −1, 1) · action_limit``) or :meth:`time_update` with an input in the
+    plant's units; :meth:`act` does the three.
+
+    Args:
+        estimator: one filter for all rows (e.g. :class:`controllers.estimation.KalmanFilter`:
+            the rows share its covariance recursion and sample index).
+        p: how many entries at the head of each row are the measurements ``y_k``; ``None``: the
+            rows are ``y_k`` alone and :meth:`measure` returns ``ẑ_{k|k}`` (1-D for a 1-D ``y``).
+        action_limit: the input of a normalised action 1 (:meth:`applied`).
+        prior_mean: ``ẑ_{0|−1}`` of :meth:`start` when none is given (None: the estimator's default, zero).
+        record: keep ``ẑ_{k|k}`` of every step since :meth:`start` (:meth:`estimates`).
+
+    Raises:
+        ValueError: an estimator without ``reset``, ``update`` and ``predict``.
+    """
+
+    def __init__(self, estimator: Estimator, p: int | None = None, action_limit: float = 1.0,
+                 prior_mean: Any = None, record: bool = False) -> None:
+        if not all(callable(getattr(type(estimator), a, None)) for a in ("reset", "update", "predict")):
+            raise ValueError(f"estimator must provide reset/update/predict/estimate, got {type(estimator).__name__}")
+        self.estimator = estimator
+        self.p = p
+        self.action_limit = float(action_limit)
+        self.prior_mean = prior_mean
+        self.record = record
+        self.history: list[np.ndarray] = []
+
+    @classmethod
+    def for_config(cls, config: EnvConfig, kind: str = "time_varying", structure: str = "auto",
+                   record: bool = False) -> KalmanLoop:
+        """The loop of an env that shows ``y`` (``observation="output"``): its filter
+        (:func:`controllers.estimation.kalman_filter_for`), the mean of its initial state as the
+        prior, its sensors' count as ``p`` and its ``action_limit``.
+
+        Raises:
+            ValueError: the config does not observe an output; NotDetectableError: a steady
+                filter the sensors cannot support.
+        """
+        mean, _ = initial_state_prior(config)
+        return cls(kalman_filter_for(config, kind, structure), p=len(config.sensors),
+                   action_limit=config.action_limit, prior_mean=mean, record=record)
+
+    def start(self, n_rows: int | None = None, z0_mean: Any = None) -> None:
+        """Start every row at ``k = 0`` from ``z0_mean`` (default: ``prior_mean``); the recorded
+        estimates are cleared."""
+        self.estimator.reset(self.prior_mean if z0_mean is None else z0_mean, n_rows)
+        self.history = []
+
+    def measure(self, rows: Any) -> np.ndarray:
+        """The measurement update on ``y_k``: the rows with ``y_k`` replaced by ``ẑ_{k|k}``."""
+        if self.p is None:
+            zhat = np.asarray(self.estimator.update(rows))
+        else:
+            zhat = np.asarray(self.estimator.update(rows[:, : self.p]))
+        if self.record:
+            self.history.append(zhat.copy())
+        return zhat if self.p is None else np.concatenate([zhat, rows[:, self.p :]], axis=1)
+
+    def time_update(self, u: Any) -> None:
+        """The time update with the input ``u`` the plant received (its units, as given)."""
+        self.estimator.predict(u)
+
+    def applied(self, a: Any) -> None:
+        """The time update with the input the env applies for the normalised action(s) ``a``:
+        ``clip(a, −1, 1) · action_limit``."""
+        self.time_update(np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0) * self.action_limit)
+
+    def act(self, rows: np.ndarray, feedback: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """One sample of the loop: ``a = feedback(measure(rows))``, then :meth:`applied` with ``a``;
+        returns ``a`` (the caller's normalised action, unclipped)."""
+        a = feedback(self.measure(rows))
+        self.applied(a)
+        return a
+
+    def estimates(self) -> np.ndarray:
+        """The recorded ``ẑ_{k|k}`` of every step so far, ``(T, n_rows, 6)``."""
+        return np.stack(self.history) if self.history else np.zeros((0, self.estimator.n_rows, 6))
 
 
 class ObservationReader:
@@ -60,9 +152,8 @@ class ObservationReader:
         self.config = config
         self.estimator = estimator
         self.kalman = (kalman, kalman_structure)
-        self.filters: list[Any] = []
+        self.loops: list[KalmanLoop] = []  # one per sub-environment (their episodes start apart)
         if estimator is not None:
-            self.prior_mean, _ = initial_state_prior(config)
             kalman_filter_for(config, *self.kalman)  # a filter the sensors cannot support is refused here
         self.vecnormalize = None if env is None or isinstance(env, EnvConfig) else observation_normalizer(env)
         self.obs_dim = config.obs_dim
@@ -95,14 +186,12 @@ class ObservationReader:
         if self.estimator is None:
             return rows
         n = rows.shape[0]
-        p = len(self.config.sensors)
-        if len(self.filters) != n:
-            self.filters = [kalman_filter_for(self.config, *self.kalman) for _ in range(n)]
+        if len(self.loops) != n:
+            self.loops = [KalmanLoop.for_config(self.config, *self.kalman) for _ in range(n)]
             starts = np.ones(n, dtype=bool)
         for i in np.flatnonzero(starts):
-            self.filters[i].reset(self.prior_mean, n_rows=1)
-        zhat = np.stack([f.update(rows[i, :p]) for i, f in enumerate(self.filters)])
-        return np.concatenate([zhat, rows[:, p:]], axis=1)
+            self.loops[i].start(1)
+        return np.concatenate([loop.measure(rows[i : i + 1]) for i, loop in enumerate(self.loops)])
 
     def act(self, u: np.ndarray, batched: bool) -> np.ndarray:
         """Normalised float32 action(s) ``clip(u / action_limit, −1, 1)`` of shape ``(n, 1)``
@@ -111,9 +200,8 @@ class ObservationReader:
         self.n_predictions += a.size
         self.n_clipped += int((np.abs(a) > 1.0).sum())
         a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
-        if self.estimator is not None:
-            for i, f in enumerate(self.filters):
-                f.predict(float(a[i, 0]) * self.action_limit)
+        for i, loop in enumerate(self.loops if self.estimator is not None else ()):
+            loop.applied(a[i])
         return a if batched else a[0]
 
     @property

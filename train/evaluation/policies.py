@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from controllers import FeedbackLaw, LQTPolicy
+from controllers.observation import KalmanLoop
 from ema_env.config import EnvConfig
 
 __all__ = [
@@ -139,43 +140,11 @@ def design_policies(entries: Sequence[PolicyEntry], config: EnvConfig) -> tuple[
     return policies, failed
 
 
-class _Estimates:
-    """The batched Kalman filter of rows that see ``y`` (``observation="output"``), shared by the
-    rows (same sensors, noise and prior), and the estimates it made (for the estimation RMSE)."""
-
-    def __init__(self, config: EnvConfig, rows: int) -> None:
-        from controllers.estimation import initial_state_prior, kalman_filter_for
-
-        self.config = config
-        self.rows = rows
-        self.p = len(config.sensors)
-        self.filter = kalman_filter_for(config)
-        self.mean, _ = initial_state_prior(config)
-        self.history: list[np.ndarray] = []
-
-    def start(self) -> None:
-        self.filter.reset(self.mean, n_rows=self.rows)
-        self.history = []
-
-    def state_observation(self, obs64: np.ndarray) -> np.ndarray:
-        """``[ẑ_{k|k}, r_k … r_{k+H}]`` from ``[y_k, r_k … r_{k+H}]``."""
-        zhat = np.asarray(self.filter.update(obs64[:, : self.p])).reshape(self.rows, 6)
-        self.history.append(zhat.copy())
-        return np.concatenate([zhat, obs64[:, self.p :]], axis=1)
-
-    def applied(self, a: np.ndarray) -> None:
-        """The time update with the inputs the env applies (``clip(a) · action_limit``)."""
-        self.filter.predict(np.clip(a, -1.0, 1.0) * self.config.action_limit)
-
-    def estimates(self) -> np.ndarray:
-        """``ẑ_{k|k}`` of every step so far, (T, rows, 6)."""
-        return np.stack(self.history) if self.history else np.zeros((0, self.rows, 6))
-
-
 class AnalyticRows:
     """Analytic policies, one row each, applied together through one :class:`FeedbackLaw`
     (``u_i = −K_i[k] z_i − Kw_i w_i + f_i[k]``; ``None`` is the zero policy). On an env that shows
-    ``y`` the law acts on the rows' Kalman estimates (the LQG), one batched filter for all rows."""
+    ``y`` the law acts on the rows' Kalman estimates (the LQG, :class:`controllers.observation.KalmanLoop`),
+    one batched filter for all rows."""
 
     needs_env_observation = False
 
@@ -188,8 +157,8 @@ class AnalyticRows:
         self.failed: dict[int, str] = {}
         #: a full-information reference sees the state even where the env shows y
         self.full_information = full_information
-        self.estimator = (_Estimates(config, self.rows) if config.observation == "output" and not full_information
-                          else None)
+        self.estimator = (KalmanLoop.for_config(config, record=True)
+                          if config.observation == "output" and not full_information else None)
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         designs = []
@@ -205,14 +174,13 @@ class AnalyticRows:
         self.law = FeedbackLaw.from_designs(designs, N=self.config.episode_steps,
                                             window=self.config.preview_steps + 1)
         if self.estimator is not None:
-            self.estimator.start()
+            self.estimator.start(self.rows)
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        if self.estimator is None:
-            return self.law.control(k, obs64) / self.config.action_limit
-        a = self.law.control(k, self.estimator.state_observation(obs64)) / self.config.action_limit
-        self.estimator.applied(a)
-        return a
+        def feedback(state: np.ndarray) -> np.ndarray:
+            return self.law.control(k, state) / self.config.action_limit
+
+        return feedback(obs64) if self.estimator is None else self.estimator.act(obs64, feedback)
 
 
 class MPCRows:
@@ -231,7 +199,7 @@ class MPCRows:
         self.config = config
         kwargs.setdefault("thermal_model", config.model.thermal_model)
         self.controller = MPCController(config, **kwargs)
-        self.estimator = _Estimates(config, rows) if config.observation == "output" else None
+        self.estimator = KalmanLoop.for_config(config, record=True) if config.observation == "output" else None
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         if self.config.task == "regulate":
@@ -239,12 +207,11 @@ class MPCRows:
         else:
             self.controller.reset(np.stack([np.asarray(r) for r in references]))
         if self.estimator is not None:
-            self.estimator.start()
+            self.estimator.start(self.rows)
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        state = obs64 if self.estimator is None else self.estimator.state_observation(obs64)
-        u = self.controller.control(k, state[:, :6])
-        a = np.asarray(u, dtype=np.float64).reshape(-1) / self.config.action_limit
-        if self.estimator is not None:
-            self.estimator.applied(a)
-        return a
+        def feedback(state: np.ndarray) -> np.ndarray:
+            u = self.controller.control(k, state[:, :6])
+            return np.asarray(u, dtype=np.float64).reshape(-1) / self.config.action_limit
+
+        return feedback(obs64) if self.estimator is None else self.estimator.act(obs64, feedback)
