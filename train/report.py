@@ -67,13 +67,13 @@ def run_info(folder: Path) -> dict[str, Any]:
     """What the report needs of a run or agent folder: algorithm, seed, thermal model, training
     steps and wall time (from its ``metrics.json`` or its run's), env kwargs."""
     from .rl.algorithms import RESIDUAL
-    from .rl.residual import residual_settings
+    from .rl.residual import ResidualSettings
     from .rl.trainer import read_metrics  # (imports Stable-Baselines3)
 
     cfg = read_agent_config(folder)
     metrics = read_metrics(folder) or read_metrics(folder.parent) or {}
     env_kwargs = dict(cfg.get("env_kwargs") or {})
-    settings = residual_settings(cfg.get("hyperparams") or {}) if cfg["algo"] in RESIDUAL else None
+    settings = ResidualSettings.from_hyperparams(cfg.get("hyperparams") or {}) if cfg["algo"] in RESIDUAL else None
     base = settings.base if settings else None
     base_preview = None if settings is None else settings.base_preview_steps
     window = "" if base_preview is None else f",base_preview={base_preview}"

@@ -208,9 +208,9 @@ class TrainedAgent:
         #: :class:`~train.rl.residual.ResidualSettings` of a residual agent, else None
         self.residual: ResidualSettings | None = None
         if self.algo in RESIDUAL:
-            from .residual import residual_settings
+            from .residual import ResidualSettings
 
-            self.residual = residual_settings(hp)
+            self.residual = ResidualSettings.from_hyperparams(hp)
         stacked = model.observation_space
         frame = int(np.prod(stacked.shape)) // self.frame_stack  # one frame of what the model sees
         d = frame - (1 if self.residual else 0)  # of what the env shows

@@ -457,10 +457,10 @@ def check_hyperparams(algo: str, hp: dict[str, Any], source: str) -> None:
                 raise UsageError(f"{source}: train_freq must be an integer >= 1 or [n, 'step'|'episode'], got {value!r}")
             continue
         if key in ("base", "residual_scale", "base_preview_steps"):
-            from .residual import residual_settings
+            from .residual import ResidualSettings
 
             try:
-                residual_settings({key: value})  # each key alone (the default base for base_preview_steps)
+                ResidualSettings.from_hyperparams({key: value})  # each key alone (the default base for base_preview_steps)
             except ValueError as exc:
                 raise UsageError(f"{source}: {exc}") from None
             continue

@@ -35,7 +35,7 @@ from ema_env.config import EnvConfig
 from ema_env.validate import integer
 
 __all__ = ["BASES", "DEFAULT_SCALE", "BaseController", "ResidualAction", "ResidualSettings", "base_window",
-           "residual_action", "residual_settings", "zero_residual"]
+           "residual_action", "zero_residual"]
 
 BASES = ("causal", "classical")
 DEFAULT_SCALE = 0.2
@@ -43,28 +43,33 @@ DEFAULT_SCALE = 0.2
 
 class ResidualSettings(NamedTuple):
     """A residual agent's base controller, residual scale and the base's preview window
-    (``None``: the env's ``preview_steps``)."""
+    (``None``: the env's ``preview_steps``); :meth:`from_hyperparams` reads them."""
 
     base: str
     scale: float
     base_preview_steps: int | None = None
 
+    @classmethod
+    def from_hyperparams(cls, hyperparams: dict[str, Any], env_preview_steps: int | None = None,
+                         ) -> ResidualSettings:
+        """The settings of the hyperparameters ``base``, ``residual_scale`` and ``base_preview_steps``
+        (defaults ``"causal"``, 0.2, None), validated; with ``env_preview_steps`` (the agent's env's
+        ``preview_steps``) the base's window is checked to lie within it (:func:`base_window`).
 
-def residual_settings(hyperparams: dict[str, Any]) -> ResidualSettings:
-    """:class:`ResidualSettings` from the hyperparameters ``base``, ``residual_scale`` and
-    ``base_preview_steps`` (defaults ``"causal"``, 0.2, None).
-
-    Raises:
-        ValueError: ``base`` not one of :data:`BASES`, ``residual_scale`` not in (0, 2],
-            ``base_preview_steps`` not an integer ≥ 0.
-    """
-    base = hyperparams.get("base", "causal")
-    scale = hyperparams.get("residual_scale", DEFAULT_SCALE)
-    if base not in BASES:
-        raise ValueError(f"base must be one of {BASES}, got {base!r}")
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 2:
-        raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
-    return ResidualSettings(base, float(scale), _base_preview(hyperparams.get("base_preview_steps")))
+        Raises:
+            ValueError: naming the key: ``base`` not one of :data:`BASES`, ``residual_scale`` not in
+                (0, 2], ``base_preview_steps`` not an integer ≥ 0 or above ``env_preview_steps``.
+        """
+        base = hyperparams.get("base", "causal")
+        scale = hyperparams.get("residual_scale", DEFAULT_SCALE)
+        if base not in BASES:
+            raise ValueError(f"base must be one of {BASES}, got {base!r}")
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 2:
+            raise ValueError(f"residual_scale must be a number in (0, 2], got {scale!r}")
+        settings = cls(base, float(scale), _base_preview(hyperparams.get("base_preview_steps")))
+        if env_preview_steps is not None:
+            base_window(settings.base_preview_steps, env_preview_steps)
+        return settings
 
 
 def _base_preview(preview: Any) -> int | None:

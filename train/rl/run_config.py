@@ -227,11 +227,10 @@ def resolve_config(
     check_hyperparams(algo, {**hp, "n_envs": envs}, f"{yml_name} / --hyperparams")
     check_candidate_rows(algo, envs, hp, f"--n-envs or {yml_name} / --hyperparams")
     if algo in RESIDUAL:  # the settings together, and the base's window within the agent's
-        from .residual import base_window, residual_settings
+        from .residual import ResidualSettings
 
         try:
-            settings = residual_settings(hp)
-            base_window(settings.base_preview_steps, train_config.preview_steps)
+            ResidualSettings.from_hyperparams(hp, train_config.preview_steps)
         except ValueError as exc:
             raise UsageError(f"{yml_name} / --hyperparams: {exc}") from None
     hp.setdefault("policy", "MlpPolicy")

@@ -54,7 +54,7 @@ from .agents import FINGERPRINT_KEY, TrainedAgent, load_normalizer, normalizer_f
 from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 from .callbacks import BoundaryCallback, CommonEpisodesCallback
 from .hyperparams import algo_kwargs, reward_scaling
-from .residual import ResidualAction, residual_settings
+from .residual import ResidualAction, ResidualSettings
 from .run_config import dump_config, now, read_run_config
 from .wrappers import CommonEpisodes, ScaledReward
 
@@ -189,7 +189,7 @@ class Trainer:
         if self.common_episodes is not None:  # ARS with common random numbers
             venv = self.common_episodes
         if self.algo in RESIDUAL:  # the agent's action is added to a base controller's
-            base, scale, base_preview = residual_settings(hp)
+            base, scale, base_preview = ResidualSettings.from_hyperparams(hp, config.preview_steps)
             venv = ResidualAction(venv, config, base, scale, base_preview)
         venv = VecMonitor(venv)
         if hp.get("reward_scale") is not None or hp.get("reward_clip") is not None:
