@@ -149,6 +149,11 @@ def compare_commands(root: Path) -> str:
 # ----------------------------------------------------------------------------------- pareto
 
 
+def _q1(q: float) -> str:
+    """``1e8`` for 1e8 (the scenario names' notation)."""
+    return f"{q:.0e}".replace("e+0", "e").replace("e+", "e")
+
+
 def pareto_ratio(folder: str) -> Callable[[Path], str]:
     def block(root: Path) -> str:
         rec = read_json(root, f"{folder}/pareto.json")
@@ -156,7 +161,7 @@ def pareto_ratio(folder: str) -> Callable[[Path], str]:
         by = {(p["policy"], p["Q1"]): p for p in rec["points"]}
         policies = list(dict.fromkeys(p["policy"] for p in rec["points"]))
         rows = [[f"`{p}`", *(fmt(by[p, q]["J_ratio"]) if (p, q) in by else "" for q in grid)] for p in policies]
-        header = ["policy \\ Q1", *(f"{q:.0e}".replace("e+0", "e").replace("e+", "e") for q in grid)]
+        header = ["policy \\ Q1", *(_q1(q) for q in grid)]
         return f"`{rec['command']}`\n\n" + table(header, rows)
     block.__doc__ = f"held-out J / J* per policy and Q1, from {RESULTS / folder / 'pareto.json'}."
     return block
@@ -256,6 +261,127 @@ def lspi_q1(root: Path) -> str:
                   "causal LQT, 60-step window"], rows, right_from=3)
 
 
+# ----------------------------------------------------------------------------------- benchmarks
+
+#: What each recorded ratio of a benchmark measures (the keys of its ``ratios``/``goals``).
+BENCH_MEASURES = {
+    "speedup_vs_numpy": "speed-up over the per-stage numpy recursion",
+    "design_seconds": "design time (s)",
+    "gain_rel_diff": "largest relative difference of gains and feed-forward",
+    "heldout_seconds_max": "slowest held-out optimum (s)",
+    "heldout_peak_GB": "peak memory of the held-out process (GB)",
+    "gap_max": "largest relative gap",
+    "fig2_seconds_max": "slowest Fig. 2 optimum (s)",
+    "fig3_seconds_max": "slowest Fig. 3 optimum (s)",
+    "fig3_peak_GB": "peak memory of a Fig. 3 process (GB)",
+    "step_ms_median": "MPC step, median (ms, wall)",
+    "step_ms_p99": "MPC step, 99th percentile (ms, wall)",
+    "J_over_optimum_mean": "J / J*, mean over the episodes",
+    "J_over_optimum_max": "J / J*, largest",
+    "linear_vs_pendulum": "single env, linear, over Pendulum-v1 (steps/s)",
+    "abs_vs_pendulum": "single env, abs, over Pendulum-v1 (steps/s)",
+    "vector1024_vs_single": "vector env (1024) over the single env",
+    "vector64_vs_sync64": "vector env (64) over SyncVectorEnv (64)",
+    "output_vs_state_single": "single env, noisy outputs over the full state",
+    "output_vs_state_vector1024": "vector env (1024), noisy outputs over the full state",
+}
+
+
+def read_bench(root: Path, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The report ``docs/results/bench/NAME.json`` (``ema-degradation bench NAME --json ...``) and its
+    benchmark's entry."""
+    rec = read_json(root, f"bench/{name}.json")
+    if name not in rec:
+        raise BlockError(f"{RESULTS / 'bench' / (name + '.json')} holds no {name!r} benchmark")
+    return rec, rec[name]
+
+
+def _bench_header(rec: dict[str, Any]) -> str:
+    m = rec.get("machine", {})
+    return f"`{rec['command']}` ({m.get('cpus', '?')} CPUs, Python {m.get('python', '?')})\n\n"
+
+
+def _goals(res: dict[str, Any]) -> str:
+    """One row per recorded ratio: what it measures, the value, the goal and whether it is met."""
+    lower = set(res.get("lower_is_better", ()))
+    rows = []
+    for key, value in res.get("ratios", {}).items():
+        goal = res.get("goals", {}).get(key)
+        if goal is None:
+            rows.append([BENCH_MEASURES.get(key, f"`{key}`"), fmt(value), "(reported)", ""])
+            continue
+        met = value <= goal if key in lower else value >= goal
+        rows.append([BENCH_MEASURES.get(key, f"`{key}`"), fmt(value), ("≤ " if key in lower else "≥ ") + fmt(goal),
+                     "met" if met else "missed"])
+    return table(["measure", "measured", "goal", ""], rows)
+
+
+def bench_goals(name: str) -> Callable[[Path], str]:
+    def block(root: Path) -> str:
+        rec, res = read_bench(root, name)
+        return _bench_header(rec) + _goals(res)
+    block.__doc__ = f"the goals of bench {name} and what it measured, from {RESULTS / 'bench' / (name + '.json')}."
+    return block
+
+
+def bench_lqt(root: Path) -> str:
+    """The exact LQT design against the per-stage numpy recursion, from docs/results/bench/lqt.json."""
+    rec, r = read_bench(root, "lqt")
+    rows = [["horizon N", f"{r['N']:,}"], ["compiled design (s)", fmt(r["exact_design_s"])],
+            ["per-stage numpy recursion (s)", fmt(r["numpy_per_stage_s"])],
+            ["first call: load or compile the kernels (s)", fmt(r["kernel_load_or_compile_s"])],
+            ["relative difference of the gains / feed-forward", f"{fmt(r['gain_rel_diff'])} / "
+                                                                 f"{fmt(r['feedforward_rel_diff'])}"],
+            ["stored per stage (bytes)", fmt(r["stored_bytes_per_stage"])]]
+    return _bench_header(rec) + table(["", "value"], rows) + "\n" + _goals(r)
+
+
+def bench_optimal_cases(root: Path) -> str:
+    """The certified abs optimum per case, from docs/results/bench/optimal.json."""
+    rec, r = read_bench(root, "optimal")
+    rows = [[c["case"], f"{c['N']:,}", _q1(c["Q1"]), fmt(c["seconds"]), fmt(c["gap"]), str(c["solves"]),
+             f"{c['n_groups'] / c['N']:.3f}", fmt(c["process_peak_rss_GB"]), fmt(c["lower_bound"]),
+             fmt(c["exact_lqt_over_optimum"]), fmt(c["paper_over_optimum"])] for c in r["cases"]]
+    return _bench_header(rec) + table(["case (abs)", "N", "Q1", "time (s)", "gap", "solves", "groups per sample",
+                                       "peak RSS (GB)", "J* (lower bound)", "exact LQT / J*", "paper / J*"], rows)
+
+
+def bench_mpc(root: Path) -> str:
+    """The MPC's default (Riccati active-set) solver against its OSQP path on the same episodes, from
+    docs/results/bench/mpc.json."""
+    rec, r = read_bench(root, "mpc")
+    b, t = r["baseline_osqp"], r["ratios"]
+    share = r["osqp_fallback_steps"] / r["steps"] if r["steps"] else 0.0
+    rows = [["step, median (ms, wall)", fmt(t["step_ms_median"]), fmt(b["step_ms_median"])],
+            ["step, 99th percentile (ms, wall)", fmt(t["step_ms_p99"]), fmt(b["step_ms_p99"])],
+            ["step, median / 99th percentile (ms, CPU)", f"{fmt(r['cpu_step_ms_median'])} / "
+                                                         f"{fmt(r['cpu_step_ms_p99'])}", "–"],
+            ["J / J*, mean", fmt(t["J_over_optimum_mean"]), fmt(b["J_over_optimum_mean"])],
+            ["J / J*, largest", fmt(t["J_over_optimum_max"]), fmt(b["J_over_optimum_max"])],
+            ["steps solved by OSQP", f"{r['osqp_fallback_steps']:,} of {r['steps']:,} ({100 * share:.1f} %)",
+             f"{r['steps']:,}"]]
+    rows += [["median step of the OSQP path over the default's", "", fmt(b["speedup_median"])],
+             ["J of the default over the OSQP path's, mean", fmt(b["J_ratio_to_osqp_mean"]), ""]]
+    return (_bench_header(rec) + f"Horizon {r['horizon']}, {len(r['J_over_optimum'])} held-out episodes.\n\n"
+            + table(["", "default (`solver=\"riccati\"`)", "`solver=\"osqp\"`"], rows))
+
+
+def bench_mpc_horizon(root: Path) -> str:
+    """The MPC's horizon study, from docs/results/bench/mpc.json."""
+    rec, r = read_bench(root, "mpc")
+    rows = [[str(h["H"]), fmt(h["J_over_optimum_mean"]), fmt(h["J_over_optimum_max"]), fmt(h["step_ms_median"]),
+             fmt(h["step_ms_p99"])] for h in r["horizon_study"]]
+    return _bench_header(rec) + table(["H", "J / J* mean", "J / J* max", "step median (ms)", "step p99 (ms)"],
+                                      rows, right_from=0)
+
+
+def bench_env(root: Path) -> str:
+    """The env's step throughput against its baselines, from docs/results/bench/env.json."""
+    rec, r = read_bench(root, "env")
+    rates = [[f"`{k.removesuffix('_per_s')}`", f"{v:,.0f}"] for k, v in r.items() if k.endswith("_per_s")]
+    return _bench_header(rec) + table(["run", "steps per second"], rates) + "\n" + _goals(r)
+
+
 # ----------------------------------------------------------------------------------- the blocks
 
 BLOCKS: dict[str, Callable[[Path], str]] = {
@@ -275,6 +401,15 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "training-cost": training_cost,
     "analytic-reference": analytic_reference,
     "lspi-q1": lspi_q1,
+    "bench-lqt": bench_lqt,
+    "bench-optimal-cases": bench_optimal_cases,
+    "bench-optimal-goals": bench_goals("optimal"),
+    "bench-mpc": bench_mpc,
+    "bench-mpc-goals": bench_goals("mpc"),
+    "bench-mpc-horizon": bench_mpc_horizon,
+    # docs/results/bench/env.json is not committed yet: add a block ``bench-env`` to
+    # performance.md once it is (``ema-degradation bench env --json docs/results/bench/env.json``)
+    "bench-env": bench_env,
 }
 
 
