@@ -20,7 +20,7 @@ from typing import Any
 from .evaluation.optimum import OptimumPool
 from .evaluation.plots import plot_trajectories
 from .evaluation.policies import PolicyEntry
-from .evaluation.protocol import evaluate, scenario_configs
+from .evaluation.protocol import RunConfigs, check_inputs, evaluate
 from .evaluation.results import write_results
 from .evaluation.scenarios import Scenario
 from .io import write_json
@@ -62,19 +62,27 @@ def compare(
     progress: bool = False,
     optimum: bool = True,
     optimum_pool: OptimumPool | None = None,
+    configs: RunConfigs | None = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """Evaluate ``policies`` on ``scenarios``, write the results and plots into ``out_dir``;
-    returns the evaluation result and the files written."""
+    returns the evaluation result and the files written. ``configs``: the run's configurations
+    validated already (:func:`train.evaluation.protocol.check_inputs` of the same scenarios,
+    policies and ``env_overrides``); by default they are built here.
+
+    Raises:
+        ValueError, TypeError: a scenario or agent configuration that is not valid (naming it).
+    """
     t0 = time.perf_counter()
-    configs = {s.name: c for s, c in zip(scenarios, scenario_configs(scenarios, env_overrides))}
-    keep = [name for name in PLOT_SCENARIOS if name in configs] if plots else []
+    run = configs if configs is not None else check_inputs(scenarios, policies, env_overrides)
+    dt = {name: c.model.dt for name, c in zip(run.names, run.scenarios)}
+    keep = [name for name in PLOT_SCENARIOS if name in dt] if plots else []
     result = evaluate(scenarios, policies, env_overrides=env_overrides, keep_trajectories=keep, progress=progress,
-                      optimum=optimum, optimum_pool=optimum_pool)
+                      optimum=optimum, optimum_pool=optimum_pool, configs=run)
     out = Path(out_dir)
     paths = write_results(out, result, record)
     for name in keep:
         paths.append(plot_trajectories(out / f"trajectories_{name}.png", {name: result["trajectories"][name]},
-                                       configs[name].model.dt,
+                                       dt[name],
                                        f"{name}: load position and winding temperature, one line per policy"))
     write_json(out / "timing.json", {"wall_time_s": time.perf_counter() - t0})
     paths.append(out / "timing.json")

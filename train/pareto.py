@@ -36,7 +36,7 @@ from .errors import UsageError
 from .evaluation.metrics import ratio
 from .evaluation.optimum import OptimumPool
 from .evaluation.policies import PolicyEntry
-from .evaluation.protocol import evaluate
+from .evaluation.protocol import RunConfigs, evaluate
 from .evaluation.scenarios import Scenario, q1_name
 from .io import atomic_save, atomic_write_text, write_json
 
@@ -101,6 +101,7 @@ def pareto_points(
     env_overrides: dict[str, Any] | None = None,
     optimum_pool: OptimumPool | None = None,
     progress: bool = False,
+    configs: RunConfigs | None = None,
 ) -> list[dict[str, Any]]:
     """One point per policy and ``Q1`` (module docstring), and the optimum's points (policy
     :data:`OPTIMUM`, from the optimal plans); each a dict of ``policy``, ``Q1`` and the fields
@@ -110,10 +111,17 @@ def pareto_points(
     tolerance (``not_certified``: scenario and reason). Where the solver failed there is no
     plan and the policies' mean ``J / J*`` at that ``Q1`` is undefined; where only the gap was
     missed the plan is on the front and ``J*`` is its (still valid) lower bound, so the policies'
-    ratios over-state their distance from the optimum by at most that gap."""
+    ratios over-state their distance from the optimum by at most that gap. ``configs``: the
+    configurations of :func:`pareto_scenarios` of the same episodes and grid, validated already
+    (:func:`train.evaluation.protocol.check_inputs`); by default they are built here.
+
+    Raises:
+        UsageError: a ``Q1`` given twice (:func:`pareto_scenarios`).
+        ValueError, TypeError: a scenario or agent configuration that is not valid (naming it).
+    """
     scen = pareto_scenarios(episodes, q1_grid)
     res = evaluate(scen, policies, env_overrides=env_overrides, optimum=True, optimum_pool=optimum_pool,
-                   progress=progress)
+                   progress=progress, configs=configs)
     q_of = {s.name: s.env_kwargs["Q1"] for s in scen}
     points = []
     for p in policies:

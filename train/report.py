@@ -34,7 +34,7 @@ from ema_env.config import DEFAULT_ACTION_LIMIT
 from .evaluation.metrics import ratio, summarise
 from .evaluation.optimum import OptimumPool, default_cache_dir
 from .evaluation.policies import make_policies
-from .evaluation.protocol import evaluate
+from .evaluation.protocol import check_inputs, evaluate, scenario_configs
 from .evaluation.scenarios import select_scenarios
 from .provenance import portable_path
 from .rl.agents import agent_thermal_model, load_agent, read_agent_config
@@ -115,7 +115,10 @@ def _report(runs: list[Path], suite_name: str, horizon: int | None, progress: bo
         names = {}
         for p, r in zip(pols[len(ANALYTIC_IN_REPORT):], mine):
             p.name = names[str(r)] = f"{infos[str(r)]['algo']}:{p.spec.run_name or p.name}"
-        res = evaluate(scen, pols, env_overrides={"thermal_model": tm}, progress=progress, optimum_pool=pool)
+        on_tm = {"thermal_model": tm}
+        scen_configs = scenario_configs(scen, on_tm)  # the suite on this thermal model, built once
+        res = evaluate(scen, pols, progress=progress, optimum_pool=pool,
+                       configs=check_inputs(scen, pols, on_tm, scen_configs))
         rows = list(res["rows"])
         # the causal LQT with each agent's interface (preview window and action bound): the same
         # information and authority as that agent; J / J* with the J* of the scenario as above
@@ -158,8 +161,8 @@ def _report(runs: list[Path], suite_name: str, horizon: int | None, progress: bo
             entry = make_policies([], [load_agent(r)])[0]
             zero_residual(entry.spec.model)
             entry.name = name
-            rows += evaluate(scen, [entry], env_overrides={"thermal_model": tm}, progress=progress,
-                             optimum_pool=pool)["rows"]
+            rows += evaluate(scen, [entry], progress=progress, optimum_pool=pool,
+                             configs=check_inputs(scen, [entry], on_tm, scen_configs))["rows"]
         summ = summarise(rows)
         per_policy: dict[str, dict[str, Any]] = {}
         for s in summ:

@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
         scen = select_scenarios(suite_name, args.scenarios, args.horizon)
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
     with user_input("--env-kwargs"):
-        first = scenario_configs(scen[:1], overrides)[0]
-    thermal, observation = first.model.thermal_model, first.observation
+        configs = scenario_configs(scen, overrides)  # each scenario's, built once for the whole run
+    thermal, observation = configs[0].model.thermal_model, configs[0].observation
     agent_dir = Path(args.agents) if args.agents is not None else PRETRAINED_DIR
     agents: list[Path] = []
     if not args.no_agents:
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"skipping agent {name}: trained with {task}, this comparison runs thermal_model:{thermal} "
               f"observation:{observation} (compare it with --env-kwargs {task})")
     with user_input("--env-kwargs"):
-        check_inputs(scen, policies, overrides)
+        run_configs = check_inputs(scen, policies, overrides, configs)
     out = Path(args.out)
     record = {
         "command": command_line(),
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
             result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides,
                                     plots=not args.no_plots, progress=not args.no_progress,
-                                    optimum=not args.no_optimum, optimum_pool=pool)
+                                    optimum=not args.no_optimum, optimum_pool=pool, configs=run_configs)
         final = stage.commit()
     title = f"compare: suite {suite_name!r}" + (f", overrides {overrides}" if overrides else "")
     print_tables(summarise(result["rows"]), result["rows"], title=title, per_scenario=args.per_scenario)

@@ -57,13 +57,13 @@ def run(args: argparse.Namespace) -> int:
     if not args.policy:  # by default the MPC runs on the shorter episodes (as in compare)
         limit_mpc(policies, DEFAULT_MPC_STEPS)
     with user_input("--env-kwargs"):
-        check_inputs(scen, policies, overrides)
+        configs = check_inputs(scen, policies, overrides)
     stage = StagedDir(args.out, "--out", command="evaluate", inputs=args.agent or []) if args.out is not None else None
     with stage if stage is not None else contextlib.nullcontext():
         t0 = time.perf_counter()
         with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
             result = evaluate(scen, policies, env_overrides=overrides, progress=not args.no_progress,
-                              optimum=not args.no_optimum, optimum_pool=pool)
+                              optimum=not args.no_optimum, optimum_pool=pool, configs=configs)
         wall = time.perf_counter() - t0
         summary = summarise(result["rows"])
         print_tables(summary, result["rows"], title=f"suite {args.suite!r}" + (f", overrides {overrides}" if overrides

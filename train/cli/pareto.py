@@ -86,12 +86,12 @@ def run(args: argparse.Namespace) -> int:
     with user_input("--agent"):
         policies = make_policies(names, load_agents(args.agent or []))
     with user_input("--env-kwargs"):
-        check_inputs(pareto_scenarios(episodes, grid), policies, overrides)
+        configs = check_inputs(pareto_scenarios(episodes, grid), policies, overrides)
     out = Path(args.out)
     with StagedDir(args.out, "--out", command="pareto", inputs=args.agent or []) as stage:
         with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
             points = pareto_points(episodes, policies, grid, env_overrides=overrides, optimum_pool=pool,
-                                   progress=not args.no_progress)
+                                   progress=not args.no_progress, configs=configs)
         thermal = overrides.get("thermal_model", "linear")
         record = {"command": command_line(), "q1_grid": list(grid), "episodes": [s.as_dict() for s in episodes],
                   "policies": [p.name for p in policies], "env_overrides": overrides,

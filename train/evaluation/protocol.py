@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -38,16 +38,52 @@ from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, 
 from .rollout import Episode, simulate
 from .scenarios import Scenario
 
-__all__ = ["WEIGHT_KEYS", "scenario_configs", "agent_config", "check_inputs", "evaluate"]
+__all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "evaluate"]
 
 #: Weight kwargs: they change the cost, not the dynamics (a trajectory of a weight-blind policy
 #: can be re-costed under other weights instead of re-simulated).
 WEIGHT_KEYS = ("Q", "R", "Q1", "S_N", "P_N", "terminal_cost")
 
 
-def scenario_configs(scenarios: Sequence[Scenario], env_overrides: dict[str, Any] | None = None) -> list[EnvConfig]:
+@dataclass(frozen=True)
+class RunConfigs:
+    """The configurations of a run, validated once (:func:`check_inputs`) and passed down: every
+    scenario's (``scenarios``, in the order of the scenarios, named ``names``) and every agent's
+    for it (``agents``: ``{(agent, scenario): config}``), built with ``env_overrides``."""
+
+    names: tuple[str, ...]
+    scenarios: tuple[EnvConfig, ...]
+    agents: dict[tuple[str, str], EnvConfig]
+    env_overrides: dict[str, Any]
+
+    def check(self, scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry]) -> None:
+        """Raise ``ValueError`` unless these are the configurations of ``scenarios`` and ``policies``."""
+        if tuple(sc.name for sc in scenarios) != self.names:
+            raise ValueError(f"configs are those of the scenarios {list(self.names)}, not of "
+                             f"{[sc.name for sc in scenarios]}")
+        missing = [(p.name, n) for p in policies if p.kind == "agent" for n in self.names if (p.name, n) not in self.agents]
+        if missing:
+            raise ValueError(f"configs lack the agents' configurations {missing}")
+
+
+def _config(kwargs: dict[str, Any], built: dict[str, EnvConfig] | None) -> EnvConfig:
+    """``make_config(**kwargs)``, once per distinct kwargs in ``built`` (kwargs that are not plain
+    JSON, e.g. an array, are built each time)."""
+    if built is None:
+        return make_config(**kwargs)
+    try:
+        key = json.dumps(kwargs, sort_keys=True)
+    except (TypeError, ValueError):
+        return make_config(**kwargs)
+    if key not in built:
+        built[key] = make_config(**kwargs)
+    return built[key]
+
+
+def scenario_configs(scenarios: Sequence[Scenario], env_overrides: dict[str, Any] | None = None,
+                     built: dict[str, EnvConfig] | None = None) -> list[EnvConfig]:
     """The configuration of every scenario with the overrides applied, all validated before any
-    episode runs.
+    episode runs (``built``: configurations already built, by their kwargs, shared and extended).
 
     Raises:
         ValueError, TypeError: from :func:`ema_env.make_config`, prefixed with the scenario's name.
@@ -55,48 +91,58 @@ def scenario_configs(scenarios: Sequence[Scenario], env_overrides: dict[str, Any
     out = []
     for sc in scenarios:
         try:
-            out.append(make_config(**{**sc.env_kwargs, **(env_overrides or {})}))
+            out.append(_config({**sc.env_kwargs, **(env_overrides or {})}, built))
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"scenario {sc.name}: {exc}") from None
     return out
 
 
-def agent_config(agent: Any, kwargs: dict[str, Any]) -> EnvConfig:
+def agent_config(agent: Any, kwargs: dict[str, Any], scenario_config: EnvConfig | None = None,
+                 built: dict[str, EnvConfig] | None = None) -> EnvConfig:
     """The configuration an agent runs a scenario with: the scenario's kwargs and the agent's
     observation/action interface (:data:`AGENT_INTERFACE_KEYS`), checked against the spaces it was
     trained on (``ValueError`` naming what differs). An agent trained with ``q1_range`` (conditioned
-    on the trade-off) gets ``q1_range = (Q1, Q1)`` with the scenario's ``Q1``: it observes
-    ``log10 Q1`` of the scenario, whose cost and episode are unchanged."""
+    on the trade-off) gets ``q1_range = (Q1, Q1)`` with the scenario's ``Q1`` (from
+    ``scenario_config``, the configuration of ``kwargs``, when given): it observes ``log10 Q1`` of
+    the scenario, whose cost and episode are unchanged. ``built``: as :func:`scenario_configs`."""
     interface = {k: agent.env_kwargs[k] for k in AGENT_INTERFACE_KEYS if k in agent.env_kwargs}
     if agent.env_kwargs.get("q1_range") is not None:  # conditioned on Q1: it observes the scenario's
-        q1 = float(make_config(**kwargs).weights.Q1[0, 0])
+        scenario = scenario_config if scenario_config is not None else _config(kwargs, built)
+        q1 = float(scenario.weights.Q1[0, 0])
         interface["q1_range"] = (q1, q1)  # a single value: no draw, the episode is the scenario's
-    config = make_config(**{**kwargs, **interface})
+    config = _config({**kwargs, **interface}, built)
     agent.check_env(config)
     return config
 
 
 def check_inputs(
     scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry], env_overrides: dict[str, Any] | None = None,
-) -> tuple[list[EnvConfig], dict[tuple[str, str], EnvConfig]]:
+    configs: Sequence[EnvConfig] | None = None,
+) -> RunConfigs:
     """Every scenario's configuration and every agent's configuration for it, validated before any
-    episode runs: ``(configs, {(agent, scenario): config})``.
+    episode runs, each distinct one built once (``configs``: the scenarios' configurations when
+    the caller has built them already, :func:`scenario_configs` with the same overrides).
 
     Raises:
         ValueError, TypeError: naming the scenario (and agent) and the argument.
     """
     env_overrides = dict(env_overrides or {})
-    configs = scenario_configs(scenarios, env_overrides)
+    built: dict[str, EnvConfig] = {}
+    if configs is None:
+        configs = scenario_configs(scenarios, env_overrides, built)
+    elif len(configs) != len(scenarios):
+        raise ValueError(f"configs has {len(configs)} configurations for {len(scenarios)} scenarios")
     agent_configs = {}
-    for sc in scenarios:
+    for sc, config in zip(scenarios, configs):
         for p in policies:
             if p.kind != "agent":
                 continue
             try:
-                agent_configs[p.name, sc.name] = agent_config(p.spec, {**sc.env_kwargs, **env_overrides})
+                agent_configs[p.name, sc.name] = agent_config(p.spec, {**sc.env_kwargs, **env_overrides}, config,
+                                                              built)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"scenario {sc.name}, agent {p.name}: {exc}") from None
-    return configs, agent_configs
+    return RunConfigs(tuple(sc.name for sc in scenarios), tuple(configs), agent_configs, env_overrides)
 
 
 def _dynamics_key(kwargs: dict[str, Any], seed: int) -> str:
@@ -113,6 +159,7 @@ def evaluate(
     progress: bool = False,
     optimum: bool = True,
     optimum_pool: OptimumPool | None = None,
+    configs: RunConfigs | None = None,
 ) -> dict[str, Any]:
     """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...},
     "optima": {scenario: Optimum}}``.
@@ -120,13 +167,25 @@ def evaluate(
     ``rows``: one dict per (policy, scenario): the metrics of :mod:`train.evaluation.metrics`,
     the ratios of the module docstring, ``available`` and ``unavailable`` (the reason, or "").
     ``env_overrides`` (e.g. ``{"thermal_model": "abs"}``) apply to every scenario; every
-    scenario's configuration is validated before the first step (and each agent's fit to it).
+    scenario's configuration is validated before the first step (and each agent's fit to it), or
+    given as ``configs`` (:func:`check_inputs` of these scenarios, policies and overrides).
     Episodes of the scenarios named in ``keep_trajectories`` are returned as
     ``{scenario: {policy: Episode}}``. ``optimum``: compute ``J*`` (``optimum_pool``: where the
     certified optima are solved; default one worker process, no cache).
+
+    Raises:
+        ValueError, TypeError: a scenario or agent configuration that is not valid (naming it);
+            ``configs`` of other scenarios, agents or overrides.
     """
-    env_overrides = dict(env_overrides or {})
-    configs, agent_configs = check_inputs(scenarios, policies, env_overrides)
+    if configs is None:
+        run = check_inputs(scenarios, policies, env_overrides)
+    else:
+        run = configs
+        run.check(scenarios, policies)
+        if env_overrides is not None and dict(env_overrides) != run.env_overrides:
+            raise ValueError(f"env_overrides {env_overrides!r} differ from the configs' {run.env_overrides!r}")
+    env_overrides = run.env_overrides
+    configs, agent_configs = list(run.scenarios), run.agents
     model_based = [p for p in policies if p.kind in ("analytic", "mpc")]
     agents = [p for p in policies if p.kind == "agent"]
     pool = optimum_pool if optimum_pool is not None or not optimum else OptimumPool(workers=1)
