@@ -1,4 +1,5 @@
-"""Rewrite the generated tables of README.md and docs/*.md from the committed outputs.
+"""Rewrite the generated tables of README.md, docs/*.md and train/pretrained/README.md from the
+committed outputs.
 
 Each table sits between two markers::
 
@@ -7,8 +8,9 @@ Each table sits between two markers::
     <!-- END generated: NAME -->
 
 and is produced by the function ``BLOCKS[NAME]``, which reads named files under ``docs/results/``
-(the outputs of ``ema-degradation compare``, ``pareto`` and ``report`` committed with the
-project). The prose around the markers is hand-written.
+(the outputs of ``ema-degradation compare``, ``pareto``, ``report`` and ``bench --json`` committed
+with the project) or the shipped agents' ``config.yml`` and ``best.json`` in ``train/pretrained/``.
+The prose around the markers is hand-written.
 
 Usage::
 
@@ -16,7 +18,7 @@ Usage::
     python docs/build.py --check    # exit 1 and name every block that differs from its files
     python docs/build.py --root DIR # the same on a copy of the project at DIR
 
-Only the standard library: the tables are plain Markdown.
+Only the standard library, and PyYAML for the agents' ``config.yml``: the tables are plain Markdown.
 """
 
 from __future__ import annotations
@@ -382,6 +384,49 @@ def bench_env(root: Path) -> str:
     return _bench_header(rec) + table(["run", "steps per second"], rates) + "\n" + _goals(r)
 
 
+# ----------------------------------------------------------------------------------- shipped agents
+
+PRETRAINED = Path("train/pretrained")
+
+
+def _read_agent(folder: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """An agent folder's ``config.yml`` and ``best.json``."""
+    import yaml  # a dependency of the project; only this block reads YAML
+
+    rel = folder.relative_to(folder.parent.parent.parent)
+    try:
+        config = yaml.safe_load((folder / "config.yml").read_text(encoding="utf-8"))
+        best = json.loads((folder / "best.json").read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise BlockError(f"{rel}: missing {Path(exc.filename).name}") from None
+    except (yaml.YAMLError, json.JSONDecodeError) as exc:
+        raise BlockError(f"{rel}: unreadable: {exc}") from None
+    return config, best
+
+
+def pretrained_agents(root: Path) -> str:
+    """The shipped agents: training env, seed, the step and validation cost at which the model
+    was kept, and the command, from train/pretrained/*/config.yml and best.json."""
+    folders = sorted(p for p in (root / PRETRAINED).iterdir() if (p / "config.yml").is_file())
+    if not folders:
+        raise BlockError(f"no agent folders in {PRETRAINED}")
+    rows = []
+    for folder in folders:
+        cfg, best = _read_agent(folder)
+        env, hp = cfg.get("env_kwargs") or {}, cfg.get("hyperparams") or {}
+        extra = [f"{k}: {hp[k]}" for k in ("base", "base_preview_steps", "frame_stack") if k in hp]
+        algo = cfg["algo"] + (f" ({', '.join(extra)})" if extra else "")
+        rows.append([f"`{folder.name}`", algo, env.get("thermal_model", "linear"), env.get("observation", "state"),
+                     str(env.get("preview_steps", 0)), str(cfg["seed"]),
+                     f"{best['timesteps']:,}", f"{cfg['n_timesteps']:,}", f"{best['J_mean']:,.0f}",
+                     f"`{cfg.get('name', '')}`", f"`{' '.join(str(cfg['command']).split())}`"])
+    header = ["folder", "algo", "thermal model", "observation", "preview", "seed", "kept at step", "steps asked",
+              "validation J", "run", "command"]
+    lines = table(header, rows, right_from=4).splitlines()
+    lines[1] = "| " + " | ".join("---:" if 4 <= i < 9 else "---" for i in range(len(header))) + " |"
+    return "\n".join(lines) + "\n"
+
+
 # ----------------------------------------------------------------------------------- the blocks
 
 BLOCKS: dict[str, Callable[[Path], str]] = {
@@ -401,6 +446,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "training-cost": training_cost,
     "analytic-reference": analytic_reference,
     "lspi-q1": lspi_q1,
+    "pretrained-agents": pretrained_agents,
     "bench-lqt": bench_lqt,
     "bench-optimal-cases": bench_optimal_cases,
     "bench-optimal-goals": bench_goals("optimal"),
@@ -414,9 +460,10 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
 
 
 def pages(root: Path) -> list[Path]:
-    """README.md and docs/*.md under ``root`` (those that exist)."""
+    """README.md, docs/*.md and train/pretrained/README.md under ``root`` (those that exist)."""
     out = [root / "README.md"] if (root / "README.md").is_file() else []
-    return out + sorted((root / "docs").glob("*.md"))
+    out += sorted((root / "docs").glob("*.md"))
+    return out + ([root / PRETRAINED / "README.md"] if (root / PRETRAINED / "README.md").is_file() else [])
 
 
 def render(root: Path, text: str) -> tuple[str, list[tuple[str, str]]]:

@@ -94,3 +94,62 @@ def test_results_provenance_records_the_version():
 
     version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     assert versions()["ema-degradation"] == version
+
+
+def _copy_files(tmp_path: Path, *rels: str) -> Path:
+    for rel in rels:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(ROOT / rel, tmp_path / rel)
+    return tmp_path
+
+
+def test_benchmark_tables_follow_the_committed_bench_report(tmp_path, capsys):
+    """optimum.md's MPC table is the committed ``bench mpc --json`` report: a changed step time makes
+    ``--check`` name the block, and rewriting puts the new value in the page."""
+    import json
+
+    build = _build()
+    root = _copy_files(tmp_path, "docs/optimum.md", "docs/results/bench/mpc.json", "docs/results/bench/optimal.json")
+    assert build.main(["--check", "--root", str(root)]) == 0, capsys.readouterr().err
+    report = root / "docs/results/bench/mpc.json"
+    rec = json.loads(report.read_text())
+    rec["mpc"]["ratios"]["step_ms_median"] = 0.0456789
+    report.write_text(json.dumps(rec))
+    capsys.readouterr()
+    assert build.main(["--check", "--root", str(root)]) == 1
+    err = capsys.readouterr().err
+    assert "docs/optimum.md: block bench-mpc differs" in err and "bench-mpc-goals differs" in err
+    assert build.main(["--root", str(root)]) == 0
+    assert "| MPC step, median (ms, wall) | 0.04568 | ≤ 0.1 | met |" in (root / "docs/optimum.md").read_text()
+
+
+def test_every_committed_bench_report_is_in_a_page():
+    """A ``bench --json`` report committed under docs/results/bench/ is shown by some page's block
+    (``bench-<name>`` or ``bench-<name>-…``)."""
+    build = _build()
+    names = {m.group("name") for page in build.pages(ROOT) for m in build.MARKER.finditer(page.read_text())}
+    for report in sorted((ROOT / "docs/results/bench").glob("*.json")):
+        assert any(n == f"bench-{report.stem}" or n.startswith(f"bench-{report.stem}-") for n in names), report.name
+
+
+def test_shipped_agents_table_follows_their_files(tmp_path, capsys):
+    """train/pretrained/README.md's table is read from each folder's config.yml and best.json."""
+    import json
+
+    build = _build()
+    rels = ["train/pretrained/README.md"] + [f"train/pretrained/{d.name}/{f}" for d in (ROOT / "train/pretrained").iterdir()
+                                             if d.is_dir() for f in ("config.yml", "best.json")]
+    root = _copy_files(tmp_path, *rels)
+    assert build.main(["--check", "--root", str(root)]) == 0, capsys.readouterr().err
+    best = root / "train/pretrained/sac/best.json"
+    rec = json.loads(best.read_text())
+    assert "| `sac` | sac |" in (root / "train/pretrained/README.md").read_text()
+    rec["J_mean"] = 123456.0
+    best.write_text(json.dumps(rec))
+    capsys.readouterr()
+    assert build.main(["--check", "--root", str(root)]) == 1
+    assert "train/pretrained/README.md: block pretrained-agents differs" in capsys.readouterr().err
+    assert build.main(["--root", str(root)]) == 0
+    row = next(line for line in (root / "train/pretrained/README.md").read_text().splitlines()
+               if line.startswith("| `sac` |"))
+    assert "| 123,456 |" in row
