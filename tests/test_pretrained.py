@@ -7,11 +7,12 @@ The reference numbers are the committed outputs of the two commands of ``docs/re
 here 7 of the held-out episodes (every kind of reference) are evaluated again from the shipped files, and ``J`` of every agent
 and of the exact LQT must match (deterministic policies on fixed episodes: identical on this
 machine; 1e-6 relative allows for other BLAS kernels on another CPU, far below the 3 decimals
-that ``docs/results.md`` quotes).
+that ``docs/results.md``'s generated tables show).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import re
 from pathlib import Path
@@ -33,6 +34,25 @@ def _shipped(thermal: str) -> list[Path]:
     from train.rl.agents import find_agents
 
     return split_by_thermal_model(find_agents(PRETRAINED), thermal)[0]
+
+
+def _fmt(value: float) -> str:
+    """A number as docs/build.py writes it into the tables."""
+    spec = importlib.util.spec_from_file_location("docs_build", ROOT / "docs" / "build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.fmt(value)
+
+
+def _documented_table(block: str) -> tuple[list[str], dict[str, list[str]]]:
+    """The header and the rows (by first cell) of the generated table ``block`` of docs/results.md."""
+    text = (ROOT / "docs" / "results.md").read_text()
+    m = re.search(rf"<!-- BEGIN generated: {re.escape(block)} -->\n(.*?)<!-- END generated: {re.escape(block)} -->",
+                  text, re.DOTALL)
+    assert m, f"docs/results.md has no generated block {block}"
+    lines = [[c.strip() for c in line.strip().strip("|").split("|")] for line in m.group(1).splitlines()
+             if line.startswith("|")]
+    return lines[0], {cells[0]: cells for cells in lines[2:]}
 
 
 def _name(folder: Path) -> str:
@@ -81,12 +101,12 @@ def test_shipped_agents_reproduce_documented_numbers(thermal):
         checked += 1
     assert checked == len(scen) * (1 + len(folders))
 
-    # docs/results.md quotes each shipped agent's held-out J / J_exact as the record has it
-    text = (ROOT / "docs" / "results.md").read_text()
+    # docs/results.md's generated J / J* table shows each shipped agent's held-out value as the record has it
     summary = {(s["policy"], s["scenario"]): s for s in record["summary"]}
+    header, rows = _documented_table(f"compare-{thermal}-j")
     for name in names:
-        value = summary[(name, "heldout")]["J_ratio"]
-        assert re.search(rf"\b{re.escape(name)}\b[^\n]*\b{value:.3f}\b", text), (name, f"{value:.3f}")
+        assert f"`{name}`" in rows, (name, sorted(rows))
+        assert rows[f"`{name}`"][header.index("heldout")] == _fmt(summary[(name, "heldout")]["J_ratio"]), name
 
 
 def test_compare_picks_up_the_shipped_agents(tmp_path, run_cli):
