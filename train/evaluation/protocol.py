@@ -185,7 +185,7 @@ def evaluate(
         if env_overrides is not None and dict(env_overrides) != run.env_overrides:
             raise ValueError(f"env_overrides {env_overrides!r} differ from the configs' {run.env_overrides!r}")
     env_overrides = run.env_overrides
-    configs, agent_configs = list(run.scenarios), run.agents
+    sc_configs, agent_configs = list(run.scenarios), run.agents
     model_based = [p for p in policies if p.kind in ("analytic", "mpc")]
     agents = [p for p in policies if p.kind == "agent"]
     pool = optimum_pool if optimum_pool is not None or not optimum else OptimumPool(workers=1)
@@ -193,7 +193,7 @@ def evaluate(
     # J*: the certified optima of "abs" start solving at once, beside the simulations
     optima: dict[int, Any] = {}
     if optimum:
-        for i, (sc, cfg) in enumerate(zip(scenarios, configs)):
+        for i, (sc, cfg) in enumerate(zip(scenarios, sc_configs)):
             if cfg.model.thermal_model == "abs" and not _process_noise(cfg):
                 optima[i] = pool.submit(cfg, *episode_start(cfg, sc.seed))
     # Scenarios that differ only in their weights share the dynamics and the episode: their
@@ -204,14 +204,14 @@ def evaluate(
         groups.setdefault(_dynamics_key({**sc.env_kwargs, **env_overrides}, sc.seed), []).append(i)
     episodes: list[dict[str, Episode]] = [{} for _ in scenarios]
     unavailable: list[dict[str, str]] = [{} for _ in scenarios]
-    total = sum(configs[g[0]].episode_steps for g in groups.values()) * (1 if model_based else 0)
-    total += sum(c.episode_steps for c in configs) * len(agents)
+    total = sum(sc_configs[g[0]].episode_steps for g in groups.values()) * (1 if model_based else 0)
+    total += sum(c.episode_steps for c in sc_configs) * len(agents)
     bar = tqdm(total=total, unit="step", unit_scale=True, desc="evaluating", file=sys.stderr, leave=False,
                disable=not progress)
     try:
         for members in groups.values():
             if model_based:
-                _run_model_based(scenarios, configs, members, model_based, episodes, unavailable, bar.update)
+                _run_model_based(scenarios, sc_configs, members, model_based, episodes, unavailable, bar.update)
             for p in agents:
                 first = None
                 # an agent ignores the weights (simulated once, costed per scenario) unless it is
@@ -227,7 +227,7 @@ def evaluate(
                         episodes[i][p.name] = first.recosted(aconfig)
                         bar.update(aconfig.episode_steps)
         stars: list[Optimum | None] = []
-        for i, (sc, cfg) in enumerate(zip(scenarios, configs)):
+        for i, (sc, cfg) in enumerate(zip(scenarios, sc_configs)):
             if not optimum:
                 stars.append(None)
             elif i in optima:
@@ -242,7 +242,7 @@ def evaluate(
             pool.close()
     rows: list[dict[str, Any]] = []
     kept: dict[str, dict[str, Episode]] = {}
-    for i, (sc, config) in enumerate(zip(scenarios, configs)):
+    for i, (sc, config) in enumerate(zip(scenarios, sc_configs)):
         metrics = {name: episode_metrics(ep, agent_configs.get((name, sc.name), config))
                    for name, ep in episodes[i].items()}
         J_exact = metrics["exact"]["J"] if "exact" in metrics else None
