@@ -96,7 +96,9 @@ def step_counter(env: Any) -> Callable[[], np.ndarray] | None:
     if env is None or isinstance(env, EnvConfig):
         return None
     base = getattr(env, "unwrapped", None)  # (of an SB3 VecEnv too: the innermost VecEnv)
-    core = getattr(base, "_core", None)  # the rows of the native vector env and of make_sb3_vec_env's
+    if isinstance(getattr(base, "elapsed_steps", None), np.ndarray):  # the native vector env: one per row
+        return lambda: base.elapsed_steps
+    core = getattr(base, "_core", None)  # the rows of make_sb3_vec_env's
     if isinstance(getattr(core, "k", None), np.ndarray):
         return lambda: core.k
     if is_sb3_vec_env(env):  # e.g. a DummyVecEnv of gymnasium envs

@@ -9,19 +9,21 @@ sub-environment reproduces the single environment's episodes for the same seeds.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from gymnasium.utils import seeding
 
+from . import _kernels
 from .config import EnvConfig, episode_bytes
-from .cost import stage_utility, terminal_cost
 from .sensors import SENSOR_NAMES
 from .validate import integer, memory
 
-__all__ = ["BatchedEMA", "check_num_envs", "parse_batch_actions"]
+__all__ = ["AffineRollout", "BatchedEMA", "check_num_envs", "parse_batch_actions", "run_affine"]
 
 REASONS = np.array(["", "envelope", "winding_failure", "non_finite_state"], dtype=object)
+_ALL = np.zeros(0, dtype=np.bool_)  # the kernels' "every row is active"
 
 
 def parse_batch_actions(actions: Any, n: int) -> np.ndarray:
@@ -82,11 +84,6 @@ class BatchedEMA:
         self.rngs: list[np.random.Generator | None] = [None] * self.n
         self.done = np.ones(self.n, dtype=bool)  # no episode running before reset
         self._cols = np.arange(H + 1)
-        self._env_bound = config.envelope.copy()
-        self._min_bound = float(self._env_bound.min())
-        self._d_fail = config.failure_temperature
-        self._terminal = config.terminal_cost
-        self._limit = config.action_limit
         self._obs_dtype = config.observation_dtype
         # observation="output": y = C z + v (the measured components, noise pre-drawn per episode)
         self._output = config.observation == "output"
@@ -97,6 +94,11 @@ class BatchedEMA:
         self._meas_t = np.zeros((N + 1, p, self.n)) if self._output and np.any(config.sensor_std > 0) else None
         self._proc_t = np.zeros((N, 2, self.n)) if config.process_std > 0 or config.temperature_std > 0 else None
         self._in_step: bool | None = True  # whether all rows are at the same k (None: not known)
+        # the compiled step's view of the configuration (ema_env._kernels.plant_arrays)
+        self._plant = _kernels.plant_arrays(config)
+        # P̄_N per row: the episode's drawn Q1 (the same array) or the weights' P̄_N
+        self._pn = self._q1 if config.terminal_follows_q1 else np.full(self.n, float(config.weights.P_N[0, 0]))
+        self._proc_k = self._proc_t if self._proc_t is not None else np.zeros((0, 2, 1))
 
     @property
     def z(self) -> np.ndarray:
@@ -128,10 +130,6 @@ class BatchedEMA:
         self.k[i] = 0
         self.done[i] = False
         self._in_step = None
-
-    def _ref_at(self, k: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
-        base = self._ref_base if idx is None else self._ref_base[idx]
-        return self._refs_t.ravel()[k * self.n + base]
 
     def reference(self, i: int) -> np.ndarray:
         """Reference samples ``r_0 … r_{N+H}`` of sub-environment ``i`` (a copy)."""
@@ -207,90 +205,180 @@ class BatchedEMA:
         zero utility. Returns arrays of shape (n,) (``state``: (n, 6), a column-major copy): ``reward``,
         ``terminated``, ``truncated``, ``utility``, its terms, ``delta_d``, ``reference``,
         ``u``, ``action_clipped``, ``step``, ``terminal_cost`` with its terms
-        ``terminal_tracking_cost`` and ``terminal_degradation_cost``, and ``termination_reason``
-        (an object array of reasons, or ``None`` when no sub-environment terminated).
+        ``terminal_tracking_cost`` and ``terminal_degradation_cost`` (``None`` when no
+        sub-environment ended with a terminal cost), and ``termination_reason`` (an object array of
+        reasons, or ``None`` when no state left the envelope).
+
+        The sample is computed by the compiled :func:`ema_env._kernels.step_rows` (dynamics, cost,
+        clipping, termination and the next reference window of every row in one call).
         """
         if active is None and self.done.any():
             bad = np.flatnonzero(self.done).tolist()
             raise RuntimeError(f"sub-environment(s) {bad[:10]} have no running episode; reset them first")
-        w, nxt = self._w, self._w_next
-        clipped = np.abs(a) > 1.0
-        u = np.minimum(np.maximum(a, -1.0), 1.0) * self._limit
-        r_k = w[:, 6].copy()
-        if self._proc_t is None:
-            w[:, 6] = u
-            self.model.step_stacked(w[:, :7], out=nxt[:, :6])
-        else:  # the plant gets u + w_k, the winding a disturbance w_d,k (the cost keeps u)
-            noise = self._noise_now(self._proc_t, np.minimum(self.k, self.N - 1))
-            np.add(u, noise[0], out=w[:, 6])
-            self.model.step_stacked(w[:, :7], out=nxt[:, :6])
-            nxt[:, 5] += noise[1]
-        z, zn = w[:, :6], nxt[:, :6]
-        U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn,
-                                                      Q1=self._q1 if self._q1_col else None)
-        if active is not None:
-            off = ~active
-            zn[off] = z[off]
-            for arr in (U, e_cost, u_cost, d_cost, dd):
-                arr[off] = 0.0
-            self.k += active
+        n = self.n
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        if active is None:
+            act = _ALL
+        else:
+            act = np.ascontiguousarray(active, dtype=np.bool_)
             self._in_step = None
-        else:
-            self.k += 1
-        if self._cols.size == 1:
-            nxt[:, 6] = self._ref_at(self.k)
-        else:
-            nxt[:, 6 : 6 + self._cols.size] = self._refs_t.ravel()[(self.k * self.n + self._ref_base)[:, None]
-                                                                   + self._cols * self.n]
-        if self._q1_col:
-            nxt[:, -1] = w[:, -1]
-        if active is not None:
-            w[off, 6] = r_k[off]
-            nxt[off, 6:] = w[off, 6:]
-        self._w, self._w_next = nxt, w
-        terminated = np.zeros(self.n, dtype=bool)
-        reason = None
-        m = self._min_bound
-        if not (zn.max() <= m and -zn.min() <= m):  # cheap sufficient test first (NaN fails it)
-            terminated = ~(np.abs(zn) <= self._env_bound).all(axis=1)
-            finite = np.isfinite(zn).all(axis=1)
-            code = np.zeros(self.n, dtype=np.int8)
-            code[terminated] = 1
-            code[terminated & (zn[:, 5] > self._d_fail)] = 2
-            code[terminated & ~finite] = 3
-            reason = REASONS[code]
-        truncated = self.k >= self.N
-        if active is not None:
-            terminated &= active
-            truncated &= active
-        reward = -U
-        phi = phi_tracking = phi_degradation = None
-        if self._terminal:
-            last = truncated & ~terminated
-            if last.any():
-                phi, phi_tracking, phi_degradation = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
-                idx = np.flatnonzero(last)
-                terms = terminal_cost(self.weights, self.model, zn[idx], self._ref_at(self.k[idx], idx),
-                                      P_N=self._q1[idx] if self.config.terminal_follows_q1 else None)
-                phi[idx], phi_tracking[idx], phi_degradation[idx] = terms[:3]
-                reward = reward - phi
-        self.done |= terminated | truncated
+        fout = np.empty((_kernels.N_FLOAT_OUT, n))
+        bout = np.empty((_kernels.N_BOOL_OUT, n), dtype=np.bool_)
+        code = np.empty(n, dtype=np.int8)
+        state = np.empty((n, 6), order="F")
+        any_code, any_last = _kernels.step_rows(a, act, self._w, self._w_next, self.k, self._refs_t, self._q1,
+                                                self._pn, self._proc_k, *self._plant, state, fout, bout, code)
+        self._w, self._w_next = self._w_next, self._w
+        terminated, truncated = bout[_kernels.B_TERMINATED], bout[_kernels.B_TRUNCATED]
+        self.done |= terminated
+        self.done |= truncated
+        last = any_last
         return {
-            "reward": reward,
+            "reward": fout[_kernels.F_REWARD],
             "terminated": terminated,
             "truncated": truncated,
-            "state": zn.copy(order="K"),
-            "utility": U,
-            "tracking_cost": e_cost,
-            "input_cost": u_cost,
-            "degradation_cost": d_cost,
-            "delta_d": dd,
-            "reference": r_k,
-            "u": u,
-            "action_clipped": clipped,
+            "state": state,
+            "utility": fout[_kernels.F_UTILITY],
+            "tracking_cost": fout[_kernels.F_TRACKING],
+            "input_cost": fout[_kernels.F_INPUT],
+            "degradation_cost": fout[_kernels.F_DEGRADATION],
+            "delta_d": fout[_kernels.F_DELTA_D],
+            "reference": fout[_kernels.F_REFERENCE],
+            "u": fout[_kernels.F_U],
+            "action_clipped": bout[_kernels.B_CLIPPED],
             "step": self.k.copy(),
-            "terminal_cost": phi,  # None when no episode ended with a terminal cost
-            "terminal_tracking_cost": phi_tracking,  # its terms (docs/model.md §2), or None
-            "terminal_degradation_cost": phi_degradation,
-            "termination_reason": reason,  # None when no sub-environment terminated
+            "terminal_cost": fout[_kernels.F_PHI] if last else None,  # None when no episode ended with one
+            "terminal_tracking_cost": fout[_kernels.F_PHI_E] if last else None,  # its terms (docs/model.md §2)
+            "terminal_degradation_cost": fout[_kernels.F_PHI_D] if last else None,
+            "termination_reason": REASONS[code] if any_code else None,  # None when no state left the envelope
         }
+
+
+@dataclass
+class AffineRollout:
+    """The samples :func:`run_affine` took, time-major, for the rows it ran (in the order given).
+
+    Attributes:
+        Z: states (T + 1, m, 6): ``Z[0]`` the rows' states at the call, ``Z[t]`` after ``t`` samples
+            (a stopped row keeps its last state).
+        U: inputs in rad (T, m) (zero after a row stopped).
+        tracking, input, degradation, delta_d: the terms of ``U_k`` and ``Δd_k`` (T, m), as the
+            env's ``info`` reports them (zero after a row stopped).
+        terminal_tracking, terminal_degradation: the terms of ``Φ_N`` per row (m,) (zero without a
+            terminal cost, or for a row that terminated or did not reach ``N``).
+        steps: samples each row took (m,). reason: why each row terminated (m,) (``""``: it did
+            not).
+    """
+
+    Z: np.ndarray
+    U: np.ndarray
+    tracking: np.ndarray
+    input: np.ndarray
+    degradation: np.ndarray
+    delta_d: np.ndarray
+    terminal_tracking: np.ndarray
+    terminal_degradation: np.ndarray
+    steps: np.ndarray
+    reason: np.ndarray
+
+    @property
+    def J(self) -> np.ndarray:
+        """``J = Σ U_k + Φ_N`` of each row (m,)."""
+        return (self.tracking.sum(axis=0) + self.input.sum(axis=0) + self.degradation.sum(axis=0)
+                + self.terminal_tracking + self.terminal_degradation)
+
+
+def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = None, gain_rows: Any = None,
+               steps: int | None = None, action_dtype: Any = np.float64) -> AffineRollout:
+    """Run rows of ``core`` under affine laws in one compiled loop (:func:`ema_env._kernels.affine_rollout`).
+
+    Row ``j`` (``rows[j]`` of ``core``) acts at each sample by the law of
+    :class:`controllers.law.FeedbackLaw` on its state and observed reference window
+    ``w = [r_k … r_{k+W−1}]``, normalised as a policy's action:
+
+        a_j = (f[j, k] − K[g, k]·z_j − Kw[g]·w) / action_limit,   g = gain_rows[j],
+
+    and the env clips it to [-1, 1] (each sample is :meth:`BatchedEMA.step`'s kernel, so the numbers
+    are the env's). A row stops when it terminates or reaches ``N`` (with its terminal cost, if
+    configured); the others go on. ``core``'s rows are left at their final state and step (``done``
+    where they ended), as if stepped one sample at a time.
+
+    Args:
+        core: a batched simulator whose rows ``rows`` are running (reset).
+        K: gains (G, NK, 6); NK = 1: constant (an infinite-horizon law), else indexed by the row's
+            step ``k`` (NK ≥ the steps the rows take). ``FeedbackLaw.K`` is (m, N, 6).
+        f: feed-forward (m, Nf) in rad, one per row; Nf = 1: constant, else indexed by ``k``.
+        Kw: gains on the reference window (G, W), W ≤ preview_steps + 1 (default: none).
+        rows: the rows of ``core`` to run (default: all), distinct.
+        gain_rows: (m,) the row of ``K``/``Kw`` each row uses (default: ``arange(m)``).
+        steps: at most this many samples (default: until every row has ended).
+        action_dtype: ``np.float32`` rounds each normalised action to float32, as an SB3-style
+            ``predict`` returns it (``controllers.LQTPolicy``); default float64, as the rollout
+            engine passes them.
+
+    Returns:
+        An :class:`AffineRollout` of the samples taken.
+
+    Raises:
+        ValueError: shapes that disagree (naming the argument and the shape it needs), a row
+            without a running episode, a table shorter than the steps to take, ``action_dtype``
+            other than float32/float64, or a configuration that observes ``y`` rather than the
+            state (``observation="output"``: the law acts on the state here).
+    """
+    if core.config.observation == "output":
+        raise ValueError("run_affine: the law acts on the state; observation='output' needs an estimator "
+                         "(step such policies through the env)")
+    dtype = np.dtype(action_dtype)
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"action_dtype must be float32 or float64, got {action_dtype!r}")
+    idx = np.arange(core.n) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
+    m = idx.size
+    if m == 0 or idx.min() < 0 or idx.max() >= core.n or np.unique(idx).size != m:
+        raise ValueError(f"rows must be distinct indices in [0, {core.n}), got {rows!r}")
+    if core.done[idx].any():
+        bad = idx[core.done[idx]].tolist()
+        raise ValueError(f"rows {bad[:10]} have no running episode; reset them first")
+    K = np.ascontiguousarray(K, dtype=np.float64)
+    G = K.shape[0] if K.ndim == 3 else 0
+    if K.ndim != 3 or K.shape[2] != 6 or G == 0 or K.shape[1] == 0:
+        raise ValueError(f"K must have shape (G, NK, 6), got {K.shape}")
+    f = np.ascontiguousarray(f, dtype=np.float64)
+    if f.ndim != 2 or f.shape[0] != m or f.shape[1] == 0:
+        raise ValueError(f"f must have shape ({m}, Nf), one row per row run, got {f.shape}")
+    W_max = core.config.preview_steps + 1
+    Kw = np.zeros((G, 0)) if Kw is None else np.ascontiguousarray(Kw, dtype=np.float64)
+    if Kw.ndim != 2 or Kw.shape[0] != G or Kw.shape[1] > W_max:
+        raise ValueError(f"Kw must have shape ({G}, W) with W <= preview_steps + 1 = {W_max}, got {Kw.shape}")
+    g = np.arange(m) if gain_rows is None else np.asarray(gain_rows, dtype=np.int64).reshape(-1)
+    if g.shape != (m,) or (m and (g.min() < 0 or g.max() >= G)):
+        raise ValueError(f"gain_rows must be ({m},) indices in [0, {G}), got {gain_rows!r}")
+    k0 = core.k[idx].copy()
+    T = int(core.N - k0.min()) if steps is None else integer("steps", steps, minimum=0)
+    T = min(T, int(core.N - k0.min()))
+    last = int(k0.max()) + T  # one past the last step any row can reach
+    for name, table in (("K", K), ("f", f)):
+        if table.shape[1] != 1 and table.shape[1] < min(last, core.N):
+            raise ValueError(f"{name} covers {table.shape[1]} steps; the rows reach step {min(last, core.N) - 1}")
+    every = rows is None
+    w = np.asfortranarray(core._w[idx])
+    nxt = np.zeros_like(w, order="F")
+    k = k0.copy()
+    refs_t = core._refs_t if every else np.ascontiguousarray(core._refs_t[:, idx])
+    q1 = core._q1[idx].copy()
+    pn = core._pn[idx].copy()
+    proc = core._proc_k if core._proc_t is None or every else np.ascontiguousarray(core._proc_t[:, :, idx])
+    Z = np.empty((T + 1, m, 6))
+    U = np.empty((T, m))
+    terms = np.empty((4, T, m))
+    phi = np.zeros((2, m))
+    taken = np.zeros(m, dtype=np.int64)
+    codes = np.zeros(m, dtype=np.int8)
+    t = _kernels.affine_rollout(w, nxt, k, refs_t, q1, pn, proc, *core._plant, K, g, f, Kw, T,
+                                dtype == np.float32, Z, U, terms, phi, taken, codes)
+    core._w[idx] = w
+    core.k[idx] = k
+    core.done[idx] |= (codes > 0) | (k >= core.N)
+    core._in_step = None
+    return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
+                         delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,
+                         reason=REASONS[codes].astype(str))

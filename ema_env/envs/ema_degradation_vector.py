@@ -158,6 +158,12 @@ class EMADegradationVectorEnv(VectorEnv):
         """Current augmented states, shape (num_envs, 6), float64 copy."""
         return self._core.z.copy()
 
+    @property
+    def elapsed_steps(self) -> np.ndarray:
+        """Steps taken in the current episode of each sub-environment, shape (num_envs,) int64 (a
+        copy; 0 right after a reset), as ``EMADegradationEnv.elapsed_steps`` of each."""
+        return self._core.k.copy()
+
 
 def _expand_seeds(seed: Any, n: int) -> list[int | None]:
     """One seed (or None) per sub-environment, all validated before any is used."""
