@@ -6,7 +6,10 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
   sub-environments against the single env (goal ≥ 100×); and the native vector env against
   ``gymnasium.vector.SyncVectorEnv`` of the same id at 64 sub-environments; and the observation
   options (noisy outputs with process noise, ``observation="output"``) against the full-state
-  observation, single and at 1024 sub-environments (goal: < 20 % more per step).
+  observation, single and at 1024 sub-environments (goal: < 20 % more per step); the batched
+  simulator's compiled step against the numpy arithmetic it replaced (:class:`_NumpyRows`, the same
+  buffers) at 1 and 1024 rows (goal ≥ 1), and the vector env at 1024 sub-environments against
+  10 M env-steps/s (goal ≥ 1).
 - ``bench lqt``: the exact finite-horizon LQT design at N = 300000 against a straightforward
   per-stage numpy recursion (goal ≥ 10× and < 1 s), gains compared to 1e-9.
 - ``bench optimal``: the certified optimum of the ``abs`` model (:func:`controllers.solve_optimal`,
@@ -93,6 +96,66 @@ def _vector_env_run(venv: Any, steps: int, seed: int = 0) -> Callable[[], int]:
     return run
 
 
+class _NumpyRows:
+    """The batched step as numpy computed it before the compiled kernel (``EMAModel.step_stacked``,
+    ``stage_utility``, the envelope test, the next reference window, the step's output arrays): the
+    baseline of ``bench env``'s compiled step, on the buffers of a :class:`BatchedEMA` (no noise,
+    no inactive rows, no terminal cost)."""
+
+    def __init__(self, core: Any) -> None:
+        self.core = core
+        cfg = core.config
+        self.bound = cfg.envelope.copy()
+        self.m = float(self.bound.min())
+        self.cols = np.arange(cfg.preview_steps + 1)
+
+    def step(self, a: np.ndarray) -> dict[str, Any]:
+        from ema_env.cost import stage_utility
+
+        c = self.core
+        w, nxt = c._w, c._w_next
+        clipped = np.abs(a) > 1.0
+        u = np.minimum(np.maximum(a, -1.0), 1.0) * c.config.action_limit
+        r_k = w[:, 6].copy()
+        w[:, 6] = u
+        c.model.step_stacked(w[:, :7], out=nxt[:, :6])
+        z, zn = w[:, :6], nxt[:, :6]
+        U, e, ui, de, dd = stage_utility(c.weights, c.model, z, u, r_k, zn)
+        c.k += 1
+        nxt[:, 6 : 6 + self.cols.size] = c._refs_t.ravel()[(c.k * c.n + c._ref_base)[:, None] + self.cols * c.n]
+        c._w, c._w_next = nxt, w
+        terminated = np.zeros(c.n, dtype=bool)
+        if not (zn.max() <= self.m and -zn.min() <= self.m):
+            terminated = ~(np.abs(zn) <= self.bound).all(axis=1)
+        truncated = c.k >= c.N
+        c.done |= terminated | truncated
+        return {"reward": -U, "terminated": terminated, "truncated": truncated, "state": zn.copy(order="K"),
+                "utility": U, "tracking_cost": e, "input_cost": ui, "degradation_cost": de, "delta_d": dd,
+                "reference": r_k, "u": u, "action_clipped": clipped, "step": c.k.copy()}
+
+
+def _batched_run(n: int, steps: int, numpy_path: bool, seed: int = 0) -> Callable[[], int]:
+    """``steps`` samples of a :class:`BatchedEMA` of ``n`` rows: its (compiled) ``step``, or the
+    numpy baseline :class:`_NumpyRows` on the same buffers."""
+    from ema_env.batched import BatchedEMA
+
+    core = BatchedEMA(make_config(episode_steps=steps), n)
+    for i in range(n):
+        core.seed(i, seed + i)
+        core.reset_env(i)
+    stepper = _NumpyRows(core) if numpy_path else core
+    actions = np.random.default_rng(seed).uniform(-1, 1, size=(16, n))
+
+    def run() -> int:
+        core.k[:] = 0  # (the episode again from its first sample's step; no new draws in the timing)
+        core.done[:] = False
+        for i in range(steps):
+            stepper.step(actions[i % 16])
+        return steps * n
+
+    return run
+
+
 #: The observation options of ``bench env``: noisy outputs (default sensors and noise) and process
 #: noise on the plant input and the winding.
 NOISY_OUTPUT = {"observation": "output", "process_noise": 0.01, "temperature_noise": 1e-4}
@@ -124,6 +187,12 @@ def bench_env(quick: bool = False) -> dict[str, Any]:
         "sync64_env_steps_per_s": _vector_env_run(
             gym.make_vec("EMADegradation-v0", num_envs=64, vectorization_mode="sync"), max(20, vsteps // 10)
         ),
+        "vector1_env_steps_per_s": _vector_env_run(gym.make_vec("EMADegradation-v0", num_envs=1, **vec), steps // 4),
+        # the simulator's step (compiled) against the numpy arithmetic it replaced, same buffers
+        "batched1024_compiled_steps_per_s": _batched_run(1024, vsteps, numpy_path=False),
+        "batched1024_numpy_steps_per_s": _batched_run(1024, vsteps, numpy_path=True),
+        "batched1_compiled_steps_per_s": _batched_run(1, steps // 4, numpy_path=False),
+        "batched1_numpy_steps_per_s": _batched_run(1, steps // 4, numpy_path=True),
     }
     res: dict[str, Any] = dict(_interleaved_best(runs, reps))
     res["ratios"] = {
@@ -133,6 +202,9 @@ def bench_env(quick: bool = False) -> dict[str, Any]:
         "vector64_vs_sync64": res["vector64_env_steps_per_s"] / res["sync64_env_steps_per_s"],
         "output_vs_state_single": res["ema_output_steps_per_s"] / res["ema_linear_steps_per_s"],
         "output_vs_state_vector1024": res["vector1024_output_env_steps_per_s"] / res["vector1024_env_steps_per_s"],
+        "compiled_vs_numpy_batched1024": res["batched1024_compiled_steps_per_s"] / res["batched1024_numpy_steps_per_s"],
+        "compiled_vs_numpy_batched1": res["batched1_compiled_steps_per_s"] / res["batched1_numpy_steps_per_s"],
+        "vector1024_vs_10M_per_s": res["vector1024_env_steps_per_s"] / 1e7,  # the absolute goal: 10 M env-steps/s
     }
     res["goals"] = {
         "linear_vs_pendulum": 1.0,
@@ -141,6 +213,9 @@ def bench_env(quick: bool = False) -> dict[str, Any]:
         "vector64_vs_sync64": None,
         "output_vs_state_single": 1 / 1.2,  # observation options add < 20 % to a step
         "output_vs_state_vector1024": 1 / 1.2,
+        "compiled_vs_numpy_batched1024": 1.0,  # never slower than the numpy step it replaced
+        "compiled_vs_numpy_batched1": 1.0,
+        "vector1024_vs_10M_per_s": 1.0,
     }
     return res
 
