@@ -71,9 +71,24 @@ def test_an_address_where_something_listens_passes_the_check():
         check_ray_request(f"127.0.0.1:{port}", None)
         check_ray_request(f"ray://127.0.0.1:{port}", None)
     assert parse_address("[::1]:6379") == ("::1", 6379)
-    check_ray_request("auto", None)  # left to Ray
     with pytest.raises(UsageError, match="--num-cpus"):
         check_ray_request("auto", 2)
+
+
+def test_auto_without_a_running_cluster_is_refused_at_once(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("ray")
+    from ray._private import services
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    try:
+        services.canonicalize_bootstrap_address("auto")
+    except ConnectionError:
+        pass
+    else:  # pragma: no cover - a Ray cluster runs on this machine
+        pytest.skip("a Ray cluster is running here")
+    _refused(capsys, ["sweep", "--algo", "sac", "-n", "64", "-o", str(tmp_path / "o"), "--address", "auto"],
+             "--address auto", "no running Ray cluster")
+    assert not (tmp_path / "o").exists() and not _ray_started()
 
 
 def test_more_cpus_per_run_than_there_are_is_refused(tmp_path, capsys):

@@ -54,10 +54,28 @@ def _answers(host: str, port: int, timeout: float) -> str | None:
         return exc.strerror or str(exc)
 
 
+def _auto_address() -> str | None:
+    """The address ``--address auto`` stands for, as Ray finds it (``RAY_ADDRESS``, else the
+    cluster started last on this machine); None when Ray's lookup is not available here.
+
+    Raises:
+        UsageError: Ray finds no running cluster.
+    """
+    try:
+        from ray._private import services  # Ray's own lookup (not a public API: used only if present)
+
+        found = services.canonicalize_bootstrap_address("auto")
+    except ConnectionError as exc:
+        raise UsageError(f"--address auto: no running Ray cluster found ({exc})") from None
+    except Exception:  # noqa: BLE001 - another Ray version: leave the lookup to ray.init
+        return None
+    return found if isinstance(found, str) else None
+
+
 def check_ray_request(address: str | None, num_cpus: int | None, cpus_per_run: float | None = None,
                       timeout: float = CONNECT_TIMEOUT) -> None:
     """Check the Ray flags before any folder is made or Ray started: ``--address`` parses
-    (:func:`parse_address`; ``auto`` is left to Ray) and something listens there (a TCP connection
+    (:func:`parse_address`; ``auto``: the address Ray would use) and something listens there (a TCP connection
     within ``timeout`` s), ``--num-cpus`` is not combined with it, and ``--cpus-per-run`` fits the
     local Ray (``--num-cpus``, default this machine's CPUs); a cluster's CPUs are checked when
     Ray has connected (:func:`start_ray`).
@@ -68,11 +86,13 @@ def check_ray_request(address: str | None, num_cpus: int | None, cpus_per_run: f
     if address:
         if num_cpus is not None:
             raise UsageError("--num-cpus sizes a local Ray; with --address the cluster's CPUs are used")
-        if address != "auto":
-            host, port = parse_address(address)
+        target = _auto_address() if address == "auto" else address
+        if target is not None:
+            host, port = parse_address(target)
             why = _answers(host, port, timeout)
             if why is not None:
-                raise UsageError(f"--address {address}: no Ray head answers there ({why})")
+                shown = address if target == address else f"{address} ({target})"
+                raise UsageError(f"--address {shown}: no Ray head answers there ({why})")
         return
     available = num_cpus or os.cpu_count() or 1
     if cpus_per_run is not None and cpus_per_run > available:

@@ -11,7 +11,9 @@ in a subprocess of a Ray task (``num_cpus`` per task, default 1; torch, OpenMP a
 ``--threads`` threads, default 1, the fastest for SB3's small networks). Ray: a local Ray started
 in this process by default (nothing to install or start but the Python package; ``--num-cpus``
 CPUs, default all), or ``--address`` to join a cluster (the output folder must then be on storage
-every node sees at the same path, and the task's working folder is this one's).
+every node sees at the same path, and the task's working folder is this one's). ``--address`` is
+tried before anything is written (a TCP connection, 2 s), and ``--cpus-per-run`` must fit
+``--num-cpus`` (or this machine's CPUs; a cluster's, once connected).
 
 Resumable. Before anything is submitted every run is configured and checked
 (:func:`train.rl.run_config.resolve_config`: bad hyperparameters are refused before Ray starts),

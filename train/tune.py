@@ -32,7 +32,9 @@ Output folder: ``study.journal`` (the study), ``trials/trial_<n>/`` (each trial'
 ``tune.json`` (the command, the settings, every trial's state, value, parameters, seeds and run
 folder), ``best.yml`` (a zoo-format hyperparameters file with the best trial's configuration),
 ``.lock`` (one search per folder at a time; workers on other machines join with the library's
-:func:`tune_worker`).
+:func:`tune_worker`). The folder must be new, empty, or one of the same study (same algorithm,
+``--study-name`` and settings), which is then continued; any other folder is refused before
+anything in it changes (:func:`check_tune_folder`).
 """
 
 from __future__ import annotations
