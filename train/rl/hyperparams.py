@@ -19,6 +19,11 @@ The keys rl-baselines3-zoo does not know may stand in a second top-level entry,
 entry): ``python -m rl_zoo3.train ... -conf train/hyperparams/<algo>.yml`` then trains from the
 same file. :func:`load_hyperparams` merges the two entries (a key in both is refused).
 
+The strings of ``policy_kwargs`` and ``normalize`` are read from their syntax tree, never run:
+literals, ``dict(...)`` and the names of :data:`SAFE_ACTIVATIONS` (``nn.Tanh``…) and
+:data:`SAFE_OPTIMIZERS` (``th.optim.Adam``…); every such string of rl-baselines3-zoo's own files
+reads as it does there, anything else is refused naming the key.
+
 Values are checked against the ranges the algorithms document (:data:`RANGES`), so that
 ``gamma: 5`` or ``batch_size: -3`` is refused before training rather than accepted silently.
 Every error is a :class:`train.errors.UsageError` naming the key and its source.
