@@ -284,27 +284,34 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
     d_fail = par[P_DFAIL]
     any_terminated = False
     any_last = False
-    for i in range(n):  # step counter, next window, termination, terminal cost
-        on = all_rows or active[i]
-        if on:
+    if not all_rows:  # inactive rows: state and window kept, no utility
+        for i in range(n):
+            if not active[i]:
+                fout[F_UTILITY, i] = fout[F_TRACKING, i] = fout[F_INPUT, i] = 0.0
+                fout[F_DEGRADATION, i] = fout[F_DELTA_D, i] = 0.0
+                fout[F_REWARD, i] = -0.0
+                for c in range(width):
+                    nxt[i, c] = w[i, c]
+    for i in range(n):  # the step counter and the next reference window
+        if all_rows or active[i]:
             k[i] += 1
             for c in range(H1):
                 nxt[i, 6 + c] = refs_t[k[i] + c, i]
-            for c in range(6 + H1, width):  # (log10 Q1 of the episode)
-                nxt[i, c] = w[i, c]
-        else:  # inactive: state and window kept, no utility
-            fout[F_UTILITY, i] = fout[F_TRACKING, i] = fout[F_INPUT, i] = 0.0
-            fout[F_DEGRADATION, i] = fout[F_DELTA_D, i] = 0.0
-            fout[F_REWARD, i] = -0.0
-            for c in range(width):
-                nxt[i, c] = w[i, c]
-        outside = False
-        for j in range(6):
+    for c in range(6 + H1, width):  # (log10 Q1 of the episode)
+        for i in range(n):
+            nxt[i, c] = w[i, c]
+    for i in range(n):  # the envelope test, vectorised over the rows; the reason below where outside
+        code[i] = 0
+    for j in range(6):
+        bj = bound[j]
+        for i in range(n):
             v = nxt[i, j]
             state[i, j] = v
-            if not abs(v) <= bound[j]:  # (NaN too)
-                outside = True
-        c = termination_code(nxt, i, bound, d_fail) if outside else 0
+            if not abs(v) <= bj:  # (NaN too)
+                code[i] = 1
+    for i in range(n):  # termination and terminal cost
+        on = all_rows or active[i]
+        c = termination_code(nxt, i, bound, d_fail) if code[i] != 0 else 0
         code[i] = c
         terminated = on and c != 0
         truncated = on and k[i] >= N
