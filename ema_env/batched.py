@@ -1,10 +1,13 @@
 """The batched simulator behind the vector environment and the Stable-Baselines3 adapter.
 
-``BatchedEMA`` advances ``n`` independent episodes of ``EMADegradation-v0`` as one array
-operation. It uses the same model (:meth:`EMAModel.step`), cost (:func:`stage_utility`) and
-configuration (:class:`EnvConfig`) as the single environment, and the same per-episode draws:
+``BatchedEMA`` advances ``n`` independent episodes of ``EMADegradation-v0`` in one compiled call
+(:mod:`ema_env._kernels`). It computes the model (:meth:`EMAModel.step_stacked`) and the cost
+(:func:`ema_env.cost.stage_utility`) of the single environment with the same arithmetic, for the
+same configuration (:class:`EnvConfig`), and makes the same per-episode draws:
 sub-environment ``i`` owns a generator seeded like ``EMADegradationEnv.reset(seed=s_i)``, so a
 sub-environment reproduces the single environment's episodes for the same seeds.
+:func:`run_affine` runs rows under affine laws for whole episodes in one compiled loop of the same
+step.
 """
 
 from __future__ import annotations
@@ -56,10 +59,11 @@ class BatchedEMA:
 
     Layout: a (num_envs, 7 + H) float64 buffer holds ``[z_k, r_k … r_{k+H}]`` per row (and
     ``log10 Q1`` of the episode in a last column with ``q1_range``), which is
-    the observation (one cast to float32). During a step column 6 takes the input ``u_k``, so
-    that one sample of every sub-environment is a single matrix product written straight into
-    the second buffer (:meth:`EMAModel.step_stacked`); the two buffers then swap. The buffers
-    are column-major, so that each state component is contiguous for the cost and checks.
+    the observation (one cast to float32). A step is one call of the compiled
+    :func:`ema_env._kernels.step_rows`, which writes every row's next state and window into the
+    second buffer (the arithmetic of :meth:`EMAModel.step_stacked` and
+    :func:`ema_env.cost.stage_utility`); the two buffers then swap. The buffers are column-major,
+    so that each state component is contiguous for the kernel's loops over the rows.
     """
 
     def __init__(self, config: EnvConfig, num_envs: int) -> None:

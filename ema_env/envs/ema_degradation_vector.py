@@ -27,7 +27,7 @@ _STEP_KEYS = (
 
 
 class EMADegradationVectorEnv(VectorEnv):
-    """``num_envs`` copies of :class:`EMADegradationEnv` stepped as one numpy operation.
+    """``num_envs`` copies of :class:`EMADegradationEnv` stepped together in one compiled call.
 
     Same keyword arguments as the single environment, plus ``num_envs`` and ``autoreset_mode``
     (``"next_step"``, Gymnasium's default; ``"same_step"``; or ``"disabled"``, where the caller
@@ -42,7 +42,9 @@ class EMADegradationVectorEnv(VectorEnv):
     sub-environments and ``info["_" + key]`` says which entries are set. Per-step keys are those
     of the single env (``state``, ``utility``, ``tracking_cost``, ``input_cost``,
     ``degradation_cost``, ``delta_d``, ``reference``, ``u``, ``action_clipped``, ``step``, and
-    ``terminal_cost`` with its terms and ``termination_reason`` where they apply). In ``"same_step"`` mode
+    ``terminal_cost`` with its terms and ``termination_reason`` where they apply; the latter only
+    in steps where a sub-environment terminated). ``elapsed_steps`` counts each sub-environment's
+    steps in its episode. In ``"same_step"`` mode
     ``final_obs`` and ``final_info`` hold the last observation and info of finished episodes.
     """
 
