@@ -28,12 +28,12 @@ from typing import Any
 
 from ..errors import UsageError
 from ..provenance import project_version
-from . import bench, compare, evaluate, pareto, report, reproduce, sweep, tune
+from . import bench, compare, evaluate, optima, pareto, report, reproduce, sweep, tune
 from . import train as train_cmd
 
 __all__ = ["main", "build_parser", "Parser"]
 
-_COMMANDS = (evaluate, compare, pareto, reproduce, train_cmd, report, sweep, tune, bench)
+_COMMANDS = (evaluate, compare, pareto, reproduce, train_cmd, report, sweep, tune, bench, optima)
 BUG_REPORT = "This is a bug in ema-degradation, not in how it was called: please report it with the command above."
 
 
