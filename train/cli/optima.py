@@ -25,6 +25,7 @@ import argparse
 import math
 import random
 import time
+from pathlib import Path
 from typing import Any
 
 from ..errors import UsageError
@@ -174,7 +175,13 @@ def compare_optimum(entry: dict[str, Any], opt: Any, gap_tol: float = DEFAULT_GA
 
 
 def run_check(args: argparse.Namespace) -> int:
-    rows = check_entries(_selection(args), args.dir, args.sample, args.max_steps, args.seed,
+    folder = SHIPPED_DIR if args.dir is None else Path(args.dir)
+    for suite, model in _selection(args):
+        if not table_path(suite, model, folder).is_file():
+            flag = "--dir" if args.dir is not None else "--suite/--thermal-model"
+            raise UsageError(f"{flag}: no table {table_path(suite, model, folder)} of suite {suite} on the {model} "
+                             "thermal model (write it with ema-degradation optima build)")
+    rows = check_entries(_selection(args), folder, args.sample, args.max_steps, args.seed,
                          log=lambda m: print(m, flush=True))
     bad = [r for r in rows if not r["ok"]]
     for r in bad:

@@ -49,7 +49,7 @@ from .rollout import Episode
 
 __all__ = ["Optimum", "episode_start", "certified_optimum", "plan_episode", "cache_key", "problem_definition",
            "solver_definition", "solver_versions", "is_certified", "default_cache_dir", "OptimumPool", "DEFAULT_GAP",
-           "SOLVE_SETTINGS", "SHIPPED_DIR", "shipped_optima", "shipped_optimum", "optimum_from_entry", "read_cached"]
+           "SOLVE_SETTINGS", "PLAN_METRICS", "SHIPPED_DIR", "shipped_optima", "shipped_optimum", "optimum_from_entry", "read_cached"]
 
 #: Requested relative gap of the certified optimum.
 DEFAULT_GAP = 1e-3
@@ -206,29 +206,41 @@ def is_certified(lower: Any, upper: Any, gap: Any, gap_tol: float) -> bool:
     return ub - lb <= g * max(abs(lb), 1e-12) * (1 + 1e-9) + 1e-12 * max(1.0, abs(ub))
 
 
-def optimum_from_entry(entry: dict[str, Any], origin: str) -> Optimum:
-    """The :class:`Optimum` of a table entry (:func:`shipped_optima`); the plan's metrics missing
-    from the entry (those that were undefined) are None."""
-    from .metrics import METRICS
+#: The metrics of the optimal plan a shipped entry keeps: those ``pareto`` draws the optimum's
+#: front with (:func:`train.pareto.pareto_points`; ``compare`` and ``evaluate`` use only the bounds).
+PLAN_METRICS = ("J", "J_degradation", "rmse", "peak_temperature", "sum_dd2", "life_consumed")
 
+
+def optimum_from_entry(entry: dict[str, Any], origin: str) -> Optimum:
+    """The :class:`Optimum` of a table entry (:func:`shipped_optima`): its ``plan`` holds the
+    metrics :data:`PLAN_METRICS` only."""
     plan = entry.get("plan")
     if plan is not None:
-        plan = {**{m: None for m in METRICS}, **plan}
+        plan = {m: plan[m] for m in PLAN_METRICS if m in plan}
     return Optimum(float(entry["lower_bound"]), float(entry["upper_bound"]), float(entry["gap"]),
                    str(entry.get("source", "certified QP")), float(entry.get("seconds", 0.0)), "", plan,
                    origin=origin, solver=entry.get("solver"))
 
 
 def _read_table(path: Path) -> dict[str, dict[str, Any]]:
-    """The certified entries of one shipped file (an unreadable file or entry is skipped)."""
+    """The certified entries of one shipped file, each with its solver's versions (the file lists
+    them once, ``solvers``; an entry names its own by index); an unreadable file or entry is skipped."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         tol = float(data["gap_tol"])
         entries = data["entries"]
+        solvers = list(data.get("solvers", []))
     except (OSError, ValueError, TypeError, KeyError):
         return {}
-    return {k: e for k, e in entries.items() if isinstance(e, dict) and is_certified(
-        e.get("lower_bound"), e.get("upper_bound"), e.get("gap"), tol)}
+    out = {}
+    for key, e in entries.items():
+        if not isinstance(e, dict) or not is_certified(e.get("lower_bound"), e.get("upper_bound"), e.get("gap"), tol):
+            continue
+        solver = e.get("solver")
+        if isinstance(solver, int) and not isinstance(solver, bool):
+            solver = solvers[solver] if 0 <= solver < len(solvers) else None
+        out[key] = {**e, "solver": solver}
+    return out
 
 
 @functools.lru_cache(maxsize=4)
@@ -418,23 +430,32 @@ def shipped_problems(suite: str, thermal_model: str, gap_tol: float = DEFAULT_GA
 
 
 def _entry(problem: Problem, opt: Optimum) -> dict[str, Any]:
-    plan = {k: v for k, v in (opt.plan or {}).items() if v is not None}
     return {"scenario": problem.scenario, "steps": int(problem.config.episode_steps),
             "Q1": float(problem.config.weights.Q1[0, 0]), "lower_bound": opt.J_star,
             "upper_bound": opt.upper_bound, "gap": opt.gap, "source": opt.source, "seconds": round(opt.seconds, 3),
-            "solver": opt.solver or solver_versions(), "plan": plan}
+            "solver": opt.solver or solver_versions(), "plan": opt.plan}
 
 
 def _write_table(path: Path, suite: str, thermal_model: str, gap_tol: float, entries: dict[str, dict]) -> None:
-    """The table as JSON, one entry per line (small diffs), atomically."""
+    """The table as JSON, one entry per line (small diffs), atomically: the solvers' versions
+    listed once (``solvers``, an entry names its own by index), the plan's :data:`PLAN_METRICS`."""
     from ..io import atomic_write_text, to_jsonable
 
+    solvers: list[dict] = []
+    rows = []
+    for key, e in sorted(entries.items(), key=lambda kv: (kv[1]["steps"], kv[1]["scenario"])):
+        solver = to_jsonable(e.get("solver") or {})
+        if solver not in solvers:
+            solvers.append(solver)
+        plan = e.get("plan")
+        plan = None if plan is None else {m: plan[m] for m in PLAN_METRICS if plan.get(m) is not None}
+        rows.append((key, {**e, "solver": solvers.index(solver), "plan": plan}))
     head = {"format": TABLE_FORMAT, "suite": suite, "thermal_model": thermal_model, "gap_tol": gap_tol,
-            "key": "train.evaluation.optimum.cache_key", "written_by": "ema-degradation optima build"}
+            "key": "train.evaluation.optimum.cache_key", "written_by": "ema-degradation optima build",
+            "solvers": solvers}
     lines = [json.dumps(to_jsonable(head))[:-1] + ', "entries": {']
-    items = sorted(entries.items(), key=lambda kv: (kv[1]["steps"], kv[1]["scenario"]))
-    for i, (key, e) in enumerate(items):
-        lines.append(f" {json.dumps(key)}: {json.dumps(to_jsonable(e))}" + ("," if i + 1 < len(items) else ""))
+    for i, (key, e) in enumerate(rows):
+        lines.append(f" {json.dumps(key)}: {json.dumps(to_jsonable(e))}" + ("," if i + 1 < len(rows) else ""))
     lines.append("}}")
     atomic_write_text(path, "\n".join(lines) + "\n")
 
