@@ -293,7 +293,8 @@ class AffineRollout:
 
 
 def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = None, gain_rows: Any = None,
-               steps: int | None = None, action_dtype: Any = np.float64) -> AffineRollout:
+               steps: int | None = None, action_dtype: Any = np.float64,
+               full_information: bool = False) -> AffineRollout:
     """Run rows of ``core`` under affine laws in one compiled loop (:func:`ema_env._kernels.affine_rollout`).
 
     Row ``j`` (``rows[j]`` of ``core``) acts at each sample by the law of
@@ -319,6 +320,8 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
         action_dtype: ``np.float32`` rounds each normalised action to float32, as an SB3-style
             ``predict`` returns it (``controllers.LQTPolicy``); default float64, as the rollout
             engine passes them.
+        full_information: the law reads the state also where the env shows ``y``
+            (``observation="output"``): a full-information reference.
 
     Returns:
         An :class:`AffineRollout` of the samples taken.
@@ -327,9 +330,10 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
         ValueError: shapes that disagree (naming the argument and the shape it needs), a row
             without a running episode, a table shorter than the steps to take, ``action_dtype``
             other than float32/float64, or a configuration that observes ``y`` rather than the
-            state (``observation="output"``: the law acts on the state here).
+            state (``observation="output"``: the law acts on the state here) unless
+            ``full_information``.
     """
-    if core.config.observation == "output":
+    if core.config.observation == "output" and not full_information:
         raise ValueError("run_affine: the law acts on the state; observation='output' needs an estimator "
                          "(step such policies through the env)")
     dtype = np.dtype(action_dtype)

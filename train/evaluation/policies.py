@@ -159,6 +159,9 @@ class AnalyticRows:
         self.full_information = full_information
         self.estimator = (KalmanLoop.for_config(config, record=True)
                           if config.observation == "output" and not full_information else None)
+        #: the rows act by one affine law on the state (no estimator): the rollout engine runs them
+        #: in its compiled loop (:meth:`affine_law`)
+        self.compilable = self.estimator is None
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         designs = []
@@ -175,6 +178,17 @@ class AnalyticRows:
                                             window=self.config.preview_steps + 1)
         if self.estimator is not None:
             self.estimator.start(self.rows)
+
+    def affine_law(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(K, f, Kw)`` of the rows' :class:`FeedbackLaw` (after :meth:`start`), for the compiled loop.
+
+        Raises:
+            RuntimeError: before :meth:`start`, or with an estimator (the law acts on estimates).
+        """
+        if self.law is None or self.estimator is not None:
+            raise RuntimeError("affine_law: the rows act on the state by a law only after start(), without "
+                               "an estimator")
+        return self.law.K, self.law.f, self.law.Kw
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
         def feedback(state: np.ndarray) -> np.ndarray:

@@ -14,17 +14,18 @@ not recomputed; an episode that terminates early keeps its state and adds no cos
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
 
-from ema_env.batched import BatchedEMA
+from ema_env.batched import AffineRollout, BatchedEMA, run_affine
 from ema_env.config import EnvConfig
 from ema_env.cost import stage_utility, terminal_cost
 
-__all__ = ["RowController", "Episode", "simulate"]
+__all__ = ["COMPILED_ENV", "RowController", "Episode", "simulate"]
 
 
 class RowController(Protocol):
@@ -37,6 +38,10 @@ class RowController(Protocol):
     #: Whether the controller is a full-information reference: it is given the state
     #: ``[z, r_k … r_{k+H}]`` as ``obs64`` even when the env shows ``y`` (``observation="output"``).
     full_information: bool
+    #: Optional: whether the controller acts by an affine law on the state and preview; then
+    #: ``affine_law()`` gives it after :meth:`start` as ``(K (rows, N, 6), f (rows, N), Kw (rows, W))``
+    #: (:class:`controllers.law.FeedbackLaw`) and the engine runs its rows in the compiled loop.
+    #: compilable: bool
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         """Episodes begin; ``references[i]`` is ``r_0 … r_N`` of row ``i``."""
@@ -101,18 +106,49 @@ class Episode:
                        terminal_degradation=phi_d)
 
 
+#: Set to ``0`` to step every row in the Python loop (the default runs the affine policies' rows,
+#: :attr:`RowController` ``compilable``, in the compiled episode loop): :func:`simulate`'s ``compiled``.
+COMPILED_ENV = "EMA_COMPILED_ROLLOUTS"
+
+
+def _use_compiled(compiled: bool | None) -> bool:
+    if compiled is not None:
+        return bool(compiled)
+    return os.environ.get(COMPILED_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def _seeded_core(config: EnvConfig, seeds: Sequence[int]) -> tuple[BatchedEMA, list[np.ndarray]]:
+    """A batched simulator of ``len(seeds)`` rows, row ``i`` reset with ``seeds[i]``, and the rows'
+    references ``r_0 … r_N``."""
+    core = BatchedEMA(config, len(seeds))
+    for i, s in enumerate(seeds):
+        core.seed(i, s)
+        core.reset_env(i)
+    return core, [core.reference(i)[: config.episode_steps + 1] for i in range(len(seeds))]
+
+
 def simulate(
     config: EnvConfig,
     seeds: int | Sequence[int],
     controllers: Sequence[RowController],
     progress: Callable[[int], object] | None = None,
+    compiled: bool | None = None,
 ) -> list[Episode]:
     """Run ``sum(c.rows)`` episodes of ``config`` in lock-step (module docstring).
+
+    The rows of a controller that is ``compilable`` (an affine law on the state, e.g.
+    :class:`~train.evaluation.policies.AnalyticRows` without an estimator) run the whole episode in
+    one compiled loop of the env's step (:func:`ema_env.batched.run_affine`); the others are
+    stepped together in Python, one batched step per sample. Rows are independent: the episodes
+    are those of the Python loop (to the rounding of the law's dot products).
 
     Args:
         seeds: one seed for every row, or one per row.
         controllers: their rows are consecutive, in this order.
-        progress: called with a number of steps done, about 100 times per run.
+        progress: called with a number of steps done, about 100 times per run (once for a run of
+            compiled rows only).
+        compiled: run compilable controllers in the compiled loop; ``False`` steps every row in
+            Python. Default: on unless the environment variable ``EMA_COMPILED_ROLLOUTS`` is ``0``.
 
     Returns:
         One :class:`Episode` per row, in row order.
@@ -123,15 +159,62 @@ def simulate(
     row_seeds = [int(seeds)] * n if isinstance(seeds, (int, np.integer)) else [int(s) for s in seeds]
     if len(row_seeds) != n:
         raise ValueError(f"seeds: {len(row_seeds)} given for {n} rows")
-    N = config.episode_steps
-    core = BatchedEMA(config, n)
-    for i, s in enumerate(row_seeds):
-        core.seed(i, s)
-        core.reset_env(i)
-    refs = [core.reference(i)[: N + 1] for i in range(n)]
     bounds = np.cumsum([0] + [c.rows for c in controllers])
-    for j, c in enumerate(controllers):
-        c.start(refs[bounds[j] : bounds[j + 1]])
+    fast = _use_compiled(compiled)
+    in_loop = [j for j, c in enumerate(controllers) if not (fast and getattr(c, "compilable", False))]
+    # one simulator per compiled controller, one for the rows stepped in Python
+    cores: dict[int, tuple[BatchedEMA, list[np.ndarray]]] = {}
+    for j in range(len(controllers)):
+        if j not in in_loop:
+            cores[j] = _seeded_core(config, row_seeds[bounds[j] : bounds[j + 1]])
+    loop_rows = [i for j in in_loop for i in range(bounds[j], bounds[j + 1])]
+    loop_core = _seeded_core(config, [row_seeds[i] for i in loop_rows]) if loop_rows else None
+    offset = 0
+    for j, c in enumerate(controllers):  # episodes begin, in controller order
+        if j in cores:
+            c.start(cores[j][1])
+        else:
+            c.start(loop_core[1][offset : offset + c.rows])
+            offset += c.rows
+    episodes: list[Episode | None] = [None] * n
+    done = 0
+    for j, (core, refs) in cores.items():
+        K, f, Kw = controllers[j].affine_law()
+        out = run_affine(core, K, f, Kw, full_information=bool(getattr(controllers[j], "full_information", False)))
+        done = max(done, int(out.steps.max()))
+        for r in range(core.n):
+            episodes[bounds[j] + r] = _affine_episode(out, r, refs[r], row_seeds[bounds[j] + r], config.episode_steps)
+    if loop_core is not None:
+        eps = _python_loop(config, loop_core[0], loop_core[1], [controllers[j] for j in in_loop],
+                           [row_seeds[i] for i in loop_rows], progress)
+        for i, ep in zip(loop_rows, eps):
+            episodes[i] = ep
+    elif progress is not None and done:
+        progress(done)
+    return episodes  # type: ignore[return-value]
+
+
+def _affine_episode(out: AffineRollout, j: int, ref: np.ndarray, seed: int, N: int) -> Episode:
+    """Row ``j`` of a compiled rollout as an :class:`Episode`."""
+    T = int(out.steps[j])
+
+    def column(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a[:T, j])
+
+    return Episode(
+        Z=np.ascontiguousarray(out.Z[: T + 1, j]), U=column(out.U), r=ref, tracking=column(out.tracking),
+        input=column(out.input), degradation=column(out.degradation), delta_d=column(out.delta_d),
+        terminal_tracking=float(out.terminal_tracking[j]), terminal_degradation=float(out.terminal_degradation[j]),
+        terminated=bool(T < N), reason=str(out.reason[j]), seed=seed,
+    )
+
+
+def _python_loop(config: EnvConfig, core: BatchedEMA, refs: list[np.ndarray], controllers: Sequence[RowController],
+                 row_seeds: list[int], progress: Callable[[int], object] | None) -> list[Episode]:
+    """The rows of ``controllers`` (started) on ``core`` (reset), one batched step per sample."""
+    n = core.n
+    N = config.episode_steps
+    bounds = np.cumsum([0] + [c.rows for c in controllers])
     Z = np.empty((N + 1, n, 6))
     U = np.zeros((N, n))
     terms = {key: np.zeros((n, N)) for key in ("tracking_cost", "input_cost", "degradation_cost", "delta_d")}

@@ -1,0 +1,161 @@
+"""The rollout engine's compiled path: rows of affine policies run in one compiled episode loop.
+
+``simulate(..., compiled=False)`` steps every row in the Python loop (one batched env step per
+sample, the law applied by ``FeedbackLaw.control``); the default runs the analytic rows through
+``ema_env.batched.run_affine``. The two must give the same episodes, including rows that end early
+while others go on, and mixed with controllers that stay in Python. Independently, one episode of
+the exact LQT is checked against ``gym.make`` stepped by ``LQTPolicy.predict``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from controllers import LQTPolicy
+from controllers.env_access import episode_reference
+from ema_env.config import make_config
+from train.evaluation.policies import ANALYTIC, AnalyticRows, design_policies, make_policies
+from train.evaluation.rollout import COMPILED_ENV, simulate
+
+NAMES = list(ANALYTIC)
+FIELDS = ("Z", "U", "r", "tracking", "input", "degradation", "delta_d")
+
+
+def _same(a, b, rtol=1e-12):
+    """Two episodes equal to ``rtol`` (relative to each array's largest entry), same end."""
+    assert (a.steps, a.terminated, a.reason, a.seed) == (b.steps, b.terminated, b.reason, b.seed)
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * max(np.abs(y).max(), 1.0), err_msg=name)
+    for name in ("terminal_tracking", "terminal_degradation"):
+        assert getattr(a, name) == pytest.approx(getattr(b, name), rel=rtol, abs=1e-300)
+    assert a.J == pytest.approx(b.J, rel=rtol)
+
+
+class Constant:
+    """A controller that stays in the Python loop: a constant normalised action on its rows."""
+
+    needs_env_observation = True
+    full_information = False
+
+    def __init__(self, rows: int, action: float) -> None:
+        self.rows, self.action, self.calls = rows, action, 0
+
+    def start(self, references):
+        assert len(references) == self.rows
+
+    def act(self, k, obs64, obs):
+        self.calls += 1
+        return np.full(self.rows, self.action)
+
+
+def _analytic(config):
+    pols, failed = design_policies(make_policies(NAMES), config)
+    assert not failed
+    return pols
+
+
+@pytest.mark.parametrize("thermal", ["linear", "abs"])
+def test_compiled_rows_equal_the_python_loop_with_terminations(thermal):
+    """Every analytic policy, a winding-failure threshold that ends some episodes early (not all),
+    a terminal cost on those that reach N, and a Python controller's rows between two analytic blocks."""
+    # a low Q1 (heat is cheap) and a low failure threshold: some episodes end early, not all
+    fail, d0 = {"linear": (0.08, 0.05), "abs": (0.3, 0.1)}[thermal]
+    cfg = make_config(thermal_model=thermal, Q1=1.0, episode_steps=600, terminal_cost=True, preview_steps=3,
+                      failure_temperature=fail, initial_state="random", init_kwargs={"theta": 0.5, "d": d0})
+    pols = _analytic(cfg)
+    seeds = list(range(11, 11 + 2 * len(pols) + 2))
+
+    def run(compiled):
+        ctl = [AnalyticRows(pols, cfg), Constant(2, 0.4), AnalyticRows(pols[::-1], cfg)]
+        return simulate(cfg, seeds, ctl, compiled=compiled), ctl[1].calls
+
+    slow, calls_slow = run(False)
+    fast, calls_fast = run(True)
+    assert calls_fast > 0 and calls_slow > 0  # (the Python loop runs until its own rows have ended)
+    for a, b in zip(fast, slow):
+        _same(a, b)
+    ended = [e.reason for e in slow if e.terminated]
+    assert "winding_failure" in ended and len(ended) < len(slow)  # the case is exercised
+    assert any(e.terminal_tracking > 0 for e in slow)
+
+
+def test_full_information_rows_on_an_output_env():
+    """On an env that shows y the LQG rows stay in Python (an estimator); the full-information
+    reference rows act on the state and are compiled: both as in the Python loop."""
+    cfg = make_config(observation="output", episode_steps=400, terminal_cost=True)
+    pols = _analytic(cfg)
+    ref = LQTPolicy(cfg, estimator="kalman")
+
+    def run(compiled):
+        ctl = [AnalyticRows(pols, cfg), AnalyticRows([ref], cfg, full_information=True)]
+        assert [c.compilable for c in ctl] == [False, True]
+        return simulate(cfg, 3, ctl, compiled=compiled)
+
+    for a, b in zip(run(True), run(False)):
+        _same(a, b)
+
+
+def test_environment_variable_forces_the_python_loop(monkeypatch):
+    """``EMA_COMPILED_ROLLOUTS=0``: compilable rows are stepped by ``act`` in the Python loop."""
+    cfg = make_config(episode_steps=50)
+    calls = []
+
+    class Counted(AnalyticRows):
+        def act(self, k, obs64, obs):
+            calls.append(k)
+            return super().act(k, obs64, obs)
+
+    fast = simulate(cfg, 1, [Counted(_analytic(cfg), cfg)])
+    assert calls == []
+    monkeypatch.setenv(COMPILED_ENV, "0")
+    slow = simulate(cfg, 1, [Counted(_analytic(cfg), cfg)])
+    assert calls == list(range(50))
+    for a, b in zip(fast, slow):
+        _same(a, b)
+
+
+def _env_episode(kw, seed, action):
+    """J and states of ``gym.make`` stepped by ``action(policy, k, obs)`` (policy: the exact LQT of the env)."""
+    env = gym.make("EMADegradation-v0", **kw)
+    policy = LQTPolicy(env, method="exact")
+    obs, _ = env.reset(seed=seed)
+    J, Z, done, k = 0.0, [env.unwrapped.state], False, 0
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(action(env, policy, k, obs))
+        J -= reward
+        Z.append(info["state"])
+        done, k = terminated or truncated, k + 1
+    return J, np.array(Z)
+
+
+def _predict(env, policy, k, obs):
+    return policy.predict(obs)[0]
+
+
+LAWS: dict = {}
+
+
+def _law64(env, policy, k, obs):
+    """The same policy's law with float64 actions (``predict`` rounds them to float32)."""
+    if k == 0:
+        LAWS[id(env)] = policy.law([episode_reference(env)])
+    u = LAWS[id(env)].control(k, obs[None].astype(np.float64))
+    return np.clip(u / policy.config.action_limit, -1.0, 1.0)
+
+
+@pytest.mark.parametrize(("thermal", "action"), [("linear", _predict), ("linear", _law64), ("abs", _law64)])
+def test_compiled_exact_lqt_equals_the_env(thermal, action):
+    """One exact-LQT episode of ``simulate`` against ``gym.make`` stepped by ``LQTPolicy.predict``
+    (float32 actions; on the linear model the episode is the optimum, flat in u: J to 1e-10), and
+    by the policy's law with float64 actions, as the engine passes them (J to 1e-10 on both models)."""
+    kw = {"thermal_model": thermal, "episode_steps": 1500, "terminal_cost": True, "observation_dtype": np.float64}
+    J, Z = _env_episode(kw, 8, action)
+    cfg = make_config(**kw)
+    ep = simulate(cfg, 8, [AnalyticRows([LQTPolicy(cfg, method="exact")], cfg)])[0]
+    assert ep.steps == 1500 and not ep.terminated
+    assert abs(ep.J - J) <= 1e-10 * abs(J)
+    np.testing.assert_allclose(ep.Z, Z, rtol=0, atol=(1e-6 if action is _predict else 1e-10) * np.abs(Z).max())
