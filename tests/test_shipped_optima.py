@@ -218,12 +218,23 @@ def test_an_uncertified_cache_entry_is_solved_again(tmp_path):
 @pytest.mark.parametrize("model", SHIPPED_THERMAL_MODELS)
 def test_a_first_compare_quick_solves_nothing(model, no_solving, tmp_path, monkeypatch, run_cli):
     """An empty disk cache, the quick suite: every J* comes from the table (the zero policy alone,
-    so that on the linear model too every J* is the pool's, not the exact LQT's episode)."""
+    so that on the linear model too every J* is the pool's, not the exact LQT's episode). Checked
+    three ways: no solve started, every optimum the pool returned came from the table, and nothing
+    was written to the disk cache (a solve would have cached its result)."""
     monkeypatch.setenv("EMA_DEGRADATION_CACHE", str(tmp_path / "cache"))
+    origins = []
+    result = OptimumPool.result
+
+    def recorded(self, key):
+        opt = result(self, key)
+        origins.append(opt.origin)
+        return opt
+
+    monkeypatch.setattr(OptimumPool, "result", recorded)
     code, out, err = run_cli("compare", "--quick", "--no-progress", "--no-agents", "--no-plots", "--policy", "zero",
                              "--env-kwargs", f"thermal_model:{model}", "--out", tmp_path / "out")
     assert code == 0, err
-    assert no_solving == []
+    assert no_solving == [] and origins == ["shipped"] * 8
     rows = json.loads((tmp_path / "out" / "results.json").read_text())["rows"]
     entries = _table("compare", model)["entries"]
     by_name = {v["scenario"]: v for v in entries.values()}

@@ -11,6 +11,7 @@ Subcommands (each a module here that adds its parser and calls the library):
 - ``sweep``     a grid of training runs as Ray tasks, resumable (:mod:`train.sweep`)
 - ``tune``      hyperparameter search with Optuna, pruned on validation cost (:mod:`train.tune`)
 - ``bench``     performance benchmarks (:mod:`train.bench`)
+- ``optima``    the shipped table of certified optima ``J*`` of the fixed suites: build, check
 
 The boundary (:func:`main`): a user's mistake (a :class:`train.errors.UsageError`, argparse's
 errors included) prints one line, ``ema-degradation <subcommand>: error: <message>``, and exits
