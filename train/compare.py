@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from .evaluation.optimum import OptimumPool
+from .evaluation.parallel import Phases, peak_rss_mb
 from .evaluation.plots import plot_trajectories
 from .evaluation.policies import PolicyEntry
 from .evaluation.protocol import RunConfigs, check_inputs, evaluate
@@ -63,27 +64,39 @@ def compare(
     optimum: bool = True,
     optimum_pool: OptimumPool | None = None,
     configs: RunConfigs | None = None,
+    executor: Any | None = None,
+    phases: Phases | None = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """Evaluate ``policies`` on ``scenarios``, write the results and plots into ``out_dir``;
     returns the evaluation result and the files written. ``configs``: the run's configurations
     validated already (:func:`train.evaluation.protocol.check_inputs` of the same scenarios,
-    policies and ``env_overrides``); by default they are built here.
+    policies and ``env_overrides``); by default they are built here. ``executor``: where the
+    independent units run (:func:`train.evaluation.protocol.evaluate`; default this process).
+    ``phases``: collects the wall time by phase (:class:`train.evaluation.parallel.Phases`:
+    ``configs`` when they are built here, ``rollouts``, ``optima``, ``rows``, ``writing``, ``plots``),
+    written to ``timing.json`` with
+    the rollouts' seconds by policy family and the peak memory so far.
 
     Raises:
         ValueError, TypeError: a scenario or agent configuration that is not valid (naming it).
     """
     t0 = time.perf_counter()
-    run = configs if configs is not None else check_inputs(scenarios, policies, env_overrides)
+    clock = phases if phases is not None else Phases()
+    with clock("configs"):
+        run = configs if configs is not None else check_inputs(scenarios, policies, env_overrides)
     dt = {name: c.model.dt for name, c in zip(run.names, run.scenarios)}
     keep = [name for name in PLOT_SCENARIOS if name in dt] if plots else []
     result = evaluate(scenarios, policies, env_overrides=env_overrides, keep_trajectories=keep, progress=progress,
-                      optimum=optimum, optimum_pool=optimum_pool, configs=run)
+                      optimum=optimum, optimum_pool=optimum_pool, configs=run, executor=executor, phases=clock)
     out = Path(out_dir)
-    paths = write_results(out, result, record)
-    for name in keep:
-        paths.append(plot_trajectories(out / f"trajectories_{name}.png", {name: result["trajectories"][name]},
-                                       dt[name],
-                                       f"{name}: load position and winding temperature, one line per policy"))
-    write_json(out / "timing.json", {"wall_time_s": time.perf_counter() - t0})
+    with clock("writing"):
+        paths = write_results(out, result, record)
+    with clock("plots"):
+        for name in keep:
+            paths.append(plot_trajectories(out / f"trajectories_{name}.png", {name: result["trajectories"][name]},
+                                           dt[name],
+                                           f"{name}: load position and winding temperature, one line per policy"))
+    write_json(out / "timing.json", {"wall_time_s": time.perf_counter() - t0, "phases_s": dict(clock.seconds),
+                                     "work_s": dict(clock.work), "peak_rss_MB": peak_rss_mb()})
     paths.append(out / "timing.json")
     return result, paths

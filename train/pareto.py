@@ -102,6 +102,8 @@ def pareto_points(
     optimum_pool: OptimumPool | None = None,
     progress: bool = False,
     configs: RunConfigs | None = None,
+    executor: Any | None = None,
+    phases: Any | None = None,
 ) -> list[dict[str, Any]]:
     """One point per policy and ``Q1`` (module docstring), and the optimum's points (policy
     :data:`OPTIMUM`, from the optimal plans); each a dict of ``policy``, ``Q1`` and the fields
@@ -114,6 +116,9 @@ def pareto_points(
     ratios over-state their distance from the optimum by at most that gap. ``configs``: the
     configurations of :func:`pareto_scenarios` of the same episodes and grid, validated already
     (:func:`train.evaluation.protocol.check_inputs`); by default they are built here.
+    ``executor``, ``phases``: as :func:`train.evaluation.protocol.evaluate` (the grid's units,
+    each held-out episode's rollouts over the whole grid and each cell's optimum, on worker
+    processes or Ray tasks; the same points, bit for bit, as in this process).
 
     Raises:
         UsageError: a ``Q1`` given twice (:func:`pareto_scenarios`).
@@ -121,7 +126,7 @@ def pareto_points(
     """
     scen = pareto_scenarios(episodes, q1_grid)
     res = evaluate(scen, policies, env_overrides=env_overrides, optimum=True, optimum_pool=optimum_pool,
-                   progress=progress, configs=configs)
+                   progress=progress, configs=configs, executor=executor, phases=phases)
     q_of = {s.name: s.env_kwargs["Q1"] for s in scen}
     points = []
     for p in policies:

@@ -12,13 +12,14 @@ import train.compare as compare_module
 from ..compare import compare, split_by_thermal_model
 from ..errors import UsageError, user_input
 from ..evaluation import make_policies, print_tables, select_scenarios, summarise
-from ..evaluation.optimum import OptimumPool, default_cache_dir
+from ..evaluation.parallel import Phases
 from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs, scenario_configs
-from ..io import StagedDir
+from ..io import StagedDir, write_json
 from ..provenance import command_line, portable_path
 from ..rl.agents import PRETRAINED_DIR, find_agents, load_agent
 from .options import OnceList, add_evaluation_flags, parse_key_values
+from .workers import add_workers_flag, print_peak_memory, resolve_workers, run_pools, timing_record
 
 __all__ = ["register", "run", "DEFAULT_MPC_STEPS", "QUICK_MPC_STEPS"]
 
@@ -43,6 +44,7 @@ def register(sub: Any) -> None:
     p.add_argument("--out", "-o", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--no-optimum", action="store_true", help="do not compute J* (no J/J*; J/J_exact only)")
     p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima (~/.cache/ema-degradation)")
+    add_workers_flag(p)
     add_evaluation_flags(p, suite_help="scenario suite (default: default; --quick: quick)")
     p.set_defaults(func=run, suite=None)
 
@@ -54,10 +56,12 @@ def run(args: argparse.Namespace) -> int:
     if args.no_agents and args.agents is not None:
         raise UsageError("--no-agents and --agents exclude each other")
     suite_name = "quick" if args.quick else (args.suite or "default")
+    workers = resolve_workers(args.workers)
+    phases = Phases()
     with user_input("--scenarios"):
         scen = select_scenarios(suite_name, args.scenarios, args.horizon)
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
-    with user_input("--env-kwargs"):
+    with user_input("--env-kwargs"), phases("configs"):
         configs = scenario_configs(scen, overrides)  # each scenario's, built once for the whole run
     thermal, observation = configs[0].model.thermal_model, configs[0].observation
     agent_dir = Path(args.agents) if args.agents is not None else PRETRAINED_DIR
@@ -69,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         if not agents:
             print(f"no trained agents found in {agent_dir} (train one: ema-degradation train --algo sac); "
                   "comparing the analytic policies only")
-    with user_input("--agents"):
+    with user_input("--agents"), phases("agents_loaded"):
         agents, other = split_by_thermal_model(agents, thermal, observation)
         policies = make_policies(args.policy or list(POLICY_NAMES), [load_agent(a) for a in agents])
     if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
@@ -77,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     for name, task in other:
         print(f"skipping agent {name}: trained with {task}, this comparison runs thermal_model:{thermal} "
               f"observation:{observation} (compare it with --env-kwargs {task})")
-    with user_input("--env-kwargs"):
+    with user_input("--env-kwargs"), phases("configs"):
         run_configs = check_inputs(scen, policies, overrides, configs)
     out = Path(args.out)
     record = {
@@ -91,13 +95,18 @@ def run(args: argparse.Namespace) -> int:
     }
     inputs = [*agents, *([agent_dir] if args.agents is not None else [])]
     with StagedDir(args.out, "--out", command="compare", inputs=inputs) as stage:
-        with OptimumPool(workers=1, cache_dir=None if args.no_cache else default_cache_dir()) as pool:
+        with run_pools(workers, args.no_cache) as (executor, pool):
             result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides,
                                     plots=not args.no_plots, progress=not args.no_progress,
-                                    optimum=not args.no_optimum, optimum_pool=pool, configs=run_configs)
+                                    optimum=not args.no_optimum, optimum_pool=pool, configs=run_configs,
+                                    executor=executor, phases=phases)
+        # again, now that the workers have ended (their peak memory), with the whole command's time
+        write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases))
         final = stage.commit()
     title = f"compare: suite {suite_name!r}" + (f", overrides {overrides}" if overrides else "")
     print_tables(summarise(result["rows"]), result["rows"], title=title, per_scenario=args.per_scenario)
     print("wrote " + ", ".join(str(final / p.name) for p in paths))
-    print(f"compared {len(policies)} policies on {len(scen)} scenarios in {time.perf_counter() - t0:.1f} s")
+    print_peak_memory("compare")
+    print(f"compared {len(policies)} policies on {len(scen)} scenarios in {time.perf_counter() - t0:.1f} s"
+          f" ({workers} worker{'s' if workers > 1 else ''})")
     return 0

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from collections.abc import Sequence
+from concurrent.futures import as_completed
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -38,7 +40,8 @@ from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, 
 from .rollout import Episode, simulate
 from .scenarios import Scenario
 
-__all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "evaluate"]
+__all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
+           "plan_units", "run_unit", "evaluate"]
 
 #: Weight kwargs: they change the cost, not the dynamics (a trajectory of a weight-blind policy
 #: can be re-costed under other weights instead of re-simulated).
@@ -150,6 +153,162 @@ def _dynamics_key(kwargs: dict[str, Any], seed: int) -> str:
     return json.dumps(dyn, sort_keys=True, default=str) + f"|{seed}"
 
 
+@dataclass(frozen=True)
+class Unit:
+    """One independent part of a run: the model-based policies (``agent`` None) on one group of
+    scenarios that share the dynamics and the episode, or one agent on every group (``groups``:
+    tuples of scenario indices; an agent is loaded once per worker that runs it)."""
+
+    groups: tuple[tuple[int, ...], ...]
+    agent: str | None = None
+
+    @property
+    def members(self) -> tuple[int, ...]:
+        """The scenario indices of every group, in order."""
+        return tuple(i for g in self.groups for i in g)
+
+
+@dataclass
+class UnitResult:
+    """What a unit gives back, per member (in the order of ``members``): each policy's metrics
+    (:func:`episode_metrics` under the configuration it ran), the episodes asked for
+    (``episodes``: the kept scenarios'), the reasons of the policies that did not run
+    (``unavailable``), whether the exact LQT's episode is the optimum of the linear model
+    (``exact_is_optimum``: no input saturated, not ended early; None where it did not run), and
+    the seconds it spent by family (``analytic``, ``mpc``, ``agents``)."""
+
+    metrics: list[dict[str, dict[str, float]]]
+    episodes: list[dict[str, Episode]]
+    unavailable: list[dict[str, str]]
+    exact_is_optimum: list[bool | None]
+    seconds: dict[str, float]
+
+
+def run_unit(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], entries: Sequence[PolicyEntry],
+             keep: Sequence[bool], sizes: Sequence[int], progress: Any = None) -> UnitResult:
+    """Run one :class:`Unit`: ``entries`` (the model-based policies, or one agent: its ``spec``
+    the loaded agent or an :class:`~train.evaluation.parallel.AgentFolder`) on the members'
+    ``scenarios`` with their ``configs`` (an agent's configurations for them), in groups of
+    ``sizes`` consecutive members; the episodes of members whose ``keep`` is true are returned.
+    Runs in this process or a worker's."""
+    n = len(scenarios)
+    episodes: list[dict[str, Episode]] = [{} for _ in range(n)]
+    unavailable: list[dict[str, str]] = [{} for _ in range(n)]
+    bounds = np.cumsum([0, *sizes])
+    t0 = time.perf_counter()
+    if entries[0].kind == "agent":
+        from .parallel import AgentFolder
+
+        agent = entries[0].spec.load() if isinstance(entries[0].spec, AgentFolder) else entries[0].spec
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            _run_agent(scenarios[a:b], configs[a:b], entries[0].name, agent, episodes[a:b], progress)
+        seconds = {"agents": time.perf_counter() - t0}
+    else:
+        mpc = 0.0
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            mpc += _run_model_based(scenarios[a:b], configs[a:b], list(range(b - a)), entries, episodes[a:b],
+                                    unavailable[a:b], progress)
+        seconds = {"analytic": time.perf_counter() - t0 - mpc, "mpc": mpc}
+    metrics = [{name: episode_metrics(ep, cfg) for name, ep in eps.items()} for eps, cfg in zip(episodes, configs)]
+    exact = [None if "exact" not in eps else _exact_is_optimum(eps["exact"], cfg) for eps, cfg in zip(episodes, configs)]
+    kept = [eps if k else {} for eps, k in zip(episodes, keep)]
+    return UnitResult(metrics, kept, unavailable, exact, seconds)
+
+
+def _run_agent(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], name: str, agent: Any,
+               episodes: Sequence[dict[str, Episode]], progress: Any) -> None:
+    """An agent on one group: it ignores the weights (simulated once, costed per scenario) unless
+    it is conditioned on Q1: then it observes each scenario's and acts on it."""
+    conditioned = agent.env_kwargs.get("q1_range") is not None
+    first = None
+    for j, (sc, aconfig) in enumerate(zip(scenarios, configs)):
+        if first is None or conditioned:
+            first = simulate(aconfig, sc.seed, [agent.rows(aconfig, 1)], progress=progress)[0]
+            episodes[j][name] = first
+        else:
+            episodes[j][name] = first.recosted(aconfig)
+            if progress is not None:
+                progress(aconfig.episode_steps)
+
+
+def _exact_is_optimum(exact: Episode, config: EnvConfig) -> bool:
+    """Whether the exact LQT's episode is the optimum of the linear model: its terminal cost on (as
+    it is designed), no input saturated, not ended early."""
+    limit = config.action_limit * (1 - 1e-12)
+    return bool(config.terminal_cost and not exact.terminated and not np.any(np.abs(exact.U) >= limit))
+
+
+def plan_units(scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry],
+               env_overrides: dict[str, Any]) -> list[Unit]:
+    """The units of a run: scenarios that differ only in their weights form a group (they share
+    the dynamics and the episode: their model-based policies run as rows of one batched
+    simulation, and each episode is costed under its own scenario's weights); the model-based
+    policies of each group, then each agent on every group."""
+    groups: dict[str, list[int]] = {}
+    for i, sc in enumerate(scenarios):
+        groups.setdefault(_dynamics_key({**sc.env_kwargs, **env_overrides}, sc.seed), []).append(i)
+    every = tuple(tuple(g) for g in groups.values())
+    units = [Unit((g,)) for g in every] if any(p.kind in ("analytic", "mpc") for p in policies) else []
+    return units + [Unit(every, p.name) for p in policies if p.kind == "agent"]
+
+
+def _unit_args(unit: Unit, scenarios: Sequence[Scenario], run: RunConfigs, policies: Sequence[PolicyEntry],
+               keep: set[str], portable: bool) -> tuple:
+    """The arguments of :func:`run_unit` for ``unit`` (``portable``: for a worker process: an agent
+    loaded from a folder travels as its :class:`~train.evaluation.parallel.AgentFolder`)."""
+    from .parallel import AgentFolder
+
+    scen = [scenarios[i] for i in unit.members]
+    flags = [sc.name in keep for sc in scen]
+    sizes = [len(g) for g in unit.groups]
+    if unit.agent is None:
+        return (scen, [run.scenarios[i] for i in unit.members], [p for p in policies if p.kind in ("analytic", "mpc")],
+                flags, sizes)
+    entry = next(p for p in policies if p.name == unit.agent)
+    folder = AgentFolder.of(entry.spec) if portable else None
+    if folder is not None:
+        entry = replace(entry, spec=folder)
+    return scen, [run.agents[unit.agent, sc.name] for sc in scen], [entry], flags, sizes
+
+
+def _unit_steps(unit: Unit, args: tuple) -> int:
+    """The steps the progress bar counts for a unit (as the in-process run counts them)."""
+    configs = args[1]
+    return configs[0].episode_steps if unit.agent is None else sum(c.episode_steps for c in configs)
+
+
+def _unit_cost(unit: Unit, args: tuple) -> float:
+    """A rough cost of a unit, to start the longest first: its steps, an MPC row about five plain rows."""
+    configs, entries = args[1], args[2]
+    if unit.agent is not None:
+        return float(sum(c.episode_steps for c in configs))
+    mpc = sum(1 for p in entries if p.kind == "mpc" for c in configs
+              if p.max_steps is None or c.episode_steps <= p.max_steps)
+    return float(configs[0].episode_steps) * (1 + 5 * mpc)
+
+
+def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs, policies: Sequence[PolicyEntry],
+               keep: set[str], executor: Any, bar: Any) -> list[UnitResult]:
+    """Every unit's result, in the order of ``units``: in this process (``executor`` None), else
+    on the executor, the costliest first."""
+    if executor is None:
+        return [run_unit(*_unit_args(u, scenarios, run, policies, keep, portable=False), progress=bar.update)
+                for u in units]
+    args = [_unit_args(u, scenarios, run, policies, keep, portable=True) for u in units]
+    order = sorted(range(len(units)), key=lambda j: -_unit_cost(units[j], args[j]))
+    jobs = {executor.submit(run_unit, *args[j]): j for j in order}
+    results: list[UnitResult | None] = [None] * len(units)
+    try:
+        for job in as_completed(jobs):
+            j = jobs[job]
+            results[j] = job.result()
+            bar.update(_unit_steps(units[j], args[j]))
+    finally:
+        for job in jobs:
+            job.cancel()
+    return results  # type: ignore[return-value]
+
+
 def evaluate(
     scenarios: Sequence[Scenario],
     policies: Sequence[PolicyEntry],
@@ -160,6 +319,8 @@ def evaluate(
     optimum: bool = True,
     optimum_pool: OptimumPool | None = None,
     configs: RunConfigs | None = None,
+    executor: Any | None = None,
+    phases: Any | None = None,
 ) -> dict[str, Any]:
     """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...},
     "optima": {scenario: Optimum}}``.
@@ -171,7 +332,13 @@ def evaluate(
     given as ``configs`` (:func:`check_inputs` of these scenarios, policies and overrides).
     Episodes of the scenarios named in ``keep_trajectories`` are returned as
     ``{scenario: {policy: Episode}}``. ``optimum``: compute ``J*`` (``optimum_pool``: where the
-    certified optima are solved; default one worker process, no cache).
+    certified optima are solved; default one worker process, no cache). ``executor``: run the
+    independent units (:func:`plan_units`) on it (:mod:`train.evaluation.parallel`: worker
+    processes or Ray tasks; the results are the same, bit for bit, as in this process, the
+    default). ``phases``: a :class:`~train.evaluation.parallel.Phases` that collects the wall
+    time of ``rollouts``, ``optima`` (waiting for them) and ``rows`` here, and the rollouts' seconds by family
+    (``rollouts_analytic``, ``rollouts_mpc``, ``rollouts_agents``: in the workers, with an
+    executor) in ``phases.work``.
 
     Raises:
         ValueError, TypeError: a scenario or agent configuration that is not valid (naming it);
@@ -184,8 +351,11 @@ def evaluate(
         run.check(scenarios, policies)
         if env_overrides is not None and dict(env_overrides) != run.env_overrides:
             raise ValueError(f"env_overrides {env_overrides!r} differ from the configs' {run.env_overrides!r}")
+    from .parallel import Phases
+
+    clock = phases if phases is not None else Phases()
     env_overrides = run.env_overrides
-    sc_configs, agent_configs = list(run.scenarios), run.agents
+    sc_configs = list(run.scenarios)
     model_based = [p for p in policies if p.kind in ("analytic", "mpc")]
     agents = [p for p in policies if p.kind == "agent"]
     pool = optimum_pool if optimum_pool is not None or not optimum else OptimumPool(workers=1)
@@ -196,64 +366,66 @@ def evaluate(
         for i, (sc, cfg) in enumerate(zip(scenarios, sc_configs)):
             if cfg.model.thermal_model == "abs" and not _process_noise(cfg):
                 optima[i] = pool.submit(cfg, *episode_start(cfg, sc.seed))
-    # Scenarios that differ only in their weights share the dynamics and the episode: their
-    # model-based policies (whose designs do depend on the weights) run as rows of one batched
-    # simulation, and each episode is costed under its own scenario's weights.
-    groups: dict[str, list[int]] = {}
-    for i, sc in enumerate(scenarios):
-        groups.setdefault(_dynamics_key({**sc.env_kwargs, **env_overrides}, sc.seed), []).append(i)
-    episodes: list[dict[str, Episode]] = [{} for _ in scenarios]
-    unavailable: list[dict[str, str]] = [{} for _ in scenarios]
-    total = sum(sc_configs[g[0]].episode_steps for g in groups.values()) * (1 if model_based else 0)
+    units = plan_units(scenarios, policies, env_overrides)
+    groups = {g for u in units for g in u.groups}
+    total = sum(sc_configs[g[0]].episode_steps for g in groups) * (1 if model_based else 0)
     total += sum(c.episode_steps for c in sc_configs) * len(agents)
     bar = tqdm(total=total, unit="step", unit_scale=True, desc="evaluating", file=sys.stderr, leave=False,
                disable=not progress)
+    metrics: list[dict[str, dict[str, float]]] = [{} for _ in scenarios]
+    episodes: list[dict[str, Episode]] = [{} for _ in scenarios]
+    unavailable: list[dict[str, str]] = [{} for _ in scenarios]
+    exact_ok: list[bool | None] = [None] * len(scenarios)
     try:
-        for members in groups.values():
-            if model_based:
-                _run_model_based(scenarios, sc_configs, members, model_based, episodes, unavailable, bar.update)
-            for p in agents:
-                first = None
-                # an agent ignores the weights (simulated once, costed per scenario) unless it is
-                # conditioned on Q1: then it observes each scenario's and acts on it
-                conditioned = p.spec.env_kwargs.get("q1_range") is not None
-                for i in members:
-                    aconfig = agent_configs[p.name, scenarios[i].name]
-                    if first is None or conditioned:
-                        first = simulate(aconfig, scenarios[i].seed, [p.spec.rows(aconfig, 1)],
-                                         progress=bar.update)[0]
-                        episodes[i][p.name] = first
-                    else:
-                        episodes[i][p.name] = first.recosted(aconfig)
-                        bar.update(aconfig.episode_steps)
+        with clock("rollouts"):
+            results = _run_units(units, scenarios, run, policies, set(keep_trajectories), executor, bar)
+        for unit, res in zip(units, results):  # merged in the order of the units
+            for j, i in enumerate(unit.members):
+                metrics[i].update(res.metrics[j])
+                episodes[i].update(res.episodes[j])
+                unavailable[i].update(res.unavailable[j])
+                if res.exact_is_optimum[j] is not None:
+                    exact_ok[i] = res.exact_is_optimum[j]
+            for family, seconds in res.seconds.items():
+                clock.work[f"rollouts_{family}"] = clock.work.get(f"rollouts_{family}", 0.0) + seconds
         stars: list[Optimum | None] = []
-        for i, (sc, cfg) in enumerate(zip(scenarios, sc_configs)):
-            if not optimum:
-                stars.append(None)
-            elif i in optima:
-                stars.append(pool.result(optima[i]))
-            elif needs_full_information(cfg):
-                stars.append(_full_information_optimum(cfg, episodes[i].get(FULL_INFORMATION)))
-            else:
-                stars.append(_linear_optimum(cfg, sc, episodes[i].get("exact"), pool))
+        with clock("optima"):
+            for i, (sc, cfg) in enumerate(zip(scenarios, sc_configs)):
+                if not optimum:
+                    stars.append(None)
+                elif i in optima:
+                    stars.append(pool.result(optima[i]))
+                elif needs_full_information(cfg):
+                    stars.append(_full_information_optimum(metrics[i].get(FULL_INFORMATION)))
+                else:
+                    stars.append(_linear_optimum(cfg, sc, metrics[i].get("exact"), exact_ok[i], pool))
     finally:
         bar.close()
         if own_pool:
             pool.close()
+    with clock("rows"):
+        rows, kept = _rows(scenarios, policies, metrics, episodes, unavailable, stars, keep_trajectories)
+    return {"rows": rows, "trajectories": kept,
+            "optima": {sc.name: star for sc, star in zip(scenarios, stars) if star is not None}}
+
+
+def _rows(scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry], metrics: list[dict[str, dict[str, float]]],
+          episodes: list[dict[str, Episode]], unavailable: list[dict[str, str]], stars: list[Optimum | None],
+          keep_trajectories: Sequence[str]) -> tuple[list[dict[str, Any]], dict[str, dict[str, Episode]]]:
+    """The rows of :func:`evaluate` (per scenario, its policies in order, then the
+    full-information reference where it ran) and the kept trajectories."""
     rows: list[dict[str, Any]] = []
     kept: dict[str, dict[str, Episode]] = {}
-    for i, (sc, config) in enumerate(zip(scenarios, sc_configs)):
-        metrics = {name: episode_metrics(ep, agent_configs.get((name, sc.name), config))
-                   for name, ep in episodes[i].items()}
-        J_exact = metrics["exact"]["J"] if "exact" in metrics else None
+    for i, sc in enumerate(scenarios):
+        J_exact = metrics[i]["exact"]["J"] if "exact" in metrics[i] else None
         star = stars[i]
         J_star = None if star is None else star.J_star
-        names = [p.name for p in policies] + ([FULL_INFORMATION] if FULL_INFORMATION in episodes[i]
+        names = [p.name for p in policies] + ([FULL_INFORMATION] if FULL_INFORMATION in metrics[i]
                                               or FULL_INFORMATION in unavailable[i] else [])
         for name in names:
             row: dict[str, Any] = {"policy": name, "scenario": sc.name, "group": sc.group}
-            if name in metrics:
-                row.update(metrics[name])
+            if name in metrics[i]:
+                row.update(metrics[i][name])
                 row["J_ratio"] = ratio(row["J"], J_star)
                 row["J_ratio_exact"] = ratio(row["J"], J_exact)
                 row.update(available=True, unavailable="")
@@ -265,8 +437,7 @@ def evaluate(
             rows.append(row)
         if sc.name in keep_trajectories:
             kept[sc.name] = {name: episodes[i][name] for name in names if name in episodes[i]}
-    return {"rows": rows, "trajectories": kept,
-            "optima": {sc.name: star for sc, star in zip(scenarios, stars) if star is not None}}
+    return rows, kept
 
 
 #: The full-information reference row (the exact LQT given the true state) added where the policies
@@ -285,29 +456,29 @@ def needs_full_information(config: EnvConfig) -> bool:
     return _process_noise(config) or (config.observation == "output" and config.model.thermal_model == "linear")
 
 
-def _full_information_optimum(config: EnvConfig, full: Episode | None) -> Optimum:
-    if full is None:
+def _full_information_optimum(plan: dict[str, float] | None) -> Optimum:
+    """``J*`` from the metrics of the full-information LQT's episode (``plan``; None: it could not run)."""
+    if plan is None:
         return Optimum(None, None, None, "full-information LQT", 0.0, "the full-information LQT could not run")
-    plan = episode_metrics(full, config)
     return Optimum(plan["J"], plan["J"], 0.0, "full-information LQT", 0.0, plan=plan)
 
 
-def _linear_optimum(config: EnvConfig, scenario: Scenario, exact: Episode | None, pool: OptimumPool) -> Optimum:
-    """``J*`` on the linear thermal model: the exact LQT's cost when it is the optimum (terminal
-    cost on, as it is designed, and no input saturated), else the certified bounded optimum."""
-    limit = config.action_limit * (1 - 1e-12)
-    if exact is not None and config.terminal_cost and not exact.terminated and not np.any(np.abs(exact.U) >= limit):
-        plan = episode_metrics(exact, config)
-        return Optimum(plan["J"], plan["J"], 0.0, "exact LQT", 0.0, plan=plan)
+def _linear_optimum(config: EnvConfig, scenario: Scenario, exact: dict[str, float] | None, exact_is_optimum: bool | None,
+                    pool: OptimumPool) -> Optimum:
+    """``J*`` on the linear thermal model: the exact LQT's cost (``exact``: the metrics of its
+    episode) when it is the optimum (terminal cost on, as it is designed, and no input saturated:
+    ``exact_is_optimum``), else the certified bounded optimum."""
+    if exact is not None and exact_is_optimum:
+        return Optimum(exact["J"], exact["J"], 0.0, "exact LQT", 0.0, plan=exact)
     return pool.result(pool.submit(config, *episode_start(config, scenario.seed)))
 
 
 def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], members: list[int],
                      entries: Sequence[PolicyEntry], episodes: list[dict[str, Episode]],
-                     unavailable: list[dict[str, str]], progress: Any) -> None:
+                     unavailable: list[dict[str, str]], progress: Any) -> float:
     """The analytic and MPC policies of the scenarios ``members`` (same dynamics and episode) as
     the rows of one simulation under the first one's configuration; results into
-    ``episodes``/``unavailable``."""
+    ``episodes``/``unavailable``. Returns the seconds the MPC rows spent choosing their actions."""
     analytic = [p for p in entries if p.kind == "analytic"]
     mpc = [p for p in entries if p.kind == "mpc"]
     owners: list[tuple[int, str]] = []  # (scenario index, policy name) of each row
@@ -342,7 +513,7 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
             except (ValueError, RuntimeError) as exc:
                 unavailable[i][p.name] = f"{type(exc).__name__}: {exc}"
     if not owners:
-        return
+        return 0.0
     base = configs[members[0]]
     eps = simulate(base, scenarios[members[0]].seed, controllers, progress=progress)
     failed_rows = dict(rows_ctl.failed) if rows_ctl is not None else {}
@@ -357,3 +528,4 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
         if estimates[r] is not None:
             ep = replace(ep, estimates=estimates[r][: ep.steps])
         episodes[i][name] = ep if i == members[0] else ep.recosted(configs[i])
+    return float(sum(np.sum(c.controller.step_times()["wall"]) for c in controllers if isinstance(c, MPCRows)))

@@ -1,0 +1,245 @@
+"""Where the independent units of an evaluation run: in this process, in worker processes of this
+machine, or as tasks on a Ray cluster; and what a run measures of itself (phase times, peak memory).
+
+:func:`train.evaluation.protocol.evaluate` splits a run into units that share nothing but their
+inputs (the rollout of the model-based policies of a group of scenarios that share an episode,
+each agent on that group, each certified optimum) and gives them to an executor:
+
+- :class:`LocalPool`: ``concurrent.futures.ProcessPoolExecutor`` with ``workers`` spawned
+  processes (fresh interpreters, not forks of a process with BLAS, tqdm and torch threads), their
+  math libraries pinned to one thread each (the environment they start with, and the initializer);
+- :class:`RayPool`: each unit a Ray task (one CPU) on the Ray this process is connected to
+  (:func:`train.ray_cluster.start_ray`: a local Ray, or a cluster with ``--address``).
+
+Both have ``submit(fn, *args) -> concurrent.futures.Future``; the results are merged in the order of
+the units, so that a run gives the same numbers, bit for bit, with any executor. Agents are loaded
+in each worker from their folders (never pickled with their torch model). Certified optima go
+through :class:`SharedOptimumPool`: the shipped table and the disk cache are read by the caller,
+what they lack is solved on the executor and written to the cache atomically
+(:func:`train.io.write_json`: two workers writing the same optimum replace the file with the
+same content, never a partial one).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import multiprocessing
+import os
+import resource
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .optimum import OptimumPool, _solve_and_store
+
+__all__ = ["THREAD_VARIABLES", "available_cores", "pin_threads", "LocalPool", "RayPool", "SharedOptimumPool",
+           "AgentFolder", "Phases", "peak_rss_mb"]
+
+#: Environment variables that pin a worker's math libraries to one thread.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def available_cores() -> int:
+    """The cores this process may run on (``os.sched_getaffinity``; ``os.cpu_count`` where that is
+    not available)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def pin_threads() -> None:
+    """A worker's initializer: one thread for OpenMP, OpenBLAS, MKL and numba (for libraries loaded
+    from now on) and for torch (if it is loaded already; it reads ``OMP_NUM_THREADS`` otherwise)."""
+    for var in THREAD_VARIABLES:
+        os.environ[var] = "1"
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+@contextlib.contextmanager
+def _pinned_environment() -> Iterator[None]:
+    """``os.environ`` with :data:`THREAD_VARIABLES` set to 1 inside the block (a spawned worker
+    starts with it: its BLAS is loaded pinned), restored after."""
+    saved = {v: os.environ.get(v) for v in THREAD_VARIABLES}
+    os.environ.update({v: "1" for v in THREAD_VARIABLES})
+    try:
+        yield
+    finally:
+        for v, value in saved.items():
+            if value is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = value
+
+
+class LocalPool:
+    """``workers`` spawned worker processes of this machine (module docstring).
+
+    Args:
+        workers: processes (>= 1).
+
+    Raises:
+        ValueError: ``workers`` below 1.
+    """
+
+    def __init__(self, workers: int) -> None:
+        if int(workers) < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = int(workers)
+        self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=pin_threads)
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        """``fn(*args)`` in a worker (``fn`` and ``args`` picklable). A worker starts when a job
+        finds none idle (up to ``workers``), here, with the pinned environment."""
+        with _pinned_environment():
+            return self._executor.submit(fn, *args)
+
+    def close(self) -> None:
+        """Cancel what has not started, wait for the workers to end (their peak memory is then
+        counted in ``RUSAGE_CHILDREN``)."""
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class RayPool:
+    """Units as Ray tasks of one CPU each, on the Ray this process is connected to
+    (:func:`train.ray_cluster.start_ray`); ``workers``: the cluster's CPUs."""
+
+    def __init__(self) -> None:
+        import ray
+
+        if not ray.is_initialized():
+            raise RuntimeError("RayPool needs a connected Ray (train.ray_cluster.start_ray)")
+        self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._task = ray.remote(num_cpus=1, max_retries=0)(_pinned_call)
+        self._refs: list[Any] = []
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        """``fn(*args)`` as a Ray task (its threads pinned to one, :func:`pin_threads`)."""
+        ref = self._task.remote(fn, *args)
+        self._refs.append(ref)
+        return ref.future()
+
+    def close(self) -> None:
+        """Cancel the tasks not finished."""
+        import ray
+
+        for ref in self._refs:
+            with contextlib.suppress(Exception):
+                ray.cancel(ref)
+        self._refs.clear()
+
+    def __enter__(self) -> RayPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _pinned_call(fn: Callable[..., Any], *args: Any) -> Any:
+    pin_threads()
+    return fn(*args)
+
+
+class SharedOptimumPool(OptimumPool):
+    """An :class:`OptimumPool` that solves on a run's executor (:class:`LocalPool`,
+    :class:`RayPool`) instead of processes of its own: the shipped table and the disk cache are
+    read here; a solved optimum is written to the cache by the worker and, if that worker's
+    disk is not this one (a Ray cluster without shared storage), here when it arrives."""
+
+    def __init__(self, executor: Any, cache_dir: str | Path | None = None, **kwargs: Any) -> None:
+        super().__init__(workers=0, cache_dir=cache_dir, **kwargs)
+        self.executor = executor
+        self._paths: dict[int, str] = {}
+
+    def _launch(self, config: Any, reference: Any, z0: Any, path: str | None) -> Future:
+        job = self.executor.submit(_solve_and_store, config, reference, z0, self.gap_tol, path)
+        if path is not None:
+            self._paths[id(job)] = path
+        return job
+
+    def result(self, key: str) -> Any:
+        job = self._jobs[key]
+        opt = super().result(key)
+        path = self._paths.pop(id(job), None) if isinstance(job, Future) else None
+        if path is not None and not Path(path).is_file() and opt.J_star is not None and not opt.reason:
+            from dataclasses import asdict
+
+            from ..io import write_json
+
+            with contextlib.suppress(OSError):  # a read-only cache: the value is still returned
+                write_json(path, asdict(opt))
+        return opt
+
+
+@dataclass(frozen=True)
+class AgentFolder:
+    """A loaded agent as a worker receives it: its folder and the module of its class, whose
+    ``load_agent(path)`` loads it again there (its torch model is not pickled)."""
+
+    path: str
+    module: str
+
+    @classmethod
+    def of(cls, agent: Any) -> AgentFolder | None:
+        """The folder of ``agent`` if it was loaded from one by its module's ``load_agent``, else None."""
+        path = getattr(agent, "path", None)
+        module = type(agent).__module__
+        if path is None or not callable(getattr(importlib.import_module(module), "load_agent", None)):
+            return None
+        return cls(str(Path(path).resolve()), module)
+
+    def load(self) -> Any:
+        """The agent, loaded once per process."""
+        key = (self.module, self.path)
+        if key not in _AGENTS:
+            _AGENTS[key] = importlib.import_module(self.module).load_agent(self.path)
+        return _AGENTS[key]
+
+
+_AGENTS: dict[tuple[str, str], Any] = {}
+
+
+class Phases:
+    """Wall time by phase: ``with phases("plots"): ...`` adds the block's seconds to ``plots``
+    (``seconds``: the phases in the order first met; they do not overlap); ``work``: seconds of
+    work by kind measured inside a phase (e.g. the rollouts by policy family, in the workers when
+    there are workers: their sum may exceed the phase's wall time)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.work: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(name, time.perf_counter() - t0)
+
+    def add(self, name: str, seconds: float) -> None:
+        self.seconds[name] = self.seconds.get(name, 0.0) + float(seconds)
+
+
+def peak_rss_mb() -> dict[str, float]:
+    """Peak resident memory in MB (``resource.getrusage``, Linux ``ru_maxrss`` in KiB): ``self``
+    (this process), ``children`` (the largest child process that has ended: the workers) and
+    ``max`` of the two."""
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return {"self": own, "children": children, "max": max(own, children)}
