@@ -422,3 +422,117 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
             for c in range(w.shape[1]):
                 w[j, c] = cur[j, c]
     return t
+
+
+#: ``post`` codes of :func:`linear_policy_rollout`: the network's output as it is, clipped to the
+#: action bounds, or squashed by ``tanh``.
+POST_NONE, POST_CLIP, POST_TANH = 0, 1, 2
+
+
+@nb.njit(cache=True)
+def linear_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N, E, bound,
+                          Wo, bo, gain_rows, mean, std, clip_obs, round32, post, low, high, T,
+                          Z, U, terms, phi, steps, codes):  # pragma: no cover - compiled
+    """Up to ``T`` samples of the ``m`` rows of the buffers ``w``/``nxt`` (as :func:`affine_rollout`),
+    row ``j`` acting by a linear policy on its observation ``o = w[j]`` (``[z, r_k … r_{k+H}(, log10 Q1)]``):
+
+        x_c = float32(o_c) (if ``round32``),  x_c = clip((x_c − mean_c) / std_c, ±clip_obs) (if ``mean``),
+        a_j = post(bo[g] + Σ_c Wo[g, c] x_c),   g = gain_rows[j],
+
+    ``post``: :data:`POST_NONE`, :data:`POST_CLIP` (to ``[low, high]``) or :data:`POST_TANH`; the
+    env then clips ``a`` to [-1, 1]. ``mean``/``std`` empty: no normalisation. Outputs as
+    :func:`affine_rollout`.
+    """
+    m = w.shape[0]
+    N = int(par[P_N])
+    D = Wo.shape[1]
+    norm = mean.size > 0
+    active = np.ones(m, dtype=np.bool_)
+    a = np.zeros(m)
+    state = np.empty((m, 6))
+    fout = np.empty((N_FLOAT_OUT, m))
+    bout = np.empty((N_BOOL_OUT, m), dtype=np.bool_)
+    code = np.empty(m, dtype=np.int8)
+    left = _start_rows(w, k, N, active, Z, phi, steps, codes)
+    cur, other = w, nxt
+    t = 0
+    while t < T and left > 0:
+        for j in range(m):
+            if not active[j]:
+                a[j] = 0.0
+                continue
+            g = gain_rows[j]
+            s = 0.0
+            for c in range(D):
+                x = cur[j, c]
+                if round32:
+                    x = np.float64(np.float32(x))
+                if norm:
+                    x = (x - mean[c]) / std[c]
+                    x = -clip_obs if x < -clip_obs else (clip_obs if x > clip_obs else x)
+                s += Wo[g, c] * x
+            y = s + bo[g]
+            if post == POST_TANH:
+                y = np.tanh(y)
+            elif post == POST_CLIP:
+                y = low if y < low else (high if y > high else y)
+            a[j] = y
+        step_rows(a, active, cur, other, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N, E, bound,
+                  state, fout, bout, code)
+        cur, other = other, cur
+        left -= _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, codes)
+        t += 1
+    if t % 2 == 1:  # the final buffer into w
+        for j in range(m):
+            for c in range(w.shape[1]):
+                w[j, c] = cur[j, c]
+    return t
+
+
+@nb.njit(cache=True)
+def _start_rows(w, k, N, active, Z, phi, steps, codes):  # pragma: no cover - compiled
+    """The outputs' initial entries; rows already at ``N`` inactive. Returns the rows left to run."""
+    left = 0
+    for j in range(w.shape[0]):
+        steps[j] = 0
+        codes[j] = 0
+        phi[0, j] = 0.0
+        phi[1, j] = 0.0
+        for c in range(6):
+            Z[0, j, c] = w[j, c]
+        if k[j] >= N:
+            active[j] = False
+        else:
+            left += 1
+    return left
+
+
+@nb.njit(cache=True)
+def _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, codes):  # pragma: no cover
+    """Sample ``t`` of :func:`step_rows`' outputs into the episode arrays; rows that ended become
+    inactive. Returns how many ended."""
+    ended = 0
+    for j in range(active.size):
+        for c in range(6):
+            Z[t + 1, j, c] = state[j, c]
+        if not active[j]:
+            U[t, j] = 0.0
+            for c in range(4):
+                terms[c, t, j] = 0.0
+            continue
+        U[t, j] = fout[F_U, j]
+        terms[0, t, j] = fout[F_TRACKING, j]
+        terms[1, t, j] = fout[F_INPUT, j]
+        terms[2, t, j] = fout[F_DEGRADATION, j]
+        terms[3, t, j] = fout[F_DELTA_D, j]
+        phi[0, j] += fout[F_PHI_E, j]
+        phi[1, j] += fout[F_PHI_D, j]
+        steps[j] = steps[j] + 1
+        if bout[B_TERMINATED, j]:
+            codes[j] = code[j]
+            active[j] = False
+            ended += 1
+        elif bout[B_TRUNCATED, j]:
+            active[j] = False
+            ended += 1
+    return ended

@@ -23,7 +23,7 @@ from .config import EnvConfig, episode_bytes
 from .sensors import SENSOR_NAMES
 from .validate import integer, memory
 
-__all__ = ["AffineRollout", "BatchedEMA", "check_num_envs", "parse_batch_actions", "run_affine"]
+__all__ = ["AffineRollout", "BatchedEMA", "check_num_envs", "parse_batch_actions", "run_affine", "run_linear_policy"]
 
 REASONS = np.array(["", "envelope", "winding_failure", "non_finite_state"], dtype=object)
 _ALL = np.zeros(0, dtype=np.bool_)  # the kernels' "every row is active"
@@ -386,6 +386,82 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
     core._w[idx] = w
     core.k[idx] = k
     core.done[idx] |= (codes > 0) | (k >= core.N)
+    core._in_step = None
+    return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
+                         delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,
+                         reason=REASONS[codes].astype(str))
+
+
+POSTS = {"none": _kernels.POST_NONE, "clip": _kernels.POST_CLIP, "tanh": _kernels.POST_TANH}
+
+
+def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None, mean: Any = None, std: Any = None,
+                      clip_obs: float = np.inf, post: str = "none", low: float = -1.0, high: float = 1.0,
+                      round_obs: bool = True, steps: int | None = None) -> AffineRollout:
+    """Run every row of ``core`` for whole episodes under a linear policy on its observation, in one
+    compiled loop of the env's step (:func:`ema_env._kernels.linear_policy_rollout`): a trained
+    linear agent (ARS, LSPI) as its numpy actor acts,
+
+        x = clip((float32(o) − mean) / std, ±clip_obs),   a_j = post(b[g] + W[g]·x),   g = gain_rows[j],
+
+    ``o = [z, r_k … r_{k+H}(, log10 Q1)]`` the row's observation (the state buffer's row), then
+    clipped to [-1, 1] by the env.
+
+    Args:
+        core: a batched simulator whose rows are running (reset); ``observation="state"``.
+        W: (G, D) weights on the observation, D its width. b: (G,) biases.
+        gain_rows: (n,) the row of ``W``/``b`` each row uses (default: ``arange(n)``).
+        mean, std: (D,) the observation normalisation (default: none); ``clip_obs`` its clip.
+        post: "none", "clip" (to ``[low, high]``) or "tanh".
+        round_obs: round the observation to float32 first (what SB3 feeds its networks).
+        steps: at most this many samples (default: until every row has ended).
+
+    Returns:
+        An :class:`AffineRollout` of the samples taken (rows in ``core``'s order).
+
+    Raises:
+        ValueError: shapes that disagree (naming the argument and the shape it needs), rows
+            without a running episode, an unknown ``post``, or ``observation="output"``.
+    """
+    if core.config.observation == "output":
+        raise ValueError("run_linear_policy: the policy reads the state buffer; observation='output' is not supported")
+    if post not in POSTS:
+        raise ValueError(f"post must be one of {sorted(POSTS)}, got {post!r}")
+    if core.done.any():
+        bad = np.flatnonzero(core.done).tolist()
+        raise ValueError(f"rows {bad[:10]} have no running episode; reset them first")
+    n, D = core.n, core._w.shape[1]
+    W = np.ascontiguousarray(W, dtype=np.float64)
+    if W.ndim != 2 or W.shape[1] != D or W.shape[0] == 0:
+        raise ValueError(f"W must have shape (G, {D}) (the observation's width), got {W.shape}")
+    G = W.shape[0]
+    b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1)
+    if b.shape != (G,):
+        raise ValueError(f"b must have shape ({G},), got {b.shape}")
+    g = np.arange(n) if gain_rows is None else np.asarray(gain_rows, dtype=np.int64).reshape(-1)
+    if g.shape != (n,) or g.min() < 0 or g.max() >= G:
+        raise ValueError(f"gain_rows must be ({n},) indices in [0, {G}), got {gain_rows!r}")
+    if (mean is None) != (std is None):
+        raise ValueError("mean and std go together (the observation normalisation), got one of them")
+    mean = np.zeros(0) if mean is None else np.ascontiguousarray(mean, dtype=np.float64).reshape(-1)
+    std = np.zeros(0) if std is None else np.ascontiguousarray(std, dtype=np.float64).reshape(-1)
+    if mean.size and (mean.shape != (D,) or std.shape != (D,)):
+        raise ValueError(f"mean and std must have shape ({D},), got {mean.shape} and {std.shape}")
+    T = int(core.N - core.k.min()) if steps is None else min(integer("steps", steps, minimum=0),
+                                                               int(core.N - core.k.min()))
+    Z = np.empty((T + 1, n, 6))
+    U = np.empty((T, n))
+    terms = np.empty((4, T, n))
+    phi = np.zeros((2, n))
+    taken = np.zeros(n, dtype=np.int64)
+    codes = np.zeros(n, dtype=np.int8)
+    w = np.asfortranarray(core._w)
+    nxt = np.zeros_like(w, order="F")
+    t = _kernels.linear_policy_rollout(w, nxt, core.k, core._refs_t, core._q1, core._pn, core._proc_k, *core._plant,
+                                       W, b, g, mean, std, float(clip_obs), bool(round_obs), POSTS[post],
+                                       float(low), float(high), T, Z, U, terms, phi, taken, codes)
+    core._w = w
+    core.done |= (codes > 0) | (core.k >= core.N)
     core._in_step = None
     return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
                          delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,

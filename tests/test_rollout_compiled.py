@@ -9,6 +9,8 @@ the exact LQT is checked against ``gym.make`` stepped by ``LQTPolicy.predict``.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -23,16 +25,16 @@ NAMES = list(ANALYTIC)
 FIELDS = ("Z", "U", "r", "tracking", "input", "degradation", "delta_d")
 
 
-def _same(a, b, rtol=1e-12):
-    """Two episodes equal to ``rtol`` (relative to each array's largest entry), same end."""
+def _same(a, b, rtol=1e-12, j_rtol=1e-12):
+    """Two episodes equal to ``rtol`` (relative to each array's largest entry; J to ``j_rtol``), same end."""
     assert (a.steps, a.terminated, a.reason, a.seed) == (b.steps, b.terminated, b.reason, b.seed)
     for name in FIELDS:
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape, name
         np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * max(np.abs(y).max(), 1.0), err_msg=name)
     for name in ("terminal_tracking", "terminal_degradation"):
-        assert getattr(a, name) == pytest.approx(getattr(b, name), rel=rtol, abs=1e-300)
-    assert a.J == pytest.approx(b.J, rel=rtol)
+        assert getattr(a, name) == pytest.approx(getattr(b, name), rel=j_rtol, abs=j_rtol * abs(b.J))
+    assert a.J == pytest.approx(b.J, rel=j_rtol)
 
 
 class Constant:
@@ -159,3 +161,25 @@ def test_compiled_exact_lqt_equals_the_env(thermal, action):
     assert ep.steps == 1500 and not ep.terminated
     assert abs(ep.J - J) <= 1e-10 * abs(J)
     np.testing.assert_allclose(ep.Z, Z, rtol=0, atol=(1e-6 if action is _predict else 1e-10) * np.abs(Z).max())
+
+
+PRETRAINED = Path(__file__).resolve().parents[1] / "train" / "pretrained"
+
+
+@pytest.mark.parametrize(("name", "compiled"), [("lspi", True), ("lspi_q1", True), ("ars", False), ("sac", False)])
+def test_trained_linear_agents_compiled_equal_their_numpy_actor(name, compiled):
+    """LSPI and LSPI scheduled on Q1 (linear actors on the raw observation) run in the compiled loop
+    and give the numpy actor's episodes (J to 1e-12; the trajectories to 1e-9: the dot products sum
+    in another order); ARS (a normalised observation) and the MLPs stay in Python (the same numbers)."""
+    from train.evaluation.protocol import agent_config
+    from train.rl.agents import load_agent
+
+    agent = load_agent(PRETRAINED / name)
+    cfg = agent_config(agent, {"Q1": 1e5, "episode_steps": 2000, "terminal_cost": True}, None, {})
+    rows = agent.rows(cfg, 2)
+    assert rows.compilable_linear is compiled
+    fast = simulate(cfg, [4, 5], [rows])
+    slow = simulate(cfg, [4, 5], [agent.rows(cfg, 2)], compiled=False)
+    for a, b in zip(fast, slow):
+        _same(a, b, rtol=1e-9 if compiled else 0.0, j_rtol=1e-12 if compiled else 0.0)
+        assert a.steps == 2000

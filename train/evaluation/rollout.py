@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ema_env.batched import AffineRollout, BatchedEMA, run_affine
+from ema_env.batched import AffineRollout, BatchedEMA, run_affine, run_linear_policy
 from ema_env.config import EnvConfig
 from ema_env.cost import stage_utility, terminal_cost
 
@@ -42,6 +42,10 @@ class RowController(Protocol):
     #: ``affine_law()`` gives it after :meth:`start` as ``(K (rows, N, 6), f (rows, N), Kw (rows, W))``
     #: (:class:`controllers.law.FeedbackLaw`) and the engine runs its rows in the compiled loop.
     #: compilable: bool
+    #: Optional: whether the controller is a linear map of its observation (a trained linear agent);
+    #: then ``linear_policy(obs)`` gives the keyword arguments of
+    #: :func:`ema_env.batched.run_linear_policy` for rows whose first observations are ``obs``.
+    #: compilable_linear: bool
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         """Episodes begin; ``references[i]`` is ``r_0 … r_N`` of row ``i``."""
@@ -117,6 +121,13 @@ def _use_compiled(compiled: bool | None) -> bool:
     return os.environ.get(COMPILED_ENV, "1").strip().lower() not in ("0", "false", "no", "off")
 
 
+def _compilable(c: RowController) -> bool:
+    """Whether the compiled loop can run ``c``'s rows: an affine law on the state
+    (``compilable``: ``affine_law()``) or a linear map of the observation (``compilable_linear``:
+    ``linear_policy(obs)``, a trained linear agent)."""
+    return bool(getattr(c, "compilable", False) or getattr(c, "compilable_linear", False))
+
+
 def _seeded_core(config: EnvConfig, seeds: Sequence[int]) -> tuple[BatchedEMA, list[np.ndarray]]:
     """A batched simulator of ``len(seeds)`` rows, row ``i`` reset with ``seeds[i]``, and the rows'
     references ``r_0 … r_N``."""
@@ -161,7 +172,7 @@ def simulate(
         raise ValueError(f"seeds: {len(row_seeds)} given for {n} rows")
     bounds = np.cumsum([0] + [c.rows for c in controllers])
     fast = _use_compiled(compiled)
-    in_loop = [j for j, c in enumerate(controllers) if not (fast and getattr(c, "compilable", False))]
+    in_loop = [j for j, c in enumerate(controllers) if not (fast and _compilable(c))]
     # one simulator per compiled controller, one for the rows stepped in Python
     cores: dict[int, tuple[BatchedEMA, list[np.ndarray]]] = {}
     for j in range(len(controllers)):
@@ -179,8 +190,12 @@ def simulate(
     episodes: list[Episode | None] = [None] * n
     done = 0
     for j, (core, refs) in cores.items():
-        K, f, Kw = controllers[j].affine_law()
-        out = run_affine(core, K, f, Kw, full_information=bool(getattr(controllers[j], "full_information", False)))
+        c = controllers[j]
+        if getattr(c, "compilable", False):
+            K, f, Kw = c.affine_law()
+            out = run_affine(core, K, f, Kw, full_information=bool(getattr(c, "full_information", False)))
+        else:
+            out = run_linear_policy(core, **c.linear_policy(core.observe()))
         done = max(done, int(out.steps.max()))
         for r in range(core.n):
             episodes[bounds[j] + r] = _affine_episode(out, r, refs[r], row_seeds[bounds[j] + r], config.episode_steps)

@@ -17,7 +17,7 @@ through the same object. Per step it
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -26,7 +26,7 @@ from ema_env.config import EnvConfig
 
 from .residual import BaseController, residual_action
 
-__all__ = ["AgentRows", "push_frame"]
+__all__ = ["AgentRows", "LinearActor", "linear_actor", "push_frame"]
 
 
 def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -37,6 +37,107 @@ def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
     out[:, :-d] = stack[:, d:]
     out[:, -d:] = frame
     return out
+
+
+@dataclass(frozen=True)
+class LinearActor:
+    """A deterministic actor that is one linear map of the (normalised) observation, as the numpy
+    actor computes it: ``x = clip((float32(o) − mean) / std, ±clip_obs)`` (no normalisation when
+    ``mean`` is None), ``a = post(W x + b)`` with ``post`` "none", "clip" (to ``[low, high]``) or
+    "tanh". For a policy scheduled on ``log10 Q1`` (``nodes``), ``W``/``b`` are per node (n, d),
+    (n,) and act on ``x`` without its last entry ``q``, weighted by
+    :func:`~train.rl.gain_schedule.schedule_weights` of ``q``."""
+
+    W: np.ndarray
+    b: np.ndarray
+    mean: np.ndarray | None
+    std: np.ndarray | None
+    clip_obs: float
+    post: str
+    low: float
+    high: float
+    nodes: np.ndarray | None = None
+
+    def transform(self, obs: np.ndarray) -> np.ndarray:
+        """``x`` of observations (n, D)."""
+        x = np.asarray(obs, dtype=np.float32).astype(np.float64)
+        return x if self.mean is None else np.clip((x - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+
+    def gains(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per row ``(W (n, D), b (n,))`` on the whole normalised observation for rows whose
+        observations are ``obs`` (n, D): constant for a plain actor; for a scheduled one, fixed by
+        the episode's ``q`` (the last entry, constant within an episode)."""
+        n = obs.shape[0]
+        if self.nodes is None:
+            return np.broadcast_to(self.W, (n, self.W.shape[-1])).copy(), np.full(n, float(self.b))
+        from .gain_schedule import schedule_weights
+
+        w = schedule_weights(self.transform(obs)[:, -1], self.nodes)  # (n, nodes)
+        W = np.zeros((n, obs.shape[1]))
+        W[:, :-1] = w @ self.W
+        return W, w @ self.b
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (n,) as the compiled loop computes them (per row: its gains, then the map)."""
+        x = self.transform(obs)
+        W, b = self.gains(obs)
+        y = np.einsum("nd,nd->n", W, x) + b
+        if self.post == "tanh":
+            return np.tanh(y)
+        return np.clip(y, self.low, self.high) if self.post == "clip" else y
+
+
+def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], check_samples: int = 256,
+                 tol: float = 1e-12, seed: int = 1) -> LinearActor | None:
+    """The agent's actor as a :class:`LinearActor` if it is one (ARS, LSPI and its ``Q1`` schedule;
+    one action, no frame stack, no residual base), checked against ``reference`` (the numpy actor
+    the rollout engine would otherwise call) on random observations to ``tol``; else None."""
+    if agent.frame_stack != 1 or agent.residual is not None or int(np.prod(agent.action_space.shape)) != 1:
+        return None
+    from .fast_actor import _actor_layers
+    from .gain_schedule import ScheduledLinearPolicy
+
+    policy = agent.model.policy
+    nodes = None
+    low, high = float(agent.action_space.low[0]), float(agent.action_space.high[0])
+    if isinstance(policy, ScheduledLinearPolicy):
+        nodes, Wn, bn = policy.gains()
+        W, b, post, low, high = Wn[:, 0, :], bn[:, 0], "clip", -1.0, 1.0
+    else:
+        try:
+            found = _actor_layers(agent.model)
+        except Exception:  # noqa: BLE001 - any surprise: not a linear actor
+            found = None
+        if found is None:
+            return None
+        layers, post = found
+        kinds = [kind for kind, _ in layers]
+        if kinds == ["linear", "tanh"] and post == "none":
+            post = "tanh"
+        elif kinds != ["linear"]:
+            return None
+        Wt, bias = layers[0][1]
+        W, b = Wt[:, 0].copy(), float(bias[0])
+    norm = agent.normalizer
+    mean = std = None
+    clip_obs = np.inf
+    if norm is not None and getattr(norm, "norm_obs", False):
+        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
+        std = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
+        clip_obs = float(norm.clip_obs)
+    actor = LinearActor(W, np.asarray(b, dtype=np.float64), mean, std, clip_obs, post, low, high, nodes)
+    d = int(np.prod(agent.model.observation_space.shape))
+    rng = np.random.default_rng(seed)
+    centre, spread = (mean, 3.0 * std) if mean is not None else (0.0, 1.0)
+    probe = centre + spread * rng.uniform(-1, 1, size=(check_samples, d))
+    if nodes is not None:
+        probe[:, -1] = rng.uniform(nodes[0] - 1.0, nodes[-1] + 1.0, size=check_samples)
+    probe = probe.astype(np.float32)
+    want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
+    got = actor(probe)
+    if want.shape != got.shape or not np.allclose(got, want, rtol=tol, atol=tol):
+        return None
+    return actor
 
 
 class AgentRows:
@@ -67,6 +168,15 @@ class AgentRows:
         self._residual = agent.residual
         self._stack: np.ndarray | None = None
         self._base: BaseController | None = None
+        #: the actor as one linear map of the observation (else None): the rollout engine then runs
+        #: the rows in its compiled loop (:meth:`linear_policy`)
+        self.linear = linear_actor(agent, actor) if self._frames == 1 and self._residual is None else None
+        # Not with a normalised observation: the compiled dot product sums in another order than
+        # numpy's, and after the normalisation (large weights on small-variance entries) the
+        # difference moves float32 roundings of the observation: ~1e-10 in J instead of ~1e-14.
+        runs = agent.trained_config if config is None else config
+        self.compilable_linear = (self.linear is not None and self.linear.mean is None
+                                  and runs.observation == "state")
         if self._residual is not None:
             trained = agent.trained_config
             design = trained if config is None else replace(config, weights=trained.weights)
@@ -95,6 +205,20 @@ class AgentRows:
         if self._base is not None:
             a = residual_action(a_base[:, None], self._residual.scale, np.asarray(a, dtype=np.float64))
         return a
+
+    def linear_policy(self, obs: np.ndarray) -> dict[str, Any]:
+        """Keyword arguments of :func:`ema_env.batched.run_linear_policy` for rows whose first
+        observations are ``obs`` (rows, D) (with a ``Q1`` schedule the gains follow each row's ``Q1``).
+
+        Raises:
+            RuntimeError: the actor is not linear (``compilable_linear`` is false).
+        """
+        if self.linear is None:
+            raise RuntimeError("linear_policy: this agent's actor is not a linear map of its observation")
+        lin = self.linear
+        W, b = lin.gains(obs)
+        return {"W": W, "b": b, "mean": lin.mean, "std": lin.std, "clip_obs": lin.clip_obs, "post": lin.post,
+                "low": lin.low, "high": lin.high, "round_obs": True}
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """The rollout engine's call: normalised actions (rows,)."""
