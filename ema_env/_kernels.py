@@ -57,14 +57,13 @@ def plant_arrays(config: Any) -> tuple:
     par[P_PROC] = 1.0 if (config.process_std > 0 or config.temperature_std > 0) else 0.0
     par[P_H1] = config.preview_steps + 1
     if model.thermal_model == "abs":
-        IX = np.ascontiguousarray(model._iw7)
-        IW = np.ascontiguousarray(model._iw)
+        IX, IW = model._iw7, model._iw
     else:
         IX = np.zeros((7, 0))
         IW = np.zeros(0)
-    return (par, np.ascontiguousarray(model._ABT), IX, IW, np.ascontiguousarray(weights.Q),
-            np.ascontiguousarray(weights.S_N), np.ascontiguousarray(model.E[0]),
-            np.ascontiguousarray(config.envelope, dtype=np.float64))
+    # writable C-contiguous copies: a read-only array is another type to numba (another compilation)
+    return tuple(np.array(x, dtype=np.float64, order="C") for x in (
+        par, model._ABT, IX, IW, weights.Q, weights.S_N, model.E[0], config.envelope))
 
 
 @nb.njit(cache=True, fastmath={"contract"})
