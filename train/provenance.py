@@ -9,6 +9,8 @@ repository (or the installed package) is written relative to the repository root
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import importlib.metadata as md
 import os
 import platform
@@ -16,11 +18,11 @@ import re
 import shlex
 import subprocess
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PROJECT_ROOT", "command_line", "portable_path", "project_version", "versions"]
+__all__ = ["PROJECT_ROOT", "command_line", "invocation", "portable_path", "project_version", "versions"]
 
 #: The folder that holds the ``train`` package (the repository root in a source checkout).
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
@@ -44,9 +46,27 @@ def project_version() -> str:
         return "unknown"
 
 
+#: The arguments of the command being run (set by :func:`invocation`); None: ``sys.argv[1:]``.
+_ARGV: contextvars.ContextVar[tuple[str, ...] | None] = contextvars.ContextVar("argv", default=None)
+
+
+@contextlib.contextmanager
+def invocation(argv: Sequence[str]) -> Iterator[None]:
+    """Within the block, :func:`command_line` records ``argv`` (what ``train.cli.main(argv)`` was
+    given, e.g. by a program that calls it in-process) instead of ``sys.argv[1:]``."""
+    token = _ARGV.set(tuple(argv))
+    try:
+        yield
+    finally:
+        _ARGV.reset(token)
+
+
 def command_line(argv: Sequence[str] | None = None, program: str = "ema-degradation") -> str:
-    """The command as the user typed it: ``program`` and the arguments (default ``sys.argv[1:]``),
-    shell-quoted; never the interpreter's or the script's absolute path."""
+    """The command as the user typed it: ``program`` and the arguments (default: those given to
+    ``train.cli.main``, else ``sys.argv[1:]``), shell-quoted; never the interpreter's or the
+    script's absolute path."""
+    if argv is None:
+        argv = _ARGV.get()
     args = list(sys.argv[1:] if argv is None else argv)
     return shlex.join([program, *args])
 

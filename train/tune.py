@@ -30,8 +30,8 @@ spaces: :mod:`train.rl.search_space`. Torch, OpenMP and BLAS: ``--threads`` (def
 
 Output folder: ``study.journal`` (the study), ``trials/trial_<n>/`` (each trial's run folder),
 ``tune.json`` (the command, the settings, every trial's state, value, parameters, seeds and run
-folder), ``best.yml`` (a zoo-format hyperparameters file with the best trial's configuration),
-``.lock`` (one search per folder at a time; workers on other machines join with the library's
+folder), ``best.yml`` (the best trial's configuration as a hyperparameters file that both
+``ema-degradation train`` and rl-baselines3-zoo train from), ``.lock`` (one search per folder at a time; workers on other machines join with the library's
 :func:`tune_worker`). The folder must be new, empty, or one of the same study (same algorithm,
 ``--study-name`` and settings), which is then continued; any other folder is refused before
 anything in it changes (:func:`check_tune_folder`).
@@ -329,7 +329,9 @@ def run_tune(spec: TuneSpec, out: str | Path, *, workers: int = 1, address: str 
             head = (f"# The best of {summary['counts']['COMPLETE']} completed trials of `{record['command']}`:\n"
                     f"# trial {best['number']}, best validation J = {best['value']:.6g} (seeds "
                     f"{min(best['seeds'])}–{max(best['seeds'])}). See tune.json.\n")
-            atomic_write_text(out / "best.yml", head + yaml.safe_dump({ENV_ID: entry}, sort_keys=False))
+            from .rl.hyperparams import zoo_file  # rl-baselines3-zoo trains from best.yml too
+
+            atomic_write_text(out / "best.yml", head + yaml.safe_dump(zoo_file(entry, ENV_ID), sort_keys=False))
             log(f"tune: best trial {best['number']}: J = {best['value']:.6g} → {out / 'best.yml'}")
         counts = summary["counts"]
         log("tune: " + ", ".join(f"{v} {k.lower()}" for k, v in counts.items() if v))

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..errors import UsageError
-from ..provenance import project_version
+from ..provenance import invocation, project_version
 from . import bench, compare, evaluate, optima, pareto, report, reproduce, sweep, tune
 from . import train as train_cmd
 
@@ -67,6 +67,7 @@ def build_parser() -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line (``argv`` default: ``sys.argv[1:]``); returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    typed = tuple(argv)  # recorded as the command in results files (train.provenance.command_line)
     debug = "--debug" in argv  # accepted anywhere on the line
     argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
@@ -77,7 +78,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     prog = f"ema-degradation {args.command}"
     try:
-        return int(args.func(args) or 0)
+        with invocation(typed):
+            return int(args.func(args) or 0)
     except UsageError as exc:
         if debug:
             traceback.print_exc()
