@@ -15,40 +15,52 @@ where the current keeps its sign within a group). The preview is ``r_k … r_{k+
 controller reads the episode's reference (as :class:`controllers.LQTPolicy` does) but uses only
 these ``h + 1`` samples at step ``k``.
 
+Horizon: ``horizon=None`` (default) is :func:`horizon_for` the config's ``Q1`` (50 up to
+``Q1 = 1e8``, doubled per decade above): the thermal costate is slow, so the window must grow
+with the weight on heating.
+
 Terminal cost ``V_f`` (``terminal=``):
 
-- ``"dare"`` (default): ``(x_h − x̄)ᵀ P∞_xx (x_h − x̄)`` with ``P∞`` the stabilising solution of
-  the linear model's DARE on the augmented LQ of :mod:`controllers.problem` (verified by
+- ``"tail"``: the whole episode's exact value function at ``k + h`` with the reference held at
+  ``r_{k+h}`` after the preview, ``V(z) = zᵀP_{k+h}z − 2 r_{k+h} w_{k+h}ᵀ z`` (one backward pass
+  of the exact LQT per episode, :mod:`controllers.exact`); it carries the thermal costate and is
+  the env's ``Φ_N`` at the episode's end. Linear plan and ``solver="riccati"`` only;
+- ``"dare"``: ``(x_h − x̄)ᵀ P∞_xx (x_h − x̄)`` with ``P∞`` the stabilising solution of the linear
+  model's DARE on the augmented LQ of :mod:`controllers.problem` (verified by
   :func:`controllers.solve_dare`) and ``x̄`` the plant's steady state at ``C1 x̄ = r_{k+h}``
-  (zero for ``task="regulate"``); the ``d`` block is not used (the level of ``d`` has no
-  steady state, and the linear model's "cooling" price ``P∞_dd`` means nothing for ``|i|``);
+  (zero for ``task="regulate"``); the ``d`` block is not used (the level of ``d`` has no steady
+  state, and the linear model's "cooling" price ``P∞_dd`` means nothing for ``|i|``);
 - ``"dare_plant"``: the same around ``x̄`` with ``P∞`` of the plant-only LQ that prices the
   heating rate ``Δd ≈ A3 x + B2 u`` (``Qx = C1ᵀQC1 + A3ᵀQ1A3``, cross term ``A3ᵀQ1B2``,
-  ``R + B2ᵀQ1B2`` on ``A1, B1``; no ``d`` state, so no price for "cooling back" the heat that
-  the linear model's unstable ``d`` mode would charge);
+  ``R + B2ᵀQ1B2`` on ``A1, B1``);
 - ``"env"``: the env's terminal term ``Φ`` (S̄_N, P̄_N, eq. (25)) at the horizon's end;
 - ``"none"``;
-- ``"auto"`` (default): ``"dare"`` for ``task="track"``, ``"dare_plant"`` for ``"regulate"``.
-  Measured (H = 50, abs model, Q1 = 1e8): on tracking both give the same cost, ``"dare"`` with
-  fewer OSQP iterations (``"dare_plant"`` stalls OSQP for hundreds of steps on some sine
-  episodes); on the regulator ``"dare"`` costs 1.5-2x the optimum at H = 30 and ``"dare_plant"``
-  1.002x. ``"env"`` and ``"none"`` cost about the same as ``"dare"`` on tracking but make
-  OSQP hit its iteration cap at most steps (7-8 ms per step).
+- ``"auto"`` (default): ``"tail"`` for the linear plan with the Riccati solver; otherwise
+  ``"dare"`` for ``task="track"`` and ``"dare_plant"`` for ``"regulate"``.
 
 At the episode's end (``k + h = N``) ``V_f`` is the env's ``Φ_N`` iff ``config.terminal_cost``,
 so that with ``H ≥ N`` the controller solves the whole remaining problem at every step.
 
-Solver: OSQP (ADMM with a cached sparse LDLᵀ factorisation of the KKT matrix): the QPs are
-small (~600 variables for ``H = 50, P = 4``), have the same matrices at every step (only the
-linear cost term and the initial-state bounds change, updated in place with ``update``), and a
-solution shifted by one stage is an excellent warm start, so a step costs a few tens of cheap
-iterations; an interior-point method would refactorise at every iteration and cannot be warm
-started. ``max_iter`` caps the work per step (the last iterate is applied if the cap is hit;
-``stats()`` counts it). Temperatures in millikelvin: in kelvin the heat rows are 1e6 below
-the plant rows and OSQP hits its iteration limit.
+Solvers (``solver=``):
+
+- ``"riccati"`` (default): each step's QP solved by Riccati recursions over the horizon (compiled,
+  :func:`controllers._kernels.mpc_plan`) inside an active-set loop started from the previous plan
+  shifted by one stage: each stage's input is free or at a bound ``±action_limit``, and on the
+  ``"abs"`` plan each node group's current has a fixed sign or is held at zero (the kink of
+  ``|i|``, kept where the subgradient condition holds). The same problem as the QP above wherever
+  the heat price is positive. A step whose active set does not settle is solved by OSQP
+  (``stats()`` and :meth:`MPCController.step_times` count them).
+- ``"osqp"``: the QP above by OSQP (ADMM with a cached sparse LDLᵀ factorisation of the KKT
+  matrix; the matrices are the same at every step, the linear cost term and the initial-state
+  bounds updated in place, the previous solution shifted by one stage as the warm start).
+  ``max_iter`` caps the work per step (the last iterate is applied if the cap is hit; ``stats()``
+  counts it). Temperatures in millikelvin: in kelvin the heat rows are 1e6 below the plant rows
+  and OSQP hits its iteration limit.
+
+Step times and ``J / J*`` of both solvers: ``ema-degradation bench mpc`` (docs/optimum.md).
 
     from controllers.mpc import MPCPolicy
-    pol = MPCPolicy(env, horizon=50)
+    pol = MPCPolicy(env)                     # horizon_for(Q1), the Riccati solver
     action, _ = pol.predict(obs, episode_start=np.array([True]))
 """
 
