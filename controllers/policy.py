@@ -96,11 +96,8 @@ def step_counter(env: Any) -> Callable[[], np.ndarray] | None:
     if env is None or isinstance(env, EnvConfig):
         return None
     base = getattr(env, "unwrapped", None)  # (of an SB3 VecEnv too: the innermost VecEnv)
-    if isinstance(getattr(base, "elapsed_steps", None), np.ndarray):  # the native vector env: one per row
+    if isinstance(getattr(base, "elapsed_steps", None), np.ndarray):  # native vector env, make_sb3_vec_env
         return lambda: base.elapsed_steps
-    core = getattr(base, "_core", None)  # the rows of make_sb3_vec_env's
-    if isinstance(getattr(core, "k", None), np.ndarray):
-        return lambda: core.k
     if is_sb3_vec_env(env):  # e.g. a DummyVecEnv of gymnasium envs
         try:
             env.get_attr("elapsed_steps")

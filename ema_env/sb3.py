@@ -112,6 +112,12 @@ class EMADegradationSB3VecEnv(VecEnv):
                 obs[i] = core.observe(np.array([i]))[0]
         return obs, out["reward"], dones, infos
 
+    @property
+    def elapsed_steps(self) -> np.ndarray:
+        """Steps taken in the current episode of each sub-environment, shape (n_envs,) int64 (a
+        copy; 0 right after a reset), as ``EMADegradationEnv.elapsed_steps`` of each."""
+        return self._core.k.copy()
+
     def close(self) -> None:
         return None
 

@@ -393,3 +393,24 @@ def test_sb3_ppo_smoke_and_evaluate_policy():
             done = te or tr
         expected.append(total)
     np.testing.assert_allclose(sorted(returns), sorted(expected), rtol=1e-5)
+
+
+def test_sb3_adapter_elapsed_steps_counts_each_row_like_the_single_env():
+    """``make_sb3_vec_env(...).elapsed_steps`` after steps and an auto-reset, against single envs
+    stepped with the same actions (their own ``elapsed_steps``)."""
+    import gymnasium as gym
+
+    from ema_env.sb3 import make_sb3_vec_env
+
+    venv = make_sb3_vec_env(n_envs=2, seed=3, episode_steps=4)
+    venv.reset()
+    singles = [gym.make("EMADegradation-v0", episode_steps=4).unwrapped for _ in range(2)]
+    for i, e in enumerate(singles):
+        e.reset(seed=3 + i)
+    for k in range(6):
+        venv.step(np.zeros((2, 1), dtype=np.float32))
+        for e in singles:
+            _, _, term, trunc, _ = e.step(np.zeros(1, dtype=np.float32))
+            if term or trunc:
+                e.reset()
+        np.testing.assert_array_equal(venv.elapsed_steps, [e.elapsed_steps for e in singles], err_msg=f"step {k}")
