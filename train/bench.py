@@ -29,7 +29,13 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
   common episodes) by :class:`train.rl.batched_ars.BatchedARS` (one candidate per row of a
   16-row env) against sb3-contrib's ``ARS`` (candidates one after the other on one env), the
   same candidates and episodes; goal ≥ 5×, and the same returns (float32).
-- ``bench all``: every benchmark (``sweep`` too).
+- ``bench compare``: the main job's wall time by phase (imports, configurations, agents loaded,
+  rollouts by policy family, optima, plots, writing) in a fresh process with an empty optimum
+  cache, against the same scenarios stepped with the zero policy alone (the env's own floor), and
+  its peak memory (:mod:`train.bench_compare`; ``--quick``: ``compare --quick``, goal ≤ 20 s;
+  full: goals ≤ 90 s and ≤ 1.5 GB; ``--horizon N`` caps the episodes, ``--workers N`` is
+  compare's, default 1).
+- ``bench all``: every benchmark (``sweep`` and ``compare`` too).
 """
 
 from __future__ import annotations
@@ -247,7 +253,7 @@ def print_report(title: str, res: dict[str, Any]) -> None:
         print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
-BENCHMARKS = ("env", "lqt", "optimal", "mpc", "ars", "sweep", "all")
+BENCHMARKS = ("env", "lqt", "optimal", "mpc", "ars", "sweep", "compare", "all")
 
 
 def _optimal_cases(cases: list[tuple[str, dict[str, Any], int]], gap_tol: float = 1e-3) -> list[dict[str, Any]]:
@@ -510,9 +516,9 @@ def bench_ars(quick: bool = False) -> dict[str, Any]:
             "goals": {"rows_vs_sequential": 5.0}}
 
 
-def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
+def run_benchmarks(which: str, quick: bool = False, horizon: int | None = None, workers: int = 1) -> dict[str, Any]:
     """Run the benchmark(s) ``which`` (:data:`BENCHMARKS`), printing each report; returns them all
-    with the machine they ran on."""
+    with the machine they ran on (``horizon``, ``workers``: of ``bench compare``)."""
     report: dict[str, Any] = {
         "machine": {"python": platform.python_version(), "processor": platform.machine(), "cpus": os.cpu_count()},
     }
@@ -544,4 +550,12 @@ def run_benchmarks(which: str, quick: bool = False) -> dict[str, Any]:
     if which in ("sweep", "all"):
         report["sweep"] = bench_sweep(quick=quick)
         print_report("sweep on a local Ray against two runs at a time by hand (s)", report["sweep"])
+    if which in ("compare", "all"):
+        from .bench_compare import bench_compare, print_compare
+
+        report["compare"] = bench_compare(quick=quick, horizon=horizon, workers=workers)
+        print_report("compare: wall time by phase, against the zero policy alone",
+                     {k: v for k, v in report["compare"].items()
+                      if k in ("ratios", "goals", "lower_is_better", "suite", "horizon", "workers", "wall_s")})
+        print_compare(report["compare"])
     return report

@@ -1,0 +1,171 @@
+"""``--workers`` and ``pareto --address``: the same numbers, bit for bit and in the same order, as
+the run in one process; the flags refused before any work; the optimum cache shared by workers;
+the peak memory and phase times recorded; ``bench compare``'s phases."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from train.cli import main
+
+TINY_PARETO = ["pareto", "--episodes", "2", "--q1", "1e2", "1e8", "--env-kwargs", "episode_steps:200", "--no-progress"]
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    """An empty optimum cache of the test's own (the workers inherit the variable)."""
+    monkeypatch.setenv("EMA_DEGRADATION_CACHE", str(tmp_path / "cache"))
+
+
+def _run(argv: list[str], capsys) -> str:
+    code = main(argv)
+    out, err = capsys.readouterr()
+    assert code == 0, out + err
+    return out
+
+
+def test_compare_with_two_workers_equals_one(tmp_path, capsys):
+    runs = {}
+    for w in ("1", "2"):
+        out = _run(["compare", "--quick", "--horizon", "200", "--no-plots", "--no-progress", "--workers", w,
+                    "-o", str(tmp_path / w)], capsys)
+        assert "peak memory" in out
+        runs[w] = json.loads((tmp_path / w / "results.json").read_text())
+        timing = json.loads((tmp_path / w / "timing.json").read_text())
+        assert timing["workers"] == int(w)
+        assert timing["peak_rss_MB"]["self"] > 50  # a Python process with numpy: tens of MB at least
+        assert {"agents_loaded", "rollouts", "optima", "writing"} <= set(timing["phases_s"])
+        assert {"rollouts_analytic", "rollouts_agents", "rollouts_mpc"} <= set(timing["work_s"])
+        if w == "2":  # the rollouts ran in worker processes (they have ended: their peak is counted)
+            assert timing["peak_rss_MB"]["children"] > 50
+    one, two = runs["1"]["rows"], runs["2"]["rows"]
+    assert [(r["policy"], r["scenario"]) for r in one] == [(r["policy"], r["scenario"]) for r in two]
+    assert len({r["policy"] for r in one}) > 10 and any(r["policy"] == "sac" for r in one)  # agents included
+    assert one == two  # every number, bit for bit (JSON keeps float64 round-trip exact)
+    assert runs["1"]["summary"] == runs["2"]["summary"]
+    assert (tmp_path / "1" / "results.csv").read_bytes() == (tmp_path / "2" / "results.csv").read_bytes()
+
+
+def test_pareto_with_two_workers_equals_one(tmp_path, capsys):
+    for w in ("1", "2"):
+        _run([*TINY_PARETO, "--workers", w, "-o", str(tmp_path / w)], capsys)
+    one, two = (json.loads((tmp_path / w / "pareto.json").read_text())["points"] for w in ("1", "2"))
+    assert len(one) == 2 * 6 and one == two
+    assert (tmp_path / "1" / "pareto.csv").read_bytes() == (tmp_path / "2" / "pareto.csv").read_bytes()
+    timing = json.loads((tmp_path / "2" / "timing.json").read_text())
+    assert timing["workers"] == 2 and timing["peak_rss_MB"]["children"] > 50
+
+
+def test_pareto_on_a_local_ray_equals_one_process(tmp_path, capsys):
+    ray = pytest.importorskip("ray")
+    _run([*TINY_PARETO, "--workers", "1", "-o", str(tmp_path / "one")], capsys)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    try:
+        address = ray.get_runtime_context().gcs_address  # host:port of this Ray's head
+        out = _run([*TINY_PARETO, "--address", address, "-o", str(tmp_path / "ray")], capsys)
+        assert f"Ray at {address}, 2 CPUs" in out
+        assert ray.is_initialized()  # the command did not shut down a Ray it did not start
+    finally:
+        ray.shutdown()
+    one, on_ray = (json.loads((tmp_path / d / "pareto.json").read_text())["points"] for d in ("one", "ray"))
+    assert one == on_ray
+    assert json.loads((tmp_path / "ray" / "timing.json").read_text())["address"] == address
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "two", "1.5"])
+@pytest.mark.parametrize("command", ["compare", "evaluate", "pareto"])
+def test_bad_workers_are_refused_before_any_work(tmp_path, capsys, command, value):
+    out = tmp_path / "out"
+    code = main([command, "--workers", value, "-o", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith(f"ema-degradation {command}: error: argument --workers: ")
+    assert "positive integer" in err and repr(value) in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--address", "127.0.0.1:1", "--workers", "2"], "--workers sizes the worker processes of this machine"),
+    (["--address", "no-port-here"], "--address no-port-here: not a Ray address"),
+    (["--address", "127.0.0.1:1"], "--address 127.0.0.1:1: no Ray head answers there"),
+])
+def test_pareto_address_refused_before_any_work(tmp_path, capsys, extra, message):
+    out = tmp_path / "out"
+    code = main([*TINY_PARETO, *extra, "-o", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not out.exists()
+
+
+def test_workers_share_the_optimum_cache(tmp_path):
+    """Two pools on the same two workers solve the same episode at once: both get the optimum
+    solved here in this process, and the cache holds it once, readable, with no temporary file."""
+    from ema_env.config import make_config
+    from train.evaluation.optimum import OptimumPool, certified_optimum, episode_start
+    from train.evaluation.parallel import LocalPool, SharedOptimumPool
+
+    cfg = make_config(thermal_model="abs", episode_steps=60)
+    ref, z0 = episode_start(cfg, 7)
+    cache = tmp_path / "shared"
+    with LocalPool(2) as executor:
+        a = SharedOptimumPool(executor, cache_dir=cache, shipped=False)
+        b = SharedOptimumPool(executor, cache_dir=cache, shipped=False)
+        ka, kb = a.submit(cfg, ref, z0), b.submit(cfg, ref, z0)
+        got = [a.result(ka), b.result(kb)]
+    here = certified_optimum(cfg, ref, z0)
+    for opt in got:
+        assert opt.J_star == here.J_star and opt.upper_bound == here.upper_bound and not opt.reason
+    files = list((cache / "optimum").iterdir())
+    assert [f.name for f in files] == [f"{ka}.json"]
+    assert json.loads(files[0].read_text())["J_star"] == here.J_star
+    again = OptimumPool(workers=0, cache_dir=cache, shipped=False)  # read back: nothing to solve
+    assert again.result(again.submit(cfg, ref, z0)).J_star == here.J_star
+
+
+def test_bench_compare_reports_its_phases(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    out = _run(["bench", "compare", "--quick", "--horizon", "50", "--json", str(path)], capsys)
+    assert "phase rollouts" in out
+    rep = json.loads(path.read_text())["compare"]
+    phases = rep["phases_s"]
+    assert list(phases)[0] == "imports" and list(phases)[-1] == "other"
+    assert {"imports", "configs", "agents_loaded", "rollouts", "optima", "plots", "writing"} <= set(phases)
+    assert all(v >= 0 for v in phases.values()) and phases["imports"] > 0.05 and phases["agents_loaded"] > 0
+    assert set(rep["rollouts_by_family_s"]) == {"analytic", "mpc", "agents"}
+    # one worker: the families are the rollout phase, split (up to the loop's own bookkeeping)
+    fam = sum(rep["rollouts_by_family_s"].values())
+    assert fam <= phases["rollouts"] + 1e-6 and fam > 0.5 * phases["rollouts"]
+    np.testing.assert_allclose(sum(phases.values()), rep["wall_s"], rtol=1e-9)
+    zero = rep["zero_policy"]
+    assert "agents_loaded" not in zero["phases_s"] or zero["phases_s"]["agents_loaded"] < phases["agents_loaded"]
+    assert rep["ratios"]["wall_over_zero_policy"] == pytest.approx(rep["wall_s"] / zero["wall_s"])
+    assert rep["ratios"]["wall_over_zero_policy"] > 1  # the suite does all the zero policy's work and more
+    assert rep["peak_rss_MB"]["max"] > 50 and rep["goals"]["wall_s"] is None  # no goal for a capped horizon
+
+
+def test_bench_flags_of_compare_only(tmp_path, capsys):
+    code = main(["bench", "env", "--horizon", "50"])
+    _, err = capsys.readouterr()
+    assert code == 2 and "--horizon applies to bench compare" in err
+
+
+def test_agents_travel_as_folders(tmp_path):
+    """A loaded agent goes to a worker as its folder (absolute) and module, and loads there again
+    to an agent that acts the same."""
+    from ema_env.config import make_config
+    from train.evaluation.parallel import AgentFolder
+    from train.rl.agents import PRETRAINED_DIR, load_agent
+
+    agent = load_agent(PRETRAINED_DIR / "td3")
+    ref = AgentFolder.of(agent)
+    assert ref is not None and Path(ref.path).is_absolute() and ref.module == "train.rl.agents"
+    again = ref.load()
+    assert again is not agent and ref.load() is again  # once per process
+    cfg = make_config(**agent.env_kwargs)
+    obs = np.random.default_rng(0).normal(size=(5, cfg.observation_space().shape[0]))
+    np.testing.assert_array_equal(agent.rows(cfg, 5).act(0, obs, obs), again.rows(cfg, 5).act(0, obs, obs))
+    assert AgentFolder.of(object()) is None
