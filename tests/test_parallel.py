@@ -169,3 +169,46 @@ def test_agents_travel_as_folders(tmp_path):
     obs = np.random.default_rng(0).normal(size=(5, cfg.observation_space().shape[0]))
     np.testing.assert_array_equal(agent.rows(cfg, 5).act(0, obs, obs), again.rows(cfg, 5).act(0, obs, obs))
     assert AgentFolder.of(object()) is None
+
+
+def _children(pid: int) -> list[int]:
+    """The live child processes of ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_killed_command_leaves_no_worker_behind(tmp_path):
+    """compare with two workers killed with SIGKILL mid-run (a real process: its workers): its
+    workers end too, and its output pipes close (a worker left running would hold them open)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.Popen([sys.executable, "-m", "train", "compare", "--no-agents", "--no-progress", "--workers", "2",
+                             "-o", str(tmp_path / "c")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env)
+    t0 = time.monotonic()
+    workers: list[int] = []
+    while len(workers) < 2:  # the two workers (the resource tracker is a child too)
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.2)
+        workers = [p for p in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)  # returns: no worker holds the pipes
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z" for p in workers):
+        assert time.monotonic() < deadline, f"workers {workers} outlived the command"
+        time.sleep(0.1)

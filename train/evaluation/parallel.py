@@ -7,7 +7,8 @@ each agent on that group, each certified optimum) and gives them to an executor:
 
 - :class:`LocalPool`: ``concurrent.futures.ProcessPoolExecutor`` with ``workers`` spawned
   processes (fresh interpreters, not forks of a process with BLAS, tqdm and torch threads), their
-  math libraries pinned to one thread each (the environment they start with, and the initializer);
+  math libraries pinned to one thread each (the environment they start with, and the initializer),
+  each ended by the system when the process that started it dies;
 - :class:`RayPool`: each unit a Ray task (one CPU) on the Ray this process is connected to
   (:func:`train.ray_cluster.start_ray`: a local Ray, or a cluster with ``--address``).
 
@@ -23,10 +24,12 @@ same content, never a partial one).
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib
 import multiprocessing
 import os
 import resource
+import signal
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -36,7 +39,7 @@ from typing import Any
 
 from .optimum import OptimumPool, _solve_and_store
 
-__all__ = ["THREAD_VARIABLES", "available_cores", "pin_threads", "LocalPool", "RayPool", "SharedOptimumPool",
+__all__ = ["THREAD_VARIABLES", "available_cores", "pin_threads", "start_worker", "LocalPool", "RayPool", "SharedOptimumPool",
            "AgentFolder", "Phases", "peak_rss_mb"]
 
 #: Environment variables that pin a worker's math libraries to one thread.
@@ -62,6 +65,19 @@ def pin_threads() -> None:
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(1)
+
+
+def start_worker(parent: int) -> None:
+    """A worker process's initializer: :func:`pin_threads`, and (Linux) SIGKILL when ``parent``, the
+    process that started it, dies: a command killed mid-run leaves no worker behind (still
+    computing, holding the command's output pipes open)."""
+    pin_threads()
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() != parent:  # it died before the call
+        os._exit(1)
 
 
 @contextlib.contextmanager
@@ -95,7 +111,7 @@ class LocalPool:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = int(workers)
         self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=pin_threads)
+                                             initializer=start_worker, initargs=(os.getpid(),))
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
         """``fn(*args)`` in a worker (``fn`` and ``args`` picklable). A worker starts when a job
