@@ -13,8 +13,10 @@ each agent on that group, each certified optimum) and gives them to an executor:
   (:func:`train.ray_cluster.start_ray`: a local Ray, or a cluster with ``--address``).
 
 Both have ``submit(fn, *args) -> concurrent.futures.Future``; the results are merged in the order of
-the units, so that a run gives the same numbers, bit for bit, with any executor. Agents are loaded
-in each worker from their folders (never pickled with their torch model). Certified optima go
+the units, so that a run gives the same numbers, bit for bit, with any executor. On this machine
+the agents' units run in the calling process, beside the workers (its agents are loaded; a worker
+would first import torch and load them, seconds each); Ray tasks load them from their folders
+(never pickled with their torch model). Certified optima go
 through :class:`SharedOptimumPool`: the shipped table and the disk cache are read by the caller,
 what they lack is solved on the executor and written to the cache atomically
 (:func:`train.io.write_json`: two workers writing the same optimum replace the file with the
@@ -110,6 +112,8 @@ class LocalPool:
         if int(workers) < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers = int(workers)
+        #: the agents' units run in the calling process, beside the workers (:func:`~train.evaluation.protocol.evaluate`)
+        self.agents_here = True
         self._executor = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
                                              initializer=start_worker, initargs=(os.getpid(),))
 
@@ -141,6 +145,7 @@ class RayPool:
         if not ray.is_initialized():
             raise RuntimeError("RayPool needs a connected Ray (train.ray_cluster.start_ray)")
         self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self.agents_here = False
         self._task = ray.remote(num_cpus=1, max_retries=0)(_pinned_call)
         self._refs: list[Any] = []
 

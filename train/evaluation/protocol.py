@@ -290,15 +290,22 @@ def _unit_cost(unit: Unit, args: tuple) -> float:
 def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs, policies: Sequence[PolicyEntry],
                keep: set[str], executor: Any, bar: Any) -> list[UnitResult]:
     """Every unit's result, in the order of ``units``: in this process (``executor`` None), else
-    on the executor, the costliest first."""
+    on the executor, the costliest first; an executor whose ``agents_here`` is true leaves the
+    agents' units to this process, which runs them meanwhile (its agents are loaded: a worker
+    would first import torch and load them again)."""
     if executor is None:
         return [run_unit(*_unit_args(u, scenarios, run, policies, keep, portable=False), progress=bar.update)
                 for u in units]
-    args = [_unit_args(u, scenarios, run, policies, keep, portable=True) for u in units]
-    order = sorted(range(len(units)), key=lambda j: -_unit_cost(units[j], args[j]))
+    here = [j for j, u in enumerate(units) if u.agent is not None and getattr(executor, "agents_here", False)]
+    away = [j for j in range(len(units)) if j not in here]
+    args = {j: _unit_args(units[j], scenarios, run, policies, keep, portable=True) for j in away}
+    order = sorted(away, key=lambda j: -_unit_cost(units[j], args[j]))
     jobs = {executor.submit(run_unit, *args[j]): j for j in order}
     results: list[UnitResult | None] = [None] * len(units)
     try:
+        for j in here:
+            results[j] = run_unit(*_unit_args(units[j], scenarios, run, policies, keep, portable=False),
+                                  progress=bar.update)
         for job in as_completed(jobs):
             j = jobs[job]
             results[j] = job.result()
