@@ -26,3 +26,16 @@ def test_command_line_outside_main_reads_sys_argv(monkeypatch):
     with invocation(["pareto", "-o", "a b"]):
         assert command_line() == "ema-degradation pareto -o 'a b'"
     assert command_line() == "ema-degradation compare --quick"
+
+
+def test_results_record_the_version(tmp_path, capsys):
+    """``results.json`` records the project's version, as ``pyproject.toml`` states it."""
+    import re
+    from pathlib import Path
+
+    pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    version = re.search(r'^version\s*=\s*"([^"]+)"', pyproject, re.MULTILINE).group(1)
+    out = tmp_path / "ev"
+    assert main(["evaluate", "--policy", "zero", "--scenarios", "heldout_sine_00", "--horizon", "5",
+                 "--no-progress", "-o", str(out)]) == 0, capsys.readouterr().err
+    assert json.loads((out / "results.json").read_text())["version"] == version

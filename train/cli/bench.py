@@ -10,7 +10,7 @@ import train.bench as bench_module
 from ..bench import BENCHMARKS, run_benchmarks
 from ..errors import UsageError
 from ..io import check_output_file, write_json
-from ..provenance import command_line
+from ..provenance import command_line, project_version
 from .options import positive_int
 
 __all__ = ["register", "run"]
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{flag} applies to bench compare (and all), not to bench {args.which}")
     if args.json is not None:
         check_output_file(args.json, "--json")
-    report = {"command": command_line(), **run_benchmarks(args.which, quick=args.quick, horizon=args.horizon,
+    report = {"command": command_line(), "version": project_version(), **run_benchmarks(args.which, quick=args.quick, horizon=args.horizon,
                                                           workers=args.workers or 1)}
     if args.json is not None:
         write_json(args.json, report, indent=2)

@@ -16,7 +16,7 @@ from ..evaluation.parallel import Phases
 from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs, scenario_configs
 from ..io import StagedDir, write_json
-from ..provenance import command_line, portable_path
+from ..provenance import command_line, portable_path, project_version
 from ..rl.agents import PRETRAINED_DIR, find_agents, load_agent
 from .options import OnceList, add_evaluation_flags, parse_key_values
 from .workers import add_workers_flag, print_peak_memory, resolve_workers, run_pools, timing_record
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         run_configs = check_inputs(scen, policies, overrides, configs)
     out = Path(args.out)
     record = {
-        "command": command_line(),
+        "command": command_line(), "version": project_version(),
         "suite": suite_name,
         "scenarios": [s.as_dict() for s in scen],
         "policies": [p.name for p in policies],

@@ -21,7 +21,7 @@ from ..evaluation.parallel import Phases
 from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs
 from ..io import StagedDir, write_json
-from ..provenance import command_line, portable_path
+from ..provenance import command_line, portable_path, project_version
 from .compare import DEFAULT_MPC_STEPS
 from .options import OnceList, add_evaluation_flags, load_agents, parse_key_values
 from .workers import add_workers_flag, print_peak_memory, resolve_workers, run_pools, timing_record
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                                                                              else ""), per_scenario=args.per_scenario)
         if stage is not None:
             record = {
-                "command": command_line(),
+                "command": command_line(), "version": project_version(),
                 "suite": args.suite,
                 "scenarios": [s.as_dict() for s in scen],
                 "policies": [p.name for p in policies],

@@ -18,7 +18,7 @@ from ..evaluation.protocol import check_inputs
 from ..evaluation.scenarios import heldout_scenarios
 from ..io import StagedDir, write_json
 from ..pareto import DEFAULT_Q1_GRID, pareto_points, pareto_scenarios, plot_pareto, write_points
-from ..provenance import command_line, portable_path
+from ..provenance import command_line, portable_path, project_version
 from ..ray_cluster import check_ray_request, start_ray
 from .options import OnceList, accept_negative_numbers, load_agents, parse_key_values
 from .workers import add_workers_flag, print_peak_memory, resolve_workers, run_pools, timing_record
@@ -136,7 +136,7 @@ def _run(args: argparse.Namespace, episodes: list[Any], policies: list[Any], gri
             points = pareto_points(episodes, policies, grid, env_overrides=overrides, optimum_pool=pool,
                                    progress=not args.no_progress, configs=configs, executor=executor, phases=phases)
         thermal = overrides.get("thermal_model", "linear")
-        record = {"command": command_line(), "q1_grid": list(grid), "episodes": [s.as_dict() for s in episodes],
+        record = {"command": command_line(), "version": project_version(), "q1_grid": list(grid), "episodes": [s.as_dict() for s in episodes],
                   "policies": [p.name for p in policies], "env_overrides": overrides,
                   "agents": [portable_path(p.spec.path, out) for p in policies if p.kind == "agent"],
                   "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"}}

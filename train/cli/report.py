@@ -13,7 +13,7 @@ import train.report as report_module
 from ..errors import UsageError, user_input
 from ..evaluation.scenarios import SUITES
 from ..io import StagedDir, atomic_write_text, write_json
-from ..provenance import command_line
+from ..provenance import command_line, project_version
 from ..report import report, to_markdown
 from ..rl.agents import agent_files, read_agent_config
 from .options import positive_int
@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     with StagedDir(args.out, "--out", command="report", inputs=args.runs) as stage:
         rep = report(args.runs, args.suite, args.horizon, progress=sys.stderr.isatty() and not args.no_progress)
         rep["command"] = command_line()
+        rep["version"] = project_version()
         write_json(stage.path / "report.json", rep)
         md = to_markdown(rep)
         atomic_write_text(stage.path / "report.md", md + "\n")

@@ -13,7 +13,7 @@ import train.reproduce as reproduce_module
 from ..errors import UsageError
 from ..evaluation.protocol import scenario_configs
 from ..io import check_output_dir, write_json
-from ..provenance import command_line
+from ..provenance import command_line, project_version
 from ..reproduce import METHODS, check_claims, claim_metrics, plot_figure, reproduce
 from .options import positive_int
 
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     scen, _, runs = reproduce(args.figure, args.method, args.horizon, progress=not args.no_progress)
     dt = scenario_configs(scen[:1])[0].model.dt
     png = plot_figure(out / f"fig{args.figure}.png", args.figure, scen, runs)
-    report: dict[str, Any] = {"command": command_line(), "scenarios": [s.as_dict() for s in scen], "claims": {}}
+    report: dict[str, Any] = {"command": command_line(), "version": project_version(), "scenarios": [s.as_dict() for s in scen], "claims": {}}
     for m in args.method:
         report["claims"][m] = check_claims({q1: claim_metrics(ep, args.figure, dt) for q1, ep in runs[m].items()})
     claims_path = Path(out) / f"fig{args.figure}_claims.json"
