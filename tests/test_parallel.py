@@ -212,3 +212,33 @@ def test_a_killed_command_leaves_no_worker_behind(tmp_path):
     while any(Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z" for p in workers):
         assert time.monotonic() < deadline, f"workers {workers} outlived the command"
         time.sleep(0.1)
+
+
+def test_a_killed_command_leaves_no_optimum_solver_behind(tmp_path):
+    """compare with one worker solving optima (abs, episodes not in the shipped table, no disk
+    cache) killed with SIGKILL while the solver process runs: the solver process ends too."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "EMA_DEGRADATION_CACHE": str(tmp_path / "cache")}
+    proc = subprocess.Popen([sys.executable, "-m", "train", "compare", "--no-agents", "--policy", "exact", "--no-progress",
+                             "--workers", "1", "--no-plots", "--no-cache", "--suite", "heldout", "--horizon", "2999",
+                             "--env-kwargs", "thermal_model:abs", "-o", str(tmp_path / "c")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    t0 = time.monotonic()
+    solvers: list[int] = []
+    while not solvers:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.2)
+        solvers = [p for p in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z" for p in solvers):
+        assert time.monotonic() < deadline, f"solver processes {solvers} outlived the command"
+        time.sleep(0.1)

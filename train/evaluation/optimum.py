@@ -342,9 +342,13 @@ class OptimumPool:
         if self._workers <= 0:
             return (config, reference, z0, path)
         if self._pool is None:
-            # spawn: a fresh interpreter, not a fork of a process with BLAS, tqdm and torch threads
+            from .parallel import start_worker  # (parallel imports this module)
+
+            # spawn: a fresh interpreter, not a fork of a process with BLAS, tqdm and torch threads;
+            # the worker ends with this process, even when it is killed
             self._pool = ProcessPoolExecutor(max_workers=self._workers,
-                                             mp_context=multiprocessing.get_context("spawn"))
+                                             mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=start_worker, initargs=(os.getpid(),))
         return self._pool.submit(_solve_and_store, config, reference, z0, self.gap_tol, path)
 
     def result(self, key: str) -> Optimum:
