@@ -43,7 +43,7 @@ def register(sub: Any) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write trajectory plots")
     p.add_argument("--out", "-o", default="results/compare", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--no-optimum", action="store_true", help="do not compute J* (no J/J*; J/J_exact only)")
-    p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima (~/.cache/ema-degradation)")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the disk cache of optima (~/.cache/ema-degradation); the optima shipped with the package are still used (ema-degradation optima check re-solves them)")
     add_workers_flag(p)
     add_evaluation_flags(p, suite_help="scenario suite (default: default; --quick: quick)")
     p.set_defaults(func=run, suite=None)

@@ -41,7 +41,7 @@ def register(sub: Any) -> None:
     p.add_argument("--no-exact", action="store_true", help="with --agent: do not add the exact LQT (no J/J_exact)")
     p.add_argument("--out", "-o", metavar="DIR", help="write results.csv, summary.csv, results.json here")
     p.add_argument("--no-optimum", action="store_true", help="do not compute J* (no J/J*; J/J_exact only)")
-    p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima (~/.cache/ema-degradation)")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the disk cache of optima (~/.cache/ema-degradation); the optima shipped with the package are still used (ema-degradation optima check re-solves them)")
     add_workers_flag(p)
     add_evaluation_flags(p)
     p.set_defaults(func=run)

@@ -56,7 +56,7 @@ def register(sub: Any) -> None:
                    help="5 held-out episodes (2 random steps, 2 square, 1 sine) and Q1 every second decade")
     p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", action=OnceList,
                    help="environment overrides, e.g. thermal_model:abs")
-    p.add_argument("--no-cache", action="store_true", help="do not read or write cached optima")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the disk cache of optima (~/.cache/ema-degradation); the optima shipped with the package are still used (ema-degradation optima check re-solves them)")
     p.add_argument("--out", "-o", default="results/pareto", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_workers_flag(p)
