@@ -43,7 +43,8 @@ def test_train_refuses_the_exploit_before_anything(tmp_path, capsys):
     code = main(["train", "--algo", "sac", "--hyperparams-file", str(hp), "-n", "64", "-o", str(out)])
     _, err = capsys.readouterr()
     assert code == 2
-    _one_error_line(err, "ema-degradation train: error:", "policy_kwargs", "is not allowed", "nn.Tanh")
+    _one_error_line(err, "ema-degradation train: error:", "policy_kwargs", "torch.os.system", "is not allowed",
+                    "Tanh")
     assert not (tmp_path / "PWNED").exists()
     assert not out.exists()
 

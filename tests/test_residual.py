@@ -26,10 +26,13 @@ def _zero(agent) -> None:
     assert all(float(p.detach().abs().sum()) == 0.0 for p in agent.model.policy.parameters())
 
 
-def test_zero_residual_over_a_shorter_base_window_is_that_causal_lqt(tmp_path):
+def test_zero_residual_over_a_shorter_base_window_is_that_causal_lqt(tmp_path, monkeypatch):
     """``base_preview_steps``: an agent with a 6-step window over the causal LQT of a 2-step
     window; zeroed, its episode is the one of the causal LQT run on an env with a 2-step window
     (and not the 6-step causal LQT's)."""
+    # both sides through the same (Python) stepping of the law: the identity checked here is the
+    # residual's; the compiled loop is checked against the Python one in test_rollout_compiled
+    monkeypatch.setenv("EMA_COMPILED_ROLLOUTS", "0")
     from train.evaluation import Scenario, evaluate, make_policies
     from train.evaluation.policies import PolicyEntry
     from train.rl.agents import load_agent

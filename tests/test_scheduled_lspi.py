@@ -172,10 +172,13 @@ def test_lspi_q1_needs_q1_range(tmp_path, run_cli):
     assert not (tmp_path / "r").exists()
 
 
-def test_zero_lspi_residual_over_the_degradation_blind_base_is_that_tracker(tmp_path):
+def test_zero_lspi_residual_over_the_degradation_blind_base_is_that_tracker(tmp_path, monkeypatch):
     """``--algo residual_lspi --hyperparams base:classical`` with a zero residual: its episode is,
     bit for bit, the causal LQT's on a scenario whose cost has ``Q1 = 0`` (the design the
     evaluation makes for that scenario), and not the degradation-aware causal LQT's."""
+    # both sides through the same (Python) stepping of the law: the identity checked here is the
+    # residual's; the compiled loop is checked against the Python one in test_rollout_compiled
+    monkeypatch.setenv("EMA_COMPILED_ROLLOUTS", "0")
     from train.evaluation import Scenario, evaluate, make_policies
     from train.evaluation.policies import PolicyEntry
     from train.rl.agents import load_agent
