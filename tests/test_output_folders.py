@@ -317,3 +317,17 @@ def test_train_refuses_cuda_on_a_machine_without_it(tmp_path, capsys):
     code, err = cli([*RUNS["train"], "run", "--device", "cuda"], capsys)
     assert_refused(code, err, "--device", "no CUDA device")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_report_refuses_a_run_given_twice(tmp_path, capsys):
+    """``report R R``: one line naming the run, exit 2, before any work (it was a traceback)."""
+    from train.cli import main
+
+    run = tmp_path / "agent"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "train" / "pretrained" / "lspi", run)
+    out = tmp_path / "rep"
+    code = main(["report", str(run), str(run), "--horizon", "5", "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "runs:" in err and "given twice" in err and str(run) in err
+    assert not out.exists()

@@ -33,6 +33,11 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    seen: dict[Path, Path] = {}
+    for r in args.runs:
+        same = seen.setdefault(r.resolve(), r)
+        if same is not r:
+            raise UsageError(f"runs: {r} is given twice" + ("" if str(same) == str(r) else f" (as {same})"))
     for r in args.runs:
         with user_input("runs"):
             model = agent_files(r).model  # a run or agent folder, or a zoo log folder
