@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from cli_checks import assert_user_error, cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -30,20 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SAC = ROOT / "train" / "pretrained" / "sac"
 
 
-def cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    code = main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_user_error(code: int, err: str, *needles: str) -> None:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("ema-degradation") and ": error: " in lines[0], err
-    assert "Traceback" not in err
-    for n in needles:
-        assert n in err, (n, err)
 
 
 # ------------------------------------------------------------------ --env-kwargs, every scenario, up front

@@ -19,12 +19,12 @@ import re
 import gymnasium as gym
 import numpy as np
 import pytest
+from cli_checks import assert_user_error, cli
 
 from ema_env.config import make_config
 from ema_env.references import check_reference_kwargs, generate_reference
 from ema_env.sb3 import make_sb3_vec_env
 from ema_env.validate import MAX_WEIGHT
-from train.cli import main
 from train.evaluation.metrics import ratio, undefined_ratio
 from train.evaluation.optimum import certified_optimum, episode_start
 from train.evaluation.results import fmt
@@ -32,20 +32,6 @@ from train.evaluation.results import fmt
 ENV_ID = "EMADegradation-v0"
 
 
-def cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    code = main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_user_error(code: int, err: str, *needles: str) -> None:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("ema-degradation") and ": error: " in lines[0], err
-    assert "Traceback" not in err
-    for n in needles:
-        assert n in err, (n, err)
 
 
 # ------------------------------------------------------------------ weights

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_checks import assert_user_error, cli
 
 import train.pareto as pareto_module
-from train.cli import main
 from train.errors import UsageError
 from train.evaluation.policies import make_policies
 from train.evaluation.scenarios import Scenario
@@ -20,20 +20,6 @@ EPISODE = Scenario("e0", "heldout", {"episode_steps": 50, "initial_state": "rand
                                      "reference": "random_steps"}, seed=900000)
 
 
-def cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    code = main(argv)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def assert_user_error(code: int, err: str, *needles: str) -> None:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("ema-degradation") and ": error: " in lines[0], err
-    assert "Traceback" not in err
-    for n in needles:
-        assert n in err, (n, err)
 
 
 def test_close_values_get_distinct_names_and_their_own_q1():
