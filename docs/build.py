@@ -286,6 +286,13 @@ BENCH_MEASURES = {
     "vector64_vs_sync64": "vector env (64) over SyncVectorEnv (64)",
     "output_vs_state_single": "single env, noisy outputs over the full state",
     "output_vs_state_vector1024": "vector env (1024), noisy outputs over the full state",
+    "compiled_vs_numpy_batched1024": "compiled step over the numpy step, 1024 rows",
+    "compiled_vs_numpy_batched1": "compiled step over the numpy step, 1 row",
+    "vector1024_vs_10M_per_s": "vector env (1024) over 10 M steps/s",
+    "wall_over_zero_policy": "the suite's wall time over the zero policy's alone",
+    "rollouts_over_zero_policy": "the suite's rollouts over the zero policy's",
+    "wall_s": "the suite's wall time (s)",
+    "peak_GB": "peak memory, the command or its largest worker (GB)",
 }
 
 
@@ -384,6 +391,21 @@ def bench_env(root: Path) -> str:
     return _bench_header(rec) + table(["run", "steps per second"], rates) + "\n" + _goals(r)
 
 
+def bench_compare(root: Path) -> str:
+    """The main job's wall time by phase and by policy family, against the zero policy alone,
+    from docs/results/bench/compare.json."""
+    rec, r = read_bench(root, "compare")
+    wall = r["wall_s"]
+    rows = [[f"phase: {name}", f"{sec:.2f}", f"{sec / wall:.0%}"] for name, sec in r["phases_s"].items()]
+    rows += [[f"rollouts of the {name}", f"{sec:.2f}", f"{sec / wall:.0%}"]
+             for name, sec in r["rollouts_by_family_s"].items()]
+    rows.append(["the same scenarios, zero policy alone", f"{r['zero_policy']['wall_s']:.2f}", ""])
+    peak = r["peak_rss_MB"]
+    head = (f"suite `{r['suite']}`, {r['workers']} worker(s): {wall:.1f} s in all; peak memory "
+            f"{peak['self']:.0f} MB (the command), {peak['children']:.0f} MB (its largest worker)\n\n")
+    return _bench_header(rec) + head + table(["part", "seconds", "share"], rows) + "\n" + _goals(r)
+
+
 # ----------------------------------------------------------------------------------- shipped agents
 
 PRETRAINED = Path("train/pretrained")
@@ -456,6 +478,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     # docs/results/bench/env.json is not committed yet: add a block ``bench-env`` to
     # performance.md once it is (``ema-degradation bench env --json docs/results/bench/env.json``)
     "bench-env": bench_env,
+    "bench-compare": bench_compare,
 }
 
 
