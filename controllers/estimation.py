@@ -130,12 +130,10 @@ STRUCTURES: tuple[str, ...] = ("auto", "augmented", "plant")
 class NotDetectableError(ValueError):
     """The requested estimator cannot exist: an unstable mode is invisible to the sensors.
 
-    Attributes
-    ----------
-    sensors : tuple of str or None
-        The sensor set (when known).
-    modes : list of complex
-        The eigenvalues with ``|λ| ≥ 1`` that fail the PBH test ``rank [A − λI; C] = n``.
+    Attributes:
+        sensors (tuple of str or None): The sensor set (when known).
+        modes (list of complex): The eigenvalues with ``|λ| ≥ 1`` that fail the PBH test
+            ``rank [A − λI; C] = n``.
     """
 
     def __init__(self, message: str, sensors: Sequence[str] | None = None, modes: Sequence[complex] = ()):
@@ -159,29 +157,20 @@ def _positive(name: str, value: Any, *, allow_zero: bool) -> float:
 class SensorModel:
     """Which components of ``z`` are measured, and their Gaussian noise: ``y = C z + v``.
 
-    Parameters
-    ----------
-    sensors : sequence of str
-        Names from :data:`SENSOR_NAMES`; default :data:`DEFAULT_SENSORS`.
-    std : mapping name → σ, sequence of σ (one per sensor) or None
-        Measurement-noise standard deviations in the sensors' units (:data:`SENSOR_UNITS`);
-        missing names take :data:`DEFAULT_SENSOR_STD`. Every σ must be finite and > 0
-        (``V`` must be invertible).
+    Args:
+        sensors (sequence of str): Names from :data:`SENSOR_NAMES`; default :data:`DEFAULT_SENSORS`.
+        std (mapping name → σ, sequence of σ (one per sensor) or None): Measurement-noise
+            standard deviations in the sensors' units (:data:`SENSOR_UNITS`); missing names take
+            :data:`DEFAULT_SENSOR_STD`. Every σ must be finite and > 0 (``V`` must be invertible).
 
-    Attributes
-    ----------
-    C : ndarray (p, 6)
-        Output matrix (:func:`output_matrix`).
-    V : ndarray (p, p)
-        ``diag(σ²)``.
-    p : int
-        Number of measured outputs.
+    Attributes:
+        C (ndarray (p, 6)): Output matrix (:func:`output_matrix`).
+        V (ndarray (p, p)): ``diag(σ²)``.
+        p (int): Number of measured outputs.
 
-    Raises
-    ------
-    ValueError
-        Bad sensor names (see :func:`output_matrix`), a σ for a sensor not in ``sensors``, a
-        σ sequence of the wrong length, or a σ that is not finite and positive.
+    Raises:
+        ValueError: Bad sensor names (see :func:`output_matrix`), a σ for a sensor not in
+            ``sensors``, a σ sequence of the wrong length, or a σ that is not finite and positive.
     """
 
     sensors: tuple[str, ...] = DEFAULT_SENSORS
@@ -231,17 +220,14 @@ class NoiseModel:
     ``z_{k+1} = A z_k + B (u_k + w_k) + e_d w_{d,k}``, so ``W = G Qw Gᵀ = σ_w² B Bᵀ + σ_d² e_d e_dᵀ``
     with the noise input ``G = [B, e_d]`` (6 × 2) and ``Qw = diag(σ_w², σ_d²)``.
 
-    Parameters
-    ----------
-    sigma_w : float, default 1e-2
-        Standard deviation of the input disturbance per sample (rad), >= 0.
-    sigma_d : float, default 1e-4
-        Standard deviation of the direct disturbance of ``d`` per sample (K), >= 0.
+    Args:
+        sigma_w (float, default 1e-2): Standard deviation of the input disturbance per sample
+            (rad), >= 0.
+        sigma_d (float, default 1e-4): Standard deviation of the direct disturbance of ``d`` per
+            sample (K), >= 0.
 
-    Raises
-    ------
-    ValueError
-        Negative or non-finite values.
+    Raises:
+        ValueError: Negative or non-finite values.
     """
 
     sigma_w: float = 1e-2
@@ -277,16 +263,13 @@ def undetectable_modes(A: Any, C: Any, tol: float = 1e-10) -> list[complex]:
     A mode fails when the smallest singular value of ``[A − λI; C]`` is at most
     ``tol · max(1, σ_max)``. ``(A, C)`` is detectable iff the list is empty.
 
-    Parameters
-    ----------
-    A : array_like (n, n)
-    C : array_like (p, n)
-    tol : float
-        Relative rank tolerance.
+    Args:
+        A (array_like (n, n)): The state matrix.
+        C (array_like (p, n)): The output matrix.
+        tol (float): Relative rank tolerance.
 
-    Returns
-    -------
-    list of complex
+    Returns:
+        list of complex: The undetectable eigenvalues (empty iff ``(A, C)`` is detectable).
     """
     A = np.asarray(A, dtype=np.float64)
     C = np.asarray(C, dtype=np.float64)
@@ -312,15 +295,14 @@ def is_detectable(A: Any, C: Any, tol: float = 1e-10) -> bool:
 class SteadyStateKalman:
     """Steady-state Kalman filter of ``(A, C, W, V)`` (all float64).
 
-    Attributes
-    ----------
-    P_prior : (n, n)  a-priori covariance ``P_∞ = P_{k|k−1}``, the dual DARE's solution
-        (``control.dlqe``'s ``P``).
-    P_post : (n, n)  a-posteriori covariance ``P_{k|k} = (I − M C) P_∞``.
-    M : (n, p)  filter gain ``P_∞ Cᵀ S⁻¹`` (``ẑ_{k|k} = ẑ_{k|k−1} + M e_k``).
-    L : (n, p)  predictor gain ``A M`` (``control.dlqe``'s ``L``).
-    S : (p, p)  innovation covariance ``C P_∞ Cᵀ + V``.
-    spectral_radius : float  ``ρ(A − L C) = ρ(A (I − M C)) < 1``.
+    Attributes:
+        P_prior (ndarray (n, n)): A-priori covariance ``P_∞ = P_{k|k−1}``, the dual DARE's
+            solution (``control.dlqe``'s ``P``).
+        P_post (ndarray (n, n)): A-posteriori covariance ``P_{k|k} = (I − M C) P_∞``.
+        M (ndarray (n, p)): Filter gain ``P_∞ Cᵀ S⁻¹`` (``ẑ_{k|k} = ẑ_{k|k−1} + M e_k``).
+        L (ndarray (n, p)): Predictor gain ``A M`` (``control.dlqe``'s ``L``).
+        S (ndarray (p, p)): Innovation covariance ``C P_∞ Cᵀ + V``.
+        spectral_radius (float): ``ρ(A − L C) = ρ(A (I − M C)) < 1``.
     """
 
     P_prior: np.ndarray
@@ -339,22 +321,20 @@ def steady_state_kalman(A: Any, C: Any, W: Any, V: Any, sensors: Sequence[str] |
     equation; better conditioned for small ``V``; residual and ``ρ(A − L C) < 1`` checked), then
     ``S = C P Cᵀ + V``, ``M = P Cᵀ S⁻¹``, ``L = A M``, ``P_post = (I − M C) P``.
 
-    Parameters
-    ----------
-    A : (n, n), C : (p, n), W : (n, n) PSD process-noise covariance, V : (p, p) PD.
-    sensors : names for the error message only.
+    Args:
+        A (array_like (n, n)): The state matrix.
+        C (array_like (p, n)): The output matrix.
+        W (array_like (n, n)): PSD process-noise covariance.
+        V (array_like (p, p)): PD measurement-noise covariance.
+        sensors (sequence of str, optional): Names for the error message only.
 
-    Returns
-    -------
-    SteadyStateKalman
+    Returns:
+        SteadyStateKalman: The stationary covariances and gains.
 
-    Raises
-    ------
-    NotDetectableError
-        ``(A, C)`` is not detectable (the modes are listed).
-    controllers.dare.DAREError
-        Detectable, but no accurate stabilising solution (e.g. a mode on the unit circle not
-        excited by ``W``).
+    Raises:
+        NotDetectableError: ``(A, C)`` is not detectable (the modes are listed).
+        controllers.dare.DAREError: Detectable, but no accurate stabilising solution (e.g. a mode
+            on the unit circle not excited by ``W``).
     """
     A = np.asarray(A, dtype=np.float64)
     C = np.asarray(C, dtype=np.float64)
@@ -434,48 +414,45 @@ class KalmanFilter:
     All rows (episodes) share the sample index ``k``, the covariance recursion and the gains;
     the estimates are an (n_rows, 6) array updated with one matrix product per call.
 
-    Parameters
-    ----------
-    model : EMAModel
-        Plant; ``A``, ``B`` for the covariance recursion, :meth:`EMAModel.step` for the mean.
-    sensors : sequence of str or SensorModel, default ("i_m", "theta_l", "d")
-        Measured outputs (a :class:`SensorModel` also sets their noise).
-    noise : NoiseModel, optional
-        Process noise (default ``NoiseModel()``: σ_w = 0.01 rad, σ_d = 1e-4 K).
-    kind : {"steady", "time_varying"}
-        ``"steady"``: fixed gain ``M_∞`` from the dual DARE. ``"time_varying"``: the gain
-        ``M_k = P_{k|k−1} Cᵀ S_k⁻¹`` of the covariance recursion from ``P0`` (optimal for a
-        Gaussian ``z_0 ~ N(z0_mean, P0)``).
-    structure : {"auto", "augmented", "plant"}
-        ``"augmented"``: filter of the 6-state ``z``. ``"plant"``: filter of the 5 plant states
-        and ``d`` propagated open loop (zero d-row of the gain; requires ``"d"`` not measured and
-        ``A2 = 0``). ``"auto"``: ``"augmented"`` if ``"d"`` is measured, else ``"plant"``.
-    P0 : array_like (6, 6), optional
-        Covariance of the prior ``z_0 ~ N(z0_mean, P0)`` (a-priori at ``k = 0``), symmetric
-        PSD. Default: the stationary a-priori covariance when the structure has one
-        (augmented, detectable), else ``blkdiag(P_x∞, 0)`` (plant part stationary, ``d_0``
-        known exactly, e.g. the winding at ambient temperature).
+    Args:
+        model (EMAModel): Plant; ``A``, ``B`` for the covariance recursion,
+            :meth:`EMAModel.step` for the mean.
+        sensors (sequence of str or SensorModel, default ("i_m", "theta_l", "d")): Measured
+            outputs (a :class:`SensorModel` also sets their noise).
+        noise (NoiseModel, optional): Process noise (default ``NoiseModel()``: σ_w = 0.01 rad,
+            σ_d = 1e-4 K).
+        kind ({"steady", "time_varying"}): ``"steady"``: fixed gain ``M_∞`` from the dual DARE.
+            ``"time_varying"``: the gain ``M_k = P_{k|k−1} Cᵀ S_k⁻¹`` of the covariance recursion
+            from ``P0`` (optimal for a Gaussian ``z_0 ~ N(z0_mean, P0)``).
+        structure ({"auto", "augmented", "plant"}): ``"augmented"``: filter of the 6-state ``z``.
+            ``"plant"``: filter of the 5 plant states and ``d`` propagated open loop (zero d-row
+            of the gain; requires ``"d"`` not measured and ``A2 = 0``). ``"auto"``:
+            ``"augmented"`` if ``"d"`` is measured, else ``"plant"``.
+        P0 (array_like (6, 6), optional): Covariance of the prior ``z_0 ~ N(z0_mean, P0)``
+            (a-priori at ``k = 0``), symmetric PSD. Default: the stationary a-priori covariance
+            when the structure has one (augmented, detectable), else ``blkdiag(P_x∞, 0)`` (plant
+            part stationary, ``d_0`` known exactly, e.g. the winding at ambient temperature).
 
-    Attributes
-    ----------
-    C (p, 6), V (p, p), W (6, 6), A (6, 6), B (6, 1) : float64 arrays
-    steady : SteadyStateKalman or None
-        Steady-state solution of the filtered part: 6-state for ``"augmented"`` (``None`` if
-        not detectable, only possible with ``kind="time_varying"``), 5-state (on ``x``) for
-        ``"plant"``.
-    steady_gain : (6, p) or None
-        ``M_∞`` embedded in ``z`` (zero d-row for ``"plant"``).
-    n_rows, k : int
-        Number of rows; sample index of the current estimate.
+    Attributes:
+        C (float64 array (p, 6)): Output matrix of the sensors.
+        V (float64 array (p, p)): Measurement-noise covariance.
+        W (float64 array (6, 6)): Process-noise covariance.
+        A (float64 array (6, 6)): The model's state matrix.
+        B (float64 array (6, 1)): The model's input matrix.
+        steady (SteadyStateKalman or None): Steady-state solution of the filtered part: 6-state
+            for ``"augmented"`` (``None`` if not detectable, only possible with
+            ``kind="time_varying"``), 5-state (on ``x``) for ``"plant"``.
+        steady_gain (ndarray (6, p) or None): ``M_∞`` embedded in ``z`` (zero d-row for
+            ``"plant"``).
+        n_rows (int): Number of rows.
+        k (int): Sample index of the current estimate.
 
-    Raises
-    ------
-    ValueError
-        Bad ``model``, ``sensors``, ``noise``, ``kind``, ``structure`` or ``P0``; ``"plant"``
-        with ``"d"`` measured or ``A2 ≠ 0``.
-    NotDetectableError
-        ``kind="steady"`` with ``structure="augmented"`` and ``(A, C)`` not detectable (e.g. no
-        ``"d"`` sensor with ``T0 > 0``): the message names the sensors and the mode.
+    Raises:
+        ValueError: Bad ``model``, ``sensors``, ``noise``, ``kind``, ``structure`` or ``P0``;
+            ``"plant"`` with ``"d"`` measured or ``A2 ≠ 0``.
+        NotDetectableError: ``kind="steady"`` with ``structure="augmented"`` and ``(A, C)`` not
+            detectable (e.g. no ``"d"`` sensor with ``T0 > 0``): the message names the sensors
+            and the mode.
     """
 
     def __init__(
@@ -605,17 +582,14 @@ class KalmanFilter:
     def reset(self, z0_mean: Any = None, n_rows: int | None = None) -> None:
         """Start all rows at ``k = 0``: ``ẑ_{0|−1} = z0_mean``, ``P_{0|−1} = P0``.
 
-        Parameters
-        ----------
-        z0_mean : array_like (6,) or (n_rows, 6), optional
-            Prior mean of ``z_0`` (default zeros).
-        n_rows : int, optional
-            Number of rows (episodes); inferred from a 2-D ``z0_mean``, else 1.
+        Args:
+            z0_mean (array_like (6,) or (n_rows, 6), optional): Prior mean of ``z_0`` (default
+                zeros).
+            n_rows (int, optional): Number of rows (episodes); inferred from a 2-D ``z0_mean``,
+                else 1.
 
-        Raises
-        ------
-        ValueError
-            Wrong shape, non-finite mean, or ``n_rows`` inconsistent with ``z0_mean``.
+        Raises:
+            ValueError: Wrong shape, non-finite mean, or ``n_rows`` inconsistent with ``z0_mean``.
         """
         if n_rows is not None and (isinstance(n_rows, bool) or not isinstance(n_rows, (int, np.integer)) or n_rows < 1):
             raise ValueError(f"n_rows must be a positive integer, got {n_rows!r}")
@@ -640,22 +614,18 @@ class KalmanFilter:
     def update(self, y: Any) -> np.ndarray:
         """Measurement update at sample ``k``: return the filtered estimate ``ẑ_{k|k}``.
 
-        Parameters
-        ----------
-        y : array_like (n_rows, p), or (p,) when n_rows == 1
-            Measurements ``y_k`` in the order of ``sensors``.
+        Args:
+            y (array_like (n_rows, p), or (p,) when n_rows == 1): Measurements ``y_k`` in the
+                order of ``sensors``.
 
-        Returns
-        -------
-        ndarray (n_rows, 6), or (6,) for a 1-D ``y``
-            ``ẑ_{k|k} = ẑ_{k|k−1} + M_k (y_k − C ẑ_{k|k−1})``.
+        Returns:
+            ndarray (n_rows, 6), or (6,) for a 1-D ``y``: the filtered estimate
+                ``ẑ_{k|k} = ẑ_{k|k−1} + M_k (y_k − C ẑ_{k|k−1})``.
 
-        Raises
-        ------
-        RuntimeError
-            Before :meth:`reset`, or a second update at the same ``k`` (call :meth:`predict`).
-        ValueError
-            Wrong shape or non-finite ``y``.
+        Raises:
+            RuntimeError: Before :meth:`reset`, or a second update at the same ``k`` (call
+                :meth:`predict`).
+            ValueError: Wrong shape or non-finite ``y``.
         """
         self._need_reset()
         if self._posterior:
@@ -684,17 +654,13 @@ class KalmanFilter:
         ``ẑ_{k|k}``, or from ``ẑ_{k|k−1}`` when no measurement arrived at ``k`` (update skipped);
         ``P ← A P Aᵀ + W``.
 
-        Parameters
-        ----------
-        u : float or array_like (n_rows,) or (n_rows, 1)
-            The input actually applied (rad), e.g. after clipping.
+        Args:
+            u (float or array_like (n_rows,) or (n_rows, 1)): The input actually applied (rad),
+                e.g. after clipping.
 
-        Raises
-        ------
-        RuntimeError
-            Before :meth:`reset`.
-        ValueError
-            Wrong shape or non-finite ``u``.
+        Raises:
+            RuntimeError: Before :meth:`reset`.
+            ValueError: Wrong shape or non-finite ``u``.
         """
         self._need_reset()
         U = np.asarray(u, dtype=np.float64)
@@ -762,10 +728,8 @@ class KalmanFilter:
         """Covariances and gains over ``N`` samples from ``P0`` (default :attr:`P0`), with a
         measurement at every sample; the filter's state is not touched.
 
-        Raises
-        ------
-        ValueError
-            ``N`` not a positive integer or a bad ``P0``.
+        Raises:
+            ValueError: ``N`` not a positive integer or a bad ``P0``.
         """
         if isinstance(N, bool) or not isinstance(N, (int, np.integer)) or N < 1:
             raise ValueError(f"N must be a positive integer, got {N!r}")
@@ -820,8 +784,8 @@ def kalman_filter_for(config: Any, kind: str = "time_varying", structure: str = 
     with a temperature sensor, else the 5 plant states and ``d`` propagated).
 
     Raises:
-        ValueError: the config does not observe an output; NotDetectableError: a steady filter the
-            sensors cannot support.
+        ValueError: the config does not observe an output.
+        NotDetectableError: a steady filter the sensors cannot support.
     """
     if config.observation != "output":
         raise ValueError("kalman_filter_for needs an env with observation='output' (it shows y, not the state)")

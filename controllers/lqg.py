@@ -51,16 +51,13 @@ __all__ = ["LQGController", "LQGCost", "lqg_regulator_cost", "regulator_gain"]
 class LQGController:
     """Certainty-equivalent controller ``u_k = −K_k ẑ_{k|k} + f_k`` (module docstring).
 
-    Parameters
-    ----------
-    control : LQDesign or array_like (m, 6) or (1, m, 6)
-        The state feedback: a design (time-varying ``K`` (N, m, 6) and feed-forward
-        ``f`` (N, m)) or a constant gain ``K``.
-    estimator : Estimator
-        e.g. :class:`controllers.estimation.KalmanFilter`; its ``update`` must return
-        ``ẑ_{k|k}``.
-    f : array_like (N, m), optional
-        Feed-forward for a constant gain (default zero, unlimited horizon).
+    Args:
+        control (LQDesign or array_like (m, 6) or (1, m, 6)): The state feedback: a design
+            (time-varying ``K`` (N, m, 6) and feed-forward ``f`` (N, m)) or a constant gain ``K``.
+        estimator (Estimator): e.g. :class:`controllers.estimation.KalmanFilter`; its ``update``
+            must return ``ẑ_{k|k}``.
+        f (array_like (N, m), optional): Feed-forward for a constant gain (default zero,
+            unlimited horizon).
 
     Usage (one call per sample; rows are episodes)::
 
@@ -75,10 +72,8 @@ class LQGController:
     estimate and the time update are those of the certainty-equivalent loop
     :class:`controllers.observation.KalmanLoop` (the inputs in the plant's units, not clipped).
 
-    Raises
-    ------
-    ValueError
-        A gain of the wrong shape, or ``f`` with a design.
+    Raises:
+        ValueError: A gain of the wrong shape, or ``f`` with a design.
     """
 
     def __init__(self, control: LQDesign | Any, estimator: Estimator, f: Any = None) -> None:
@@ -124,10 +119,8 @@ class LQGController:
     def act(self, y: Any) -> np.ndarray:
         """Input ``u_k`` for measurements ``y_k``: (n_rows, m), or (m,) for a 1-D ``y``.
 
-        Raises
-        ------
-        RuntimeError
-            Before :meth:`reset`, or past the design's horizon.
+        Raises:
+            RuntimeError: Before :meth:`reset`, or past the design's horizon.
         """
         if not self._started:
             raise RuntimeError("call reset(z0_mean, n_rows) before act()")
@@ -197,19 +190,16 @@ def lqg_regulator_cost(
     realised ``Δd``), ``S, K`` from :func:`regulator_gain`, ``z_0 ~ N(z0_mean, estimator.P0)``
     and the filter's prior ``ẑ_{0|−1} = z0_mean``; exact for the linear thermal model.
 
-    Parameters
-    ----------
-    model, weights : the plant and the cost (``task`` "regulate" or "track" with r = 0).
-    estimator : KalmanFilter
-        Supplies ``W``, ``P0`` and ``P_{k|k}`` (:meth:`KalmanFilter.covariance_sequence`).
-    N : int
-        Horizon.
-    z0_mean : array_like (6,), optional
-        Mean of ``z_0`` (default zeros).
+    Args:
+        model (EMAModel): The plant.
+        weights (CostWeights): The cost (``task`` "regulate" or "track" with r = 0).
+        estimator (KalmanFilter): Supplies ``W``, ``P0`` and ``P_{k|k}``
+            (:meth:`KalmanFilter.covariance_sequence`).
+        N (int): Horizon.
+        z0_mean (array_like (6,), optional): Mean of ``z_0`` (default zeros).
 
-    Returns
-    -------
-    LQGCost
+    Returns:
+        LQGCost: The terms of the expected cost.
     """
     S, K = regulator_gain(model, weights)
     lq = augmented_lq(model, weights)
