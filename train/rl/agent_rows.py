@@ -94,7 +94,7 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
     the rollout engine would otherwise call) on random observations to ``tol``; else None."""
     if agent.frame_stack != 1 or agent.residual is not None or int(np.prod(agent.action_space.shape)) != 1:
         return None
-    from .fast_actor import _actor_layers
+    from .fast_actor import actor_layers, normalizer_stats, probe_observations
     from .gain_schedule import ScheduledLinearPolicy
 
     policy = agent.model.policy
@@ -104,10 +104,7 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
         nodes, Wn, bn = policy.gains()
         W, b, post, low, high = Wn[:, 0, :], bn[:, 0], "clip", -1.0, 1.0
     else:
-        try:
-            found = _actor_layers(agent.model)
-        except Exception:  # noqa: BLE001 - any surprise: not a linear actor
-            found = None
+        found = actor_layers(agent.model)
         if found is None:
             return None
         layers, post = found
@@ -118,21 +115,9 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
             return None
         Wt, bias = layers[0][1]
         W, b = Wt[:, 0].copy(), float(bias[0])
-    norm = agent.normalizer
-    mean = std = None
-    clip_obs = np.inf
-    if norm is not None and getattr(norm, "norm_obs", False):
-        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
-        std = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
-        clip_obs = float(norm.clip_obs)
+    mean, std, clip_obs = normalizer_stats(agent)
     actor = LinearActor(W, np.asarray(b, dtype=np.float64), mean, std, clip_obs, post, low, high, nodes)
-    d = int(np.prod(agent.model.observation_space.shape))
-    rng = np.random.default_rng(seed)
-    centre, spread = (mean, 3.0 * std) if mean is not None else (0.0, 1.0)
-    probe = centre + spread * rng.uniform(-1, 1, size=(check_samples, d))
-    if nodes is not None:
-        probe[:, -1] = rng.uniform(nodes[0] - 1.0, nodes[-1] + 1.0, size=check_samples)
-    probe = probe.astype(np.float32)
+    probe = probe_observations(agent, mean, std, nodes, check_samples, seed)
     want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
     got = actor(probe)
     if want.shape != got.shape or not np.allclose(got, want, rtol=tol, atol=tol):

@@ -94,6 +94,41 @@ def _actor_layers(model: Any) -> tuple[list[tuple[str, Any]], str] | None:
     return None
 
 
+def actor_layers(model: Any) -> tuple[list[tuple[str, Any]], str] | None:
+    """``_actor_layers`` of ``model``, None also when reading its layers raises (not recognised)."""
+    try:
+        return _actor_layers(model)
+    except Exception:  # noqa: BLE001 - any surprise: not recognised
+        return None
+
+
+def normalizer_stats(agent: Any) -> tuple[np.ndarray | None, np.ndarray | None, float]:
+    """``(mean, std, clip_obs)`` of the agent's observation normalisation (of the stacked
+    observation), ``(None, None, inf)`` without one."""
+    norm = agent.normalizer
+    if norm is None or not getattr(norm, "norm_obs", False):
+        return None, None, np.inf
+    mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
+    std = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
+    return mean, std, float(norm.clip_obs)
+
+
+def probe_observations(agent: Any, mean: np.ndarray | None, std: np.ndarray | None, nodes: np.ndarray | None,
+                       samples: int, seed: int) -> np.ndarray:
+    """``samples`` random float32 observations of what the network takes (stacked, augmented) to
+    check a copy of the actor on: the normalisation's mean ± 3 std (else in [-1, 1]); with a ``Q1``
+    schedule's ``nodes``, ``log10 Q1`` over and beyond them."""
+    rng = np.random.default_rng(seed)
+    d = int(np.prod(agent.model.observation_space.shape))
+    if mean is not None:
+        probe = mean + 3.0 * std * rng.uniform(-1, 1, size=(samples, d))
+    else:
+        probe = rng.uniform(-1, 1, size=(samples, d))
+    if nodes is not None:
+        probe[:, -1] = rng.uniform(nodes[0] - 1.0, nodes[-1] + 1.0, size=samples)
+    return probe.astype(np.float32)
+
+
 def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
     """``act(raw_obs (n, frame_stack · d)) -> actions (n, m)`` equal to
     ``agent.act_stacked(raw_obs, deterministic=True)`` (for ``frame_stack = 1`` the same as
@@ -110,16 +145,14 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
 
     from .gain_schedule import ScheduledLinearPolicy, scheduled_action
 
+    nodes = None
     if isinstance(agent.model.policy, ScheduledLinearPolicy):  # LSPI conditioned on Q1
         nodes, W, b = agent.model.policy.gains()
 
         def core(x: np.ndarray) -> np.ndarray:
             return scheduled_action(x, nodes, W, b)
     else:
-        try:
-            found = _actor_layers(agent.model)
-        except Exception:  # noqa: BLE001 - any surprise: use the exact path
-            found = None
+        found = actor_layers(agent.model)  # None (any surprise too): use the exact path
         if found is None:
             return slow
         layers, post = found
@@ -127,13 +160,7 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
         def core(x: np.ndarray) -> np.ndarray:
             y = _run(layers, x)
             return np.clip(y, low, high) if post == "clip" else y
-    norm = agent.normalizer
-    if norm is not None and getattr(norm, "norm_obs", False):  # statistics of the stacked observation
-        mean = np.asarray(norm.obs_rms.mean, dtype=np.float64)
-        std = np.sqrt(np.asarray(norm.obs_rms.var, dtype=np.float64) + norm.epsilon)
-        clip = float(norm.clip_obs)
-    else:
-        mean, std, clip = None, None, None
+    mean, std, clip = normalizer_stats(agent)  # statistics of the stacked observation
     low = np.asarray(agent.action_space.low, dtype=np.float64)
     high = np.asarray(agent.action_space.high, dtype=np.float64)
 
@@ -143,15 +170,7 @@ def numpy_actor(agent: Any, check_samples: int = 256, tol: float = 1e-5, seed: i
             x = np.clip((x - mean) / std, -clip, clip)
         return core(x)
 
-    rng = np.random.default_rng(seed)
-    d = int(np.prod(agent.model.observation_space.shape))  # what the network takes (stacked, augmented)
-    if mean is not None:
-        probe = mean + 3.0 * std * rng.uniform(-1, 1, size=(check_samples, d))
-    else:
-        probe = rng.uniform(-1, 1, size=(check_samples, d))
-    if isinstance(agent.model.policy, ScheduledLinearPolicy):  # log10 Q1 over and beyond the nodes
-        probe[:, -1] = rng.uniform(nodes[0] - 1.0, nodes[-1] + 1.0, size=check_samples)
-    probe = probe.astype(np.float32)
+    probe = probe_observations(agent, mean, std, nodes, check_samples, seed)
     if not np.allclose(fast(probe), slow(probe), rtol=0, atol=tol):
         return slow
     return fast
