@@ -355,18 +355,7 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
     fout = np.empty((N_FLOAT_OUT, m))
     bout = np.empty((N_BOOL_OUT, m), dtype=np.bool_)
     code = np.empty(m, dtype=np.int8)
-    left = 0
-    for j in range(m):
-        steps[j] = 0
-        codes[j] = 0
-        phi[0, j] = 0.0
-        phi[1, j] = 0.0
-        for c in range(6):
-            Z[0, j, c] = w[j, c]
-        if k[j] >= N:
-            active[j] = False
-        else:
-            left += 1
+    left = _start_rows(w, k, N, active, Z, phi, steps, codes)
     cur, other = w, nxt
     t = 0
     while t < T and left > 0:
@@ -392,29 +381,7 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
         step_rows(a, active, cur, other, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N, E, bound,
                   state, fout, bout, code)
         cur, other = other, cur
-        for j in range(m):
-            for c in range(6):
-                Z[t + 1, j, c] = state[j, c]
-            if not active[j]:
-                U[t, j] = 0.0
-                for c in range(4):
-                    terms[c, t, j] = 0.0
-                continue
-            U[t, j] = fout[F_U, j]
-            terms[0, t, j] = fout[F_TRACKING, j]
-            terms[1, t, j] = fout[F_INPUT, j]
-            terms[2, t, j] = fout[F_DEGRADATION, j]
-            terms[3, t, j] = fout[F_DELTA_D, j]
-            phi[0, j] += fout[F_PHI_E, j]
-            phi[1, j] += fout[F_PHI_D, j]
-            steps[j] = steps[j] + 1
-            if bout[B_TERMINATED, j]:
-                codes[j] = code[j]
-                active[j] = False
-                left -= 1
-            elif bout[B_TRUNCATED, j]:
-                active[j] = False
-                left -= 1
+        left -= _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, codes)
         t += 1
     if t % 2 == 1:  # the final buffer into w
         for j in range(m):
