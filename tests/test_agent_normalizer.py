@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from cli_checks import assert_user_error, cli
 from fast_training import fast_hyperparams_file
 
 from train.cli import main
@@ -103,6 +104,15 @@ def test_unmodified_copy_loads_and_acts_like_the_shipped_agent(sac):
     np.testing.assert_array_equal(agent.predict(obs)[0], shipped.predict(obs)[0])
 
 
+def _evaluate_is_refused(agent: Path, tmp_path: Path, capsys, *needles: str) -> None:
+    """``ema-degradation evaluate --agent agent``: one error line holding ``needles``, exit 2, nothing written."""
+    out = tmp_path / "out"
+    code, _, err = cli(["evaluate", "--agent", str(agent), "--suite", "heldout", "--horizon", "5", "--no-progress",
+                        "-o", str(out)], capsys)
+    assert_user_error(code, err, "ema-degradation evaluate: error: ", *needles)
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------ swapped / edited statistics
 def test_swapped_vecnormalize_of_another_agent_is_refused(sac, capsys, tmp_path):
     other = _same_shape_other_agent()
@@ -111,15 +121,7 @@ def test_swapped_vecnormalize_of_another_agent_is_refused(sac, capsys, tmp_path)
         load_agent(sac)
     assert "fingerprint" in str(exc.value) and "swapped or edited" in str(exc.value)
     # at the command line: one line, exit 2, nothing written
-    out = tmp_path / "out"
-    code = main(["evaluate", "--agent", str(sac), "--suite", "heldout", "--horizon", "5", "--no-progress",
-                 "-o", str(out)])
-    err = capsys.readouterr().err
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("ema-degradation evaluate: error: ") and "Traceback" not in err
-    assert "vecnormalize.pkl" in err and "fingerprint" in err and "--agent" in err
-    assert not out.exists()
+    _evaluate_is_refused(sac, tmp_path, capsys, "vecnormalize.pkl", "fingerprint", "--agent")
 
 
 def test_edited_statistics_are_refused(sac):
@@ -150,12 +152,7 @@ def test_norm_obs_false_against_config_true_is_refused(sac, fingerprint, capsys,
     with pytest.raises(AgentLoadError, match="norm_obs") as exc:
         load_agent(sac)
     assert "vecnormalize.pkl" in str(exc.value) and "config.yml" in str(exc.value)
-    out = tmp_path / "out"
-    code = main(["evaluate", "--agent", str(sac), "--suite", "heldout", "--horizon", "5", "--no-progress",
-                 "-o", str(out)])
-    err = capsys.readouterr().err
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "norm_obs" in err, err
-    assert not out.exists()
+    _evaluate_is_refused(sac, tmp_path, capsys, "norm_obs")
 
 
 @pytest.mark.parametrize("key, value", [("clip_obs", 5.0), ("epsilon", 1e-4), ("norm_reward", False), ("gamma", 0.9)])
