@@ -298,7 +298,7 @@ class LQTPolicy(ClipCounts):
         if not fresh:
             starts = resync_starts(self._k, starts, env_k)
         if starts.any():
-            if self._env is None and fresh:
+            if self._env is None:
                 raise RuntimeError(
                     "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
                 )
@@ -308,10 +308,6 @@ class LQTPolicy(ClipCounts):
                 self._k = np.zeros(n, dtype=np.int64)
             else:
                 for i in rows:
-                    if self._env is None:
-                        raise RuntimeError(
-                            "this LQTPolicy was built from an EnvConfig: call reset(references) at episode starts"
-                        )
                     self._law.set_row(int(i), self.design(episode_reference(self._env, int(i))))
             self._k[rows] = start_steps(env_k, rows, self._law.N)
         if self._k.max() >= self._law.N:
