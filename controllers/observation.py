@@ -62,7 +62,7 @@ class KalmanLoop:
     def __init__(self, estimator: Estimator, p: int | None = None, action_limit: float = 1.0,
                  prior_mean: Any = None, record: bool = False) -> None:
         if not all(callable(getattr(type(estimator), a, None)) for a in ("reset", "update", "predict")):
-            raise ValueError(f"estimator must provide reset/update/predict/estimate, got {type(estimator).__name__}")
+            raise ValueError(f"estimator must provide reset/update/predict, got {type(estimator).__name__}")
         self.estimator = estimator
         self.p = p
         self.action_limit = float(action_limit)
