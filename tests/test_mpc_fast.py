@@ -144,6 +144,8 @@ def test_long_horizon_closed_loop_approaches_the_optimum_at_large_q1():
 
 
 def test_riccati_and_osqp_paths_agree_on_the_abs_model():
+    """Same closed-loop cost by both solvers; most Riccati steps settle (else the comparison would
+    be OSQP against itself)."""
     N = 200
     env = gym.make("EMADegradation-v0", thermal_model="abs", episode_steps=N, initial_state="random",
                    terminal_cost=True, Q1=1e8, observation_dtype=np.float64)
@@ -160,6 +162,8 @@ def test_riccati_and_osqp_paths_agree_on_the_abs_model():
             U[k] = ctl.control(k, z)
             z = cfg.model.step(z, U[k])
         Js[solver] = simulate_inputs(cfg, U, r, z0)[0]
+        if solver == "riccati":
+            assert ctl.stats()["osqp_fallback_steps"] <= N // 4
     assert Js["riccati"] == pytest.approx(Js["osqp"], rel=2e-3)
 
 
