@@ -292,6 +292,21 @@ class AffineRollout:
                 + self.terminal_tracking + self.terminal_degradation)
 
 
+def _rollout_outputs(T: int, m: int) -> tuple[np.ndarray, ...]:
+    """The output arrays the rollout kernels fill for ``T`` samples of ``m`` rows: ``Z``, ``U``,
+    ``terms``, ``phi``, ``steps``, ``codes`` (:func:`ema_env._kernels.affine_rollout`)."""
+    return (np.empty((T + 1, m, 6)), np.empty((T, m)), np.empty((4, T, m)), np.zeros((2, m)),
+            np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int8))
+
+
+def _rollout_result(out: tuple[np.ndarray, ...], t: int) -> AffineRollout:
+    """The :class:`AffineRollout` of the ``t`` samples a rollout kernel wrote into ``out``."""
+    Z, U, terms, phi, taken, codes = out
+    return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
+                         delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,
+                         reason=REASONS[codes].astype(str))
+
+
 def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = None, gain_rows: Any = None,
                steps: int | None = None, action_dtype: Any = np.float64,
                full_information: bool = False) -> AffineRollout:
@@ -375,21 +390,14 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
     q1 = core._q1[idx].copy()
     pn = core._pn[idx].copy()
     proc = core._proc_k if core._proc_t is None or every else np.ascontiguousarray(core._proc_t[:, :, idx])
-    Z = np.empty((T + 1, m, 6))
-    U = np.empty((T, m))
-    terms = np.empty((4, T, m))
-    phi = np.zeros((2, m))
-    taken = np.zeros(m, dtype=np.int64)
-    codes = np.zeros(m, dtype=np.int8)
+    out = _rollout_outputs(T, m)
     t = _kernels.affine_rollout(w, nxt, k, refs_t, q1, pn, proc, *core._plant, K, g, f, Kw, T,
-                                dtype == np.float32, Z, U, terms, phi, taken, codes)
+                                dtype == np.float32, *out)
     core._w[idx] = w
     core.k[idx] = k
-    core.done[idx] |= (codes > 0) | (k >= core.N)
+    core.done[idx] |= (out[-1] > 0) | (k >= core.N)  # (out[-1]: the termination codes)
     core._in_step = None
-    return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
-                         delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,
-                         reason=REASONS[codes].astype(str))
+    return _rollout_result(out, t)
 
 
 POSTS = {"none": _kernels.POST_NONE, "clip": _kernels.POST_CLIP, "tanh": _kernels.POST_TANH}
@@ -449,20 +457,13 @@ def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None
         raise ValueError(f"mean and std must have shape ({D},), got {mean.shape} and {std.shape}")
     T = int(core.N - core.k.min()) if steps is None else min(integer("steps", steps, minimum=0),
                                                                int(core.N - core.k.min()))
-    Z = np.empty((T + 1, n, 6))
-    U = np.empty((T, n))
-    terms = np.empty((4, T, n))
-    phi = np.zeros((2, n))
-    taken = np.zeros(n, dtype=np.int64)
-    codes = np.zeros(n, dtype=np.int8)
+    out = _rollout_outputs(T, n)
     w = np.asfortranarray(core._w)
     nxt = np.zeros_like(w, order="F")
     t = _kernels.linear_policy_rollout(w, nxt, core.k, core._refs_t, core._q1, core._pn, core._proc_k, *core._plant,
                                        W, b, g, mean, std, float(clip_obs), bool(round_obs), POSTS[post],
-                                       float(low), float(high), T, Z, U, terms, phi, taken, codes)
+                                       float(low), float(high), T, *out)
     core._w = w
-    core.done |= (codes > 0) | (core.k >= core.N)
+    core.done |= (out[-1] > 0) | (core.k >= core.N)  # (out[-1]: the termination codes)
     core._in_step = None
-    return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
-                         delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,
-                         reason=REASONS[codes].astype(str))
+    return _rollout_result(out, t)
