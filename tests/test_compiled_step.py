@@ -70,14 +70,19 @@ REFERENCES = {name: Reference(name) for name in ("linear", "abs")}
 STEPS = 12
 
 
+def _started(cfg, n: int, first_seed: int = 0) -> BatchedEMA:
+    """A batched simulator of ``n`` rows, row ``i`` reset with seed ``first_seed + i``."""
+    core = BatchedEMA(cfg, n)
+    for i in range(n):
+        core.seed(i, first_seed + i)
+        core.reset_env(i)
+    return core
+
+
 def _core(thermal: str, n: int, **kw) -> BatchedEMA:
     cfg = make_config(thermal_model=thermal, initial_state="random", init_kwargs={"theta": 0.5, "d": 2.0},
                       episode_steps=STEPS, terminal_cost=True, preview_steps=2, **kw)
-    core = BatchedEMA(cfg, n)
-    for i in range(n):
-        core.seed(i, 70 + i)
-        core.reset_env(i)
-    return core
+    return _started(cfg, n, first_seed=70)
 
 
 @pytest.mark.parametrize("thermal", ["linear", "abs"])
@@ -285,9 +290,7 @@ def test_run_affine_equals_the_env_stepped_by_the_exact_lqt(thermal):
     stepped by LQTPolicy(env, method="exact").predict over a full episode (J to 1e-10)."""
     kw = {"thermal_model": thermal, "terminal_cost": True, "episode_steps": 2000, "observation_dtype": np.float64}
     J, Z, U, policy = _episode_by_policy(kw, seed=5)
-    core = BatchedEMA(make_config(**kw), 1)
-    core.seed(0, 5)
-    core.reset_env(0)
+    core = _started(make_config(**kw), 1, first_seed=5)
     law = policy.law([core.reference(0)[: core.N + 1]])
     res = run_affine(core, law.K, law.f, law.Kw, action_dtype=np.float32)  # predict returns float32
     assert res.steps.tolist() == [2000] and res.reason.tolist() == [""]
@@ -319,18 +322,11 @@ def test_run_affine_equals_stepping_the_batched_env():
     policy = LQTPolicy(cfg, method="exact")
     causal = LQTPolicy(cfg, method="causal")
 
-    def fresh():
-        core = BatchedEMA(cfg, 4)
-        for i in range(4):
-            core.seed(i, 30 + i)
-            core.reset_env(i)
-        return core
-
-    core = fresh()
+    core = _started(cfg, 4, first_seed=30)
     K, f, W, g = _law_rows(core, policy, causal)
     f[1] += 40.0  # row 1 pushed: its winding fails
     a_by_row = []
-    ref = fresh()
+    ref = _started(cfg, 4, first_seed=30)
     alive = np.ones(4, bool)
     J = np.zeros(4)
     steps = np.zeros(4, int)
@@ -361,19 +357,14 @@ def test_run_affine_equals_stepping_the_batched_env():
 def test_run_affine_rows_subset_leaves_the_others():
     """rows=[2, 0]: those rows run (in that order), rows 1 and 3 are untouched."""
     cfg = make_config(episode_steps=50)
-    core = BatchedEMA(cfg, 4)
-    for i in range(4):
-        core.seed(i, i)
-        core.reset_env(i)
+    core = _started(cfg, 4)
     before = core.observe64().copy()
     policy = LQTPolicy(cfg, method="exact")
     law = policy.law([core.reference(i)[:51] for i in (2, 0)])
     res = run_affine(core, law.K, law.f, law.Kw, rows=[2, 0])
     np.testing.assert_array_equal(core.observe64()[[1, 3]], before[[1, 3]])
     np.testing.assert_array_equal(core.k, [50, 0, 50, 0])
-    alone = BatchedEMA(cfg, 1)
-    alone.seed(0, 2)
-    alone.reset_env(0)
+    alone = _started(cfg, 1, first_seed=2)
     one = run_affine(alone, law.K[:1], law.f[:1], law.Kw[:1])
     np.testing.assert_array_equal(res.Z[:, 0], one.Z[:, 0])  # (the same samples, to the bit)
     for key in ("U", "tracking", "input", "degradation", "delta_d"):
@@ -381,11 +372,7 @@ def test_run_affine_rows_subset_leaves_the_others():
 
 
 def test_run_affine_refuses_bad_input():
-    cfg = make_config(episode_steps=10)
-    core = BatchedEMA(cfg, 2)
-    for i in range(2):
-        core.seed(i, i)
-        core.reset_env(i)
+    core = _started(make_config(episode_steps=10), 2)
     K, f = np.zeros((2, 10, 6)), np.zeros((2, 10))
     cases = [
         ({"K": np.zeros((2, 10, 5))}, "K must have shape (G, NK, 6)"),
@@ -403,9 +390,7 @@ def test_run_affine_refuses_bad_input():
     run_affine(core, K, f)
     with pytest.raises(ValueError, match="no running episode"):
         run_affine(core, K, f)
-    out = BatchedEMA(make_config(episode_steps=10, observation="output"), 1)
-    out.seed(0, 0)
-    out.reset_env(0)
+    out = _started(make_config(episode_steps=10, observation="output"), 1)
     with pytest.raises(ValueError, match="observation='output'"):
         run_affine(out, K[:1], f[:1])
 
