@@ -144,6 +144,22 @@ def test_a_replay_buffer_larger_than_memory_is_refused_before_the_run_folder(tmp
     assert 0 < limit * 100 <= phys  # at least 100 bytes per transition
 
 
+def test_the_default_buffer_size_is_named_and_its_limit_computed_per_transition(monkeypatch):
+    """A file without buffer_size: the message names the algorithm's default (SAC's 1e6) and the
+    bytes of one transition, so the limit it gives is the memory over those bytes."""
+    import train.rl.run_config as rc
+    from ema_env.config import make_config
+
+    config = make_config()
+    per = rc.replay_buffer_bytes("sac", {"buffer_size": 1000}, config, 1) // 1000
+    monkeypatch.setattr(rc, "_physical_memory", lambda: 10**6)
+    with pytest.raises(UsageError) as exc:
+        rc._check_replay_buffer("sac", {}, config, 1, "f.yml")
+    msg = str(exc.value)
+    assert "buffer_size 1000000 needs" in msg and f"({per} bytes per transition)" in msg, msg
+    assert msg.endswith(f"give buffer_size <= {10**6 // per}"), msg
+
+
 def test_ent_coef_auto_must_carry_a_positive_number(tmp_path, capsys):
     for bad in ("auto_x", "auto_-1", "auto_", "autox"):
         _refused(capsys, ["train", "--algo", "sac", "-n", "64", "--hyperparams", f"ent_coef:{bad}", "-o",

@@ -131,16 +131,20 @@ def _physical_memory() -> int | None:
         return None
 
 
+def _buffer_size(algo: str, hp: dict[str, Any]) -> int:
+    """``buffer_size`` of ``hp``, else the algorithm's default."""
+    from .hyperparams import _algo_default
+
+    return int(float(hp.get("buffer_size", _algo_default(algo, "buffer_size", 1_000_000))))
+
+
 def replay_buffer_bytes(algo: str, hp: dict[str, Any], train_config: Any, envs: int) -> int:
     """Bytes of Stable-Baselines3's ``ReplayBuffer`` of an off-policy run (0 otherwise): per
     transition the observation and the next one (the env's observation dtype, times
     ``frame_stack``), the action (float32) and reward, done and timeout (float32 each)."""
     if algo not in OFF_POLICY:
         return 0
-    from .hyperparams import _algo_default
-
-    size = int(float(hp.get("buffer_size", _algo_default(algo, "buffer_size", 1_000_000))))
-    rows = max(size // envs, 1) * envs
+    rows = max(_buffer_size(algo, hp) // envs, 1) * envs
     obs_dim = train_config.obs_dim * int(hp.get("frame_stack", 1))
     obs_item = np.dtype(train_config.observation_dtype).itemsize
     return rows * (2 * obs_dim * obs_item + 4 + 3 * 4)
@@ -154,8 +158,9 @@ def _check_replay_buffer(algo: str, hp: dict[str, Any], train_config: Any, envs:
     """
     need, have = replay_buffer_bytes(algo, hp, train_config, envs), _physical_memory()
     if have is not None and need > have:
-        per = need // max(int(float(hp.get("buffer_size", 1))), 1)
-        raise UsageError(f"{source} / --hyperparams: buffer_size {hp.get('buffer_size')!r} needs a replay buffer of "
+        size = _buffer_size(algo, hp)
+        per = need // max(size, 1)
+        raise UsageError(f"{source} / --hyperparams: buffer_size {hp.get('buffer_size', size)!r} needs a replay buffer of "
                          f"about {_size(need)} ({per} bytes per transition), more than this machine's memory "
                          f"({_size(have)}); give buffer_size <= {have // max(per, 1)}")
 
