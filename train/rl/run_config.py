@@ -97,9 +97,7 @@ def _check_lspi_batch(algo: str, hp: dict[str, Any], steps: int, envs: int, sour
     Raises:
         UsageError: naming ``n_timesteps`` (``-n``), ``n_steps`` and ``n_envs``.
     """
-    if algo not in ("lspi", "lspi_q1", "residual_lspi"):
-        return
-    batch = lspi_batch(algo, hp, envs)
+    batch = lspi_batch(algo, hp, envs)  # 0 for another algorithm
     if steps < batch:
         raise UsageError(f"n_timesteps (-n/--timesteps or {source}) is {steps}, less than one {algo} batch: it "
                          f"collects n_steps × n_envs = {batch // envs} × {envs} = {batch} steps before each policy "
