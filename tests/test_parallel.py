@@ -126,6 +126,32 @@ def test_workers_share_the_optimum_cache(tmp_path):
     assert again.result(again.submit(cfg, ref, z0)).J_star == here.J_star
 
 
+def test_optimum_solved_on_another_disk_is_cached_here(tmp_path):
+    """A worker whose disk is not this one (a Ray cluster without shared storage) writes nothing
+    here: the pool writes the optimum it returns to this cache when it arrives."""
+    from concurrent.futures import Future
+
+    from ema_env.config import make_config
+    from train.evaluation.optimum import certified_optimum, episode_start
+    from train.evaluation.parallel import SharedOptimumPool
+
+    class OtherDisk:
+        def submit(self, fn, *args):
+            job = Future()
+            job.set_result(fn(*args[:-1], None))  # its path is not on this disk: nothing written there
+            return job
+
+    cfg = make_config(thermal_model="abs", episode_steps=60)
+    ref, z0 = episode_start(cfg, 7)
+    cache = tmp_path / "here"
+    pool = SharedOptimumPool(OtherDisk(), cache_dir=cache, shipped=False)
+    key = pool.submit(cfg, ref, z0)
+    assert not (cache / "optimum").exists()
+    opt = pool.result(key)
+    assert opt.J_star == certified_optimum(cfg, ref, z0).J_star
+    assert json.loads((cache / "optimum" / f"{key}.json").read_text())["J_star"] == opt.J_star
+
+
 def test_bench_compare_reports_its_phases(tmp_path, capsys):
     path = tmp_path / "bench.json"
     out = _run(["bench", "compare", "--quick", "--horizon", "50", "--json", str(path)], capsys)

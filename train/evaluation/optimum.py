@@ -27,6 +27,7 @@ tolerance they were asked with.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -303,13 +304,19 @@ class OptimumPool:
         gap_tol: requested gap.
         shipped: look up the package's table of optima first (:func:`shipped_optima`); False
             solves everything the disk cache does not hold.
+        executor: solve on this executor (``submit(fn, *args) -> Future``: a run's
+            :class:`~train.evaluation.parallel.LocalPool` or :class:`~train.evaluation.parallel.RayPool`)
+            instead of processes of the pool's own (``workers`` is then not used); a solved optimum
+            the worker could not write to this disk's cache (a Ray cluster without shared storage) is
+            written here when it arrives.
     """
 
     def __init__(self, workers: int = 1, cache_dir: str | Path | None = None, gap_tol: float = DEFAULT_GAP,
-                 shipped: bool = True) -> None:
+                 shipped: bool = True, executor: Any = None) -> None:
         self.gap_tol = float(gap_tol)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.shipped = bool(shipped)
+        self.executor = executor
         self._workers = int(workers)
         self._pool: ProcessPoolExecutor | None = None
         self._jobs: dict[str, Future | Optimum | tuple] = {}
@@ -320,9 +327,11 @@ class OptimumPool:
             opt = shipped_optimum(key)
             if opt is not None:
                 return opt
-        if self.cache_dir is not None:
-            return read_cached(self.cache_dir / "optimum" / f"{key}.json", self.gap_tol)
-        return None
+        path = self._cache_path(key)
+        return None if path is None else read_cached(path, self.gap_tol)
+
+    def _cache_path(self, key: str) -> Path | None:
+        return None if self.cache_dir is None else self.cache_dir / "optimum" / f"{key}.json"
 
     def submit(self, config: EnvConfig, reference: np.ndarray, z0: np.ndarray) -> str:
         """Start (or find in the shipped table or the cache) the optimum of an episode; returns its key."""
@@ -333,12 +342,14 @@ class OptimumPool:
         if found is not None:
             self._jobs[key] = found
             return key
-        path = None if self.cache_dir is None else str(self.cache_dir / "optimum" / f"{key}.json")
-        self._jobs[key] = self._launch(config, reference, z0, path)
+        path = self._cache_path(key)
+        self._jobs[key] = self._launch(config, reference, z0, None if path is None else str(path))
         return key
 
     def _launch(self, config: EnvConfig, reference: np.ndarray, z0: np.ndarray, path: str | None) -> Future | tuple:
         """Start solving an optimum neither the table nor the cache holds."""
+        if self.executor is not None:
+            return self.executor.submit(_solve_and_store, config, reference, z0, self.gap_tol, path)
         if self._workers <= 0:
             return (config, reference, z0, path)
         if self._pool is None:
@@ -356,10 +367,21 @@ class OptimumPool:
         job = self._jobs[key]
         if isinstance(job, Future):
             job = job.result()
+            if self.executor is not None:
+                self._store_here(key, job)
         elif isinstance(job, tuple):
             job = _solve_and_store(*job[:3], self.gap_tol, job[3])
         self._jobs[key] = job
         return job
+
+    def _store_here(self, key: str, opt: Optimum) -> None:
+        """Write an optimum solved on :attr:`executor` to the cache if its worker's disk is not this one."""
+        path = self._cache_path(key)
+        if path is not None and not path.is_file() and opt.J_star is not None and not opt.reason:
+            from ..io import write_json
+
+            with contextlib.suppress(OSError):  # a read-only cache: the value is still returned
+                write_json(path, asdict(opt))
 
     def close(self) -> None:
         if self._pool is not None:

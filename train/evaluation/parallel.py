@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .optimum import OptimumPool, _solve_and_store
+from .optimum import OptimumPool
 
 __all__ = ["THREAD_VARIABLES", "available_cores", "pin_threads", "start_worker", "LocalPool", "RayPool", "SharedOptimumPool",
            "AgentFolder", "Phases", "peak_rss_mb"]
@@ -180,31 +180,11 @@ class SharedOptimumPool(OptimumPool):
     """An :class:`OptimumPool` that solves on a run's executor (:class:`LocalPool`,
     :class:`RayPool`) instead of processes of its own: the shipped table and the disk cache are
     read here; a solved optimum is written to the cache by the worker and, if that worker's
-    disk is not this one (a Ray cluster without shared storage), here when it arrives."""
+    disk is not this one (a Ray cluster without shared storage), here when it arrives
+    (``OptimumPool(executor=...)``)."""
 
     def __init__(self, executor: Any, cache_dir: str | Path | None = None, **kwargs: Any) -> None:
-        super().__init__(workers=0, cache_dir=cache_dir, **kwargs)
-        self.executor = executor
-        self._paths: dict[int, str] = {}
-
-    def _launch(self, config: Any, reference: Any, z0: Any, path: str | None) -> Future:
-        job = self.executor.submit(_solve_and_store, config, reference, z0, self.gap_tol, path)
-        if path is not None:
-            self._paths[id(job)] = path
-        return job
-
-    def result(self, key: str) -> Any:
-        job = self._jobs[key]
-        opt = super().result(key)
-        path = self._paths.pop(id(job), None) if isinstance(job, Future) else None
-        if path is not None and not Path(path).is_file() and opt.J_star is not None and not opt.reason:
-            from dataclasses import asdict
-
-            from ..io import write_json
-
-            with contextlib.suppress(OSError):  # a read-only cache: the value is still returned
-                write_json(path, asdict(opt))
-        return opt
+        super().__init__(workers=0, cache_dir=cache_dir, executor=executor, **kwargs)
 
 
 @dataclass(frozen=True)
