@@ -82,7 +82,9 @@ def test_sweep_and_tune_files_reach_the_safe_reader(tmp_path, capsys):
     # a shared best.yml is an ordinary hyperparameters file: the same reader
     code = main(["train", "--algo", "sac", "--hyperparams-file", str(folder / "sac.yml"), "-n", "64",
                  "-o", str(tmp_path / "r")])
+    _, err = capsys.readouterr()
     assert code == 2
+    _one_error_line(err, "ema-degradation train: error:", "policy_kwargs", "is not allowed")
     assert not any((tmp_path / n).exists() for n in ("PWNED", "s", "t", "r"))
 
 
