@@ -467,7 +467,7 @@ def test_bad_hyperparameter_files(content, words, tmp_path, capsys):
 
 
 def test_frame_stacked_agent_on_noisy_outputs(tmp_path, run_cli):
-    """``frame_stack`` (SB3's VecFrameStack over the normalised observations) on an env that
+    """``frame_stack`` (SB3's VecFrameStack of the raw observations, then normalised) on an env that
     shows y: the run's test costs equal the loaded agent stepped here on a single env, its
     ``predict`` keeping the stack (zeros before the first frame, reset at episode starts)."""
     from train.rl.agents import load_agent
