@@ -383,10 +383,7 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
         cur, other = other, cur
         left -= _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, codes)
         t += 1
-    if t % 2 == 1:  # the final buffer into w
-        for j in range(m):
-            for c in range(w.shape[1]):
-                w[j, c] = cur[j, c]
+    _final_into(w, cur, t)
     return t
 
 
@@ -448,11 +445,17 @@ def linear_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, 
         cur, other = other, cur
         left -= _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, codes)
         t += 1
-    if t % 2 == 1:  # the final buffer into w
-        for j in range(m):
+    _final_into(w, cur, t)
+    return t
+
+
+@nb.njit(cache=True)
+def _final_into(w, cur, t):  # pragma: no cover - compiled
+    """The final buffer ``cur`` into ``w`` after ``t`` samples (after an odd count they differ)."""
+    if t % 2 == 1:
+        for j in range(w.shape[0]):
             for c in range(w.shape[1]):
                 w[j, c] = cur[j, c]
-    return t
 
 
 @nb.njit(cache=True)
