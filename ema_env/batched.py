@@ -236,7 +236,6 @@ class BatchedEMA:
         terminated, truncated = bout[_kernels.B_TERMINATED], bout[_kernels.B_TRUNCATED]
         self.done |= terminated
         self.done |= truncated
-        last = any_last
         return {
             "reward": fout[_kernels.F_REWARD],
             "terminated": terminated,
@@ -251,9 +250,9 @@ class BatchedEMA:
             "u": fout[_kernels.F_U],
             "action_clipped": bout[_kernels.B_CLIPPED],
             "step": self.k.copy(),
-            "terminal_cost": fout[_kernels.F_PHI] if last else None,  # None when no episode ended with one
-            "terminal_tracking_cost": fout[_kernels.F_PHI_E] if last else None,  # its terms (docs/model.md §2)
-            "terminal_degradation_cost": fout[_kernels.F_PHI_D] if last else None,
+            "terminal_cost": fout[_kernels.F_PHI] if any_last else None,  # None when no episode ended with one
+            "terminal_tracking_cost": fout[_kernels.F_PHI_E] if any_last else None,  # its terms (docs/model.md §2)
+            "terminal_degradation_cost": fout[_kernels.F_PHI_D] if any_last else None,
             "termination_reason": REASONS[code] if any_code else None,  # None when no state left the envelope
         }
 
