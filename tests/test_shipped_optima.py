@@ -307,3 +307,14 @@ def test_a_missing_table_is_a_usage_error(tmp_path, run_cli):
     code, out, err = run_cli("optima", "check", "--dir", tmp_path / "none")
     assert code == 2 and out == ""
     assert err.startswith("ema-degradation optima: error: --dir: no table ") and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("flag, value, accepted", [
+    ("--sample", "0", "a positive integer or 'all'"),
+    ("--sample", "two", "a positive integer or 'all'"),
+    ("--max-steps", "2.5", "a positive integer"),
+])
+def test_a_bad_count_is_a_usage_error(flag, value, accepted, run_cli):
+    code, out, err = run_cli("optima", "check", flag, value)
+    assert code == 2 and out == ""
+    assert err == f"ema-degradation optima check: error: argument {flag}: expected {accepted}, got {value!r}\n"

@@ -43,30 +43,19 @@ from ..evaluation.optimum import (
     table_path,
 )
 from ..io import check_output_dir
+from .options import positive_int
 
 __all__ = ["register", "run_build", "run_check", "check_entries"]
 
 
 def _sample(text: str) -> int | None:
+    """``--sample``: ``all`` (None) or a positive integer (:func:`~train.cli.options.positive_int`)."""
     if text == "all":
         return None
     try:
-        k = int(text)
-    except ValueError:
-        k = 0
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1 or 'all', got {text!r}")
-    return k
-
-
-def _positive_int(text: str) -> int:
-    try:
-        k = int(text)
-    except ValueError:
-        k = 0
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return k
+        return positive_int(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'all', got {text!r}") from None
 
 
 def register(sub: Any) -> None:
@@ -91,7 +80,7 @@ def register(sub: Any) -> None:
         else:
             q.add_argument("--sample", type=_sample, default=5, metavar="K",
                            help="re-solve K entries drawn at random (an integer >= 1, or all; default 5)")
-            q.add_argument("--max-steps", type=_positive_int, default=None, metavar="N",
+            q.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
                            help="draw only entries of episodes of at most N steps (e.g. 3000: the held-out ones)")
             q.add_argument("--seed", type=int, default=0, help="seed of the draw (default %(default)s)")
             q.set_defaults(func=run_check)
