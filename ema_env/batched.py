@@ -291,6 +291,27 @@ class AffineRollout:
                 + self.terminal_tracking + self.terminal_degradation)
 
 
+def _check_running(core: BatchedEMA, idx: np.ndarray) -> None:
+    """``ValueError`` naming the rows ``idx`` of ``core`` that have no running episode."""
+    if core.done[idx].any():
+        bad = idx[core.done[idx]].tolist()
+        raise ValueError(f"rows {bad[:10]} have no running episode; reset them first")
+
+
+def _gain_rows(gain_rows: Any, m: int, G: int) -> np.ndarray:
+    """The (m,) row of the gain tables each rolled-out row uses (default: ``arange(m)``)."""
+    g = np.arange(m) if gain_rows is None else np.asarray(gain_rows, dtype=np.int64).reshape(-1)
+    if g.shape != (m,) or (m and (g.min() < 0 or g.max() >= G)):
+        raise ValueError(f"gain_rows must be ({m},) indices in [0, {G}), got {gain_rows!r}")
+    return g
+
+
+def _samples(core: BatchedEMA, k0: np.ndarray, steps: int | None) -> int:
+    """Samples a rollout takes from steps ``k0``: until the earliest row reaches ``N``, at most ``steps``."""
+    T = int(core.N - k0.min())
+    return T if steps is None else min(integer("steps", steps, minimum=0), T)
+
+
 def _rollout_outputs(T: int, m: int) -> tuple[np.ndarray, ...]:
     """The output arrays the rollout kernels fill for ``T`` samples of ``m`` rows: ``Z``, ``U``,
     ``terms``, ``phi``, ``steps``, ``codes`` (:func:`ema_env._kernels.affine_rollout`)."""
@@ -357,9 +378,7 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
     m = idx.size
     if m == 0 or idx.min() < 0 or idx.max() >= core.n or np.unique(idx).size != m:
         raise ValueError(f"rows must be distinct indices in [0, {core.n}), got {rows!r}")
-    if core.done[idx].any():
-        bad = idx[core.done[idx]].tolist()
-        raise ValueError(f"rows {bad[:10]} have no running episode; reset them first")
+    _check_running(core, idx)
     K = np.ascontiguousarray(K, dtype=np.float64)
     G = K.shape[0] if K.ndim == 3 else 0
     if K.ndim != 3 or K.shape[2] != 6 or G == 0 or K.shape[1] == 0:
@@ -371,12 +390,9 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
     Kw = np.zeros((G, 0)) if Kw is None else np.ascontiguousarray(Kw, dtype=np.float64)
     if Kw.ndim != 2 or Kw.shape[0] != G or Kw.shape[1] > W_max:
         raise ValueError(f"Kw must have shape ({G}, W) with W <= preview_steps + 1 = {W_max}, got {Kw.shape}")
-    g = np.arange(m) if gain_rows is None else np.asarray(gain_rows, dtype=np.int64).reshape(-1)
-    if g.shape != (m,) or (m and (g.min() < 0 or g.max() >= G)):
-        raise ValueError(f"gain_rows must be ({m},) indices in [0, {G}), got {gain_rows!r}")
+    g = _gain_rows(gain_rows, m, G)
     k0 = core.k[idx].copy()
-    T = int(core.N - k0.min()) if steps is None else integer("steps", steps, minimum=0)
-    T = min(T, int(core.N - k0.min()))
+    T = _samples(core, k0, steps)
     last = int(k0.max()) + T  # one past the last step any row can reach
     for name, table in (("K", K), ("f", f)):
         if table.shape[1] != 1 and table.shape[1] < min(last, core.N):
@@ -434,9 +450,7 @@ def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None
         raise ValueError("run_linear_policy: the policy reads the state buffer; observation='output' is not supported")
     if post not in POSTS:
         raise ValueError(f"post must be one of {sorted(POSTS)}, got {post!r}")
-    if core.done.any():
-        bad = np.flatnonzero(core.done).tolist()
-        raise ValueError(f"rows {bad[:10]} have no running episode; reset them first")
+    _check_running(core, np.arange(core.n))
     n, D = core.n, core._w.shape[1]
     W = np.ascontiguousarray(W, dtype=np.float64)
     if W.ndim != 2 or W.shape[1] != D or W.shape[0] == 0:
@@ -445,17 +459,14 @@ def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None
     b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1)
     if b.shape != (G,):
         raise ValueError(f"b must have shape ({G},), got {b.shape}")
-    g = np.arange(n) if gain_rows is None else np.asarray(gain_rows, dtype=np.int64).reshape(-1)
-    if g.shape != (n,) or g.min() < 0 or g.max() >= G:
-        raise ValueError(f"gain_rows must be ({n},) indices in [0, {G}), got {gain_rows!r}")
+    g = _gain_rows(gain_rows, n, G)
     if (mean is None) != (std is None):
         raise ValueError("mean and std go together (the observation normalisation), got one of them")
     mean = np.zeros(0) if mean is None else np.ascontiguousarray(mean, dtype=np.float64).reshape(-1)
     std = np.zeros(0) if std is None else np.ascontiguousarray(std, dtype=np.float64).reshape(-1)
     if mean.size and (mean.shape != (D,) or std.shape != (D,)):
         raise ValueError(f"mean and std must have shape ({D},), got {mean.shape} and {std.shape}")
-    T = int(core.N - core.k.min()) if steps is None else min(integer("steps", steps, minimum=0),
-                                                               int(core.N - core.k.min()))
+    T = _samples(core, core.k, steps)
     out = _rollout_outputs(T, n)
     w = np.asfortranarray(core._w)
     nxt = np.zeros_like(w, order="F")
