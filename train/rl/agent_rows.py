@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -153,19 +154,28 @@ class AgentRows:
         self._residual = agent.residual
         self._stack: np.ndarray | None = None
         self._base: BaseController | None = None
-        #: the actor as one linear map of the observation (else None): the rollout engine then runs
-        #: the rows in its compiled loop (:meth:`linear_policy`)
-        self.linear = linear_actor(agent, actor) if self._frames == 1 and self._residual is None else None
-        # Not with a normalised observation: the compiled dot product sums in another order than
-        # numpy's, and after the normalisation (large weights on small-variance entries) the
-        # difference moves float32 roundings of the observation: ~1e-10 in J instead of ~1e-14.
+        self._agent = agent
         runs = agent.trained_config if config is None else config
-        self.compilable_linear = (self.linear is not None and self.linear.mean is None
-                                  and runs.observation == "state")
+        self._observes_state = runs.observation == "state"
         if self._residual is not None:
             trained = agent.trained_config
             design = trained if config is None else replace(config, weights=trained.weights)
             self._base = BaseController(design, self._residual.base, self.rows, self._residual.base_preview_steps)
+
+    @cached_property
+    def linear(self) -> LinearActor | None:
+        """The actor as one linear map of the observation (else None): the rollout engine then runs
+        the rows in its compiled loop (:meth:`linear_policy`). Found on first use (``predict`` never
+        needs it)."""
+        return linear_actor(self._agent, self._act)
+
+    @property
+    def compilable_linear(self) -> bool:
+        """The rows run in the compiled loop: a linear actor on the state, not normalised. Not with a
+        normalised observation: the compiled dot product sums in another order than numpy's, and
+        after the normalisation (large weights on small-variance entries) the difference moves
+        float32 roundings of the observation: ~1e-10 in J instead of ~1e-14."""
+        return self._observes_state and self.linear is not None and self.linear.mean is None
 
     def start(self, references: Sequence[np.ndarray] = (), rows: np.ndarray | None = None) -> None:
         """Episodes start in ``rows`` (default: all): their frame stacks start from zeros."""
