@@ -32,8 +32,6 @@ from train.evaluation.results import fmt
 ENV_ID = "EMADegradation-v0"
 
 
-
-
 # ------------------------------------------------------------------ weights
 @pytest.mark.parametrize("key", ["Q", "R", "Q1", "S_N", "P_N"])
 @pytest.mark.parametrize("value", [1e13, 1e40, 1e308])
