@@ -216,10 +216,10 @@ def check_output_path(path: str | os.PathLike, flag: str = "--out", *, inputs: I
         raise OutputError(f"{flag}: {text} ends in '{parts[-1]}'; give a {kind} by its own name")
     limit = _name_max(resolved.parent)
     for i, part in enumerate(parts):
-        size = len(part.encode()) + (extra if i == len(parts) - 1 else 0)
-        if part not in (".", "..") and size > limit:
+        allowed = limit - (extra if i == len(parts) - 1 else 0)
+        if part not in (".", "..") and len(part.encode()) > allowed:
             raise OutputError(f"{flag}: a name in {text[:60]}… is {len(part.encode())} bytes long; the file system "
-                              f"allows {limit - (extra if i == len(parts) - 1 else 0)}")
+                              f"allows {allowed}")
     if p.is_symlink() and not p.exists():
         raise OutputError(f"{flag}: {text} is a symlink to {os.readlink(p)}, which does not exist")
     if kind == "folder" and p.exists() and not p.is_dir():
