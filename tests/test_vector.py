@@ -402,15 +402,20 @@ def test_sb3_adapter_elapsed_steps_counts_each_row_like_the_single_env():
 
     from ema_env.sb3 import make_sb3_vec_env
 
-    venv = make_sb3_vec_env(n_envs=2, seed=3, episode_steps=4)
+    kw = {"episode_steps": 30, "failure_temperature": 0.3}  # row 0 (full input) fails first: the counts part
+    venv = make_sb3_vec_env(n_envs=2, seed=3, **kw)
     venv.reset()
-    singles = [gym.make("EMADegradation-v0", episode_steps=4).unwrapped for _ in range(2)]
+    singles = [gym.make("EMADegradation-v0", **kw).unwrapped for _ in range(2)]
     for i, e in enumerate(singles):
         e.reset(seed=3 + i)
-    for k in range(6):
-        venv.step(np.zeros((2, 1), dtype=np.float32))
-        for e in singles:
-            _, _, term, trunc, _ = e.step(np.zeros(1, dtype=np.float32))
+    actions = np.array([[1.0], [0.0]], dtype=np.float32)
+    differed = False
+    for k in range(40):
+        venv.step(actions)
+        for e, a in zip(singles, actions):
+            _, _, term, trunc, _ = e.step(a)
             if term or trunc:
                 e.reset()
         np.testing.assert_array_equal(venv.elapsed_steps, [e.elapsed_steps for e in singles], err_msg=f"step {k}")
+        differed |= bool(venv.elapsed_steps[0] != venv.elapsed_steps[1])
+    assert differed
