@@ -12,6 +12,7 @@ that ``docs/results.md``'s generated tables show).
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import re
@@ -36,12 +37,18 @@ def _shipped(thermal: str) -> list[Path]:
     return split_by_thermal_model(find_agents(PRETRAINED), thermal)[0]
 
 
-def _fmt(value: float) -> str:
-    """A number as docs/build.py writes it into the tables."""
+@functools.cache
+def _docs_build():
+    """docs/build.py as a module (loaded once)."""
     spec = importlib.util.spec_from_file_location("docs_build", ROOT / "docs" / "build.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.fmt(value)
+    return module
+
+
+def _fmt(value: float) -> str:
+    """A number as docs/build.py writes it into the tables."""
+    return _docs_build().fmt(value)
 
 
 def _documented_table(block: str) -> tuple[list[str], dict[str, list[str]]]:
