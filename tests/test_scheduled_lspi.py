@@ -169,6 +169,7 @@ def test_lspi_q1_needs_q1_range(tmp_path, run_cli):
     code, _, err = run_cli("train", "--algo", "lspi_q1", "-n", "10", "-o", str(tmp_path / "r"), "--hyperparams",
                            "q1_nodes:[3.0,2.0]")
     assert code == 2 and "q1_nodes must be strictly increasing" in err, err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("ema-degradation train: error:"), err
     assert not (tmp_path / "r").exists()
 
 
