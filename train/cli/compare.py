@@ -17,8 +17,8 @@ from ..evaluation.policies import POLICY_NAMES, limit_mpc
 from ..evaluation.protocol import check_inputs, scenario_configs
 from ..io import StagedDir, write_json
 from ..provenance import command_line, portable_path, project_version
-from ..rl.agents import PRETRAINED_DIR, find_agents, load_agent
-from .options import OnceList, add_evaluation_flags, parse_key_values
+from ..rl.agents import PRETRAINED_DIR, find_agents
+from .options import OnceList, add_evaluation_flags, load_agents, parse_key_values
 from .workers import add_workers_flag, print_peak_memory, resolve_workers, run_pools, timing_record
 
 __all__ = ["register", "run", "DEFAULT_MPC_STEPS", "QUICK_MPC_STEPS"]
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
                   "comparing the analytic policies only")
     with user_input("--agents"), phases("agents_loaded"):
         agents, other = split_by_thermal_model(agents, thermal, observation)
-        policies = make_policies(args.policy or list(POLICY_NAMES), [load_agent(a) for a in agents])
+        policies = make_policies(args.policy or list(POLICY_NAMES), load_agents(agents))
     if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
         limit_mpc(policies, QUICK_MPC_STEPS if args.quick else DEFAULT_MPC_STEPS)
     for name, task in other:
