@@ -88,8 +88,6 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
         episodes = held[:n]
         grid = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID
-    if len(set(grid)) != len(grid):
-        raise UsageError("--q1: a value is given twice")
     grid = tuple(sorted(grid))
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
     if "Q1" in overrides:
