@@ -14,7 +14,9 @@ rollouts), and so does the compiled episode loop of affine policies (:func:`affi
   (``fastmath={"contract"}``): on an FMA machine this is the order in which OpenBLAS computes the
   same matrix products of two or more rows, so the states agree with the numpy formulas to the
   bit there (one row: about one unit in the last place, OpenBLAS then takes another kernel);
-- cost: ``U = ((Q e) e + (R u) u) + (Q1 Δd) Δd`` unfused, term by term as numpy evaluates it.
+- cost: ``U = ((Q e) e + (R u) u) + (Q1 Δd) Δd`` unfused, term by term as numpy evaluates it, and
+  ``+ Q_life Δa`` with ``Δa = dt · expm1(c · d_{k+1})`` (``c = ln 2 / h``) when ``Q_life > 0``
+  (:func:`ema_env.insulation.ageing_increment`; ``Δa`` is computed for every row whatever ``Q_life``).
 
 The parameters of a configuration travel as one tuple (:func:`plant_arrays`): ``par`` (the
 scalars, indexed by the ``P_*`` constants), ``ABT`` (7×6), ``IX`` (7×S, the node currents; S = 0
@@ -24,19 +26,22 @@ for ``"linear"``), ``IW`` (S,), ``Q`` and ``S_N`` (1×1 for tracking, 5×5 for r
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numba as nb
 import numpy as np
 
+from .insulation import ageing_rate
+
 # Indices into ``par``.
-P_LIMIT, P_R, P_A4, P_DFAIL, P_N, P_TRACK, P_OUT, P_TERMINAL, P_PROC, P_H1 = range(10)
-N_PAR = 10
+P_LIMIT, P_R, P_A4, P_DFAIL, P_N, P_TRACK, P_OUT, P_TERMINAL, P_PROC, P_H1, P_QLIFE, P_AGE_C, P_DT = range(13)
+N_PAR = 13
 
 # Rows of the float outputs of :func:`step_rows`.
 (F_REWARD, F_UTILITY, F_TRACKING, F_INPUT, F_DEGRADATION, F_DELTA_D, F_REFERENCE, F_U, F_PHI, F_PHI_E, F_PHI_D,
- F_INPUT_APPLIED) = range(12)
-N_FLOAT_OUT = 12  # (the last row: u plus the process noise, scratch)
+ F_AGEING, F_AGEING_COST, F_INPUT_APPLIED) = range(14)
+N_FLOAT_OUT = 14  # (the last row: u plus the process noise, scratch)
 # Rows of its boolean outputs.
 B_CLIPPED, B_TERMINATED, B_TRUNCATED = range(3)
 N_BOOL_OUT = 3
@@ -56,6 +61,9 @@ def plant_arrays(config: Any) -> tuple:
     par[P_TERMINAL] = 1.0 if config.terminal_cost else 0.0
     par[P_PROC] = 1.0 if (config.process_std > 0 or config.temperature_std > 0) else 0.0
     par[P_H1] = config.preview_steps + 1
+    par[P_QLIFE] = weights.Q_life
+    par[P_AGE_C] = ageing_rate(weights.life_halving)
+    par[P_DT] = model.dt
     if model.thermal_model == "abs":
         IX, IW = model._iw7, model._iw
     else:
@@ -194,11 +202,14 @@ def _clip_input(a, limit):  # pragma: no cover - compiled
 
 
 @nb.njit(cache=True, inline="always")
-def _utility(err, u, dd, r_w, q1):  # pragma: no cover - compiled
+def _utility(err, u, dd, r_w, q1, age, q_life):  # pragma: no cover - compiled
     """``(input term, degradation term, U)`` of :func:`ema_env.cost.stage_utility` (unfused, in order)."""
     inp = r_w * u * u
     deg = q1 * dd * dd
-    return inp, deg, (err + inp) + deg
+    U = (err + inp) + deg
+    if q_life > 0.0:
+        U = U + q_life * age
+    return inp, deg, U
 
 
 @nb.njit(cache=True)
@@ -231,6 +242,7 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
     track = par[P_TRACK] != 0.0
     out_index = int(par[P_OUT])
     q00 = Q[0, 0]
+    q_life, age_c, dt = par[P_QLIFE], par[P_AGE_C], par[P_DT]
     noisy = proc_t.shape[0] > 0
     heat = IW.size > 0
     if n >= COLUMN_ROWS:
@@ -254,7 +266,9 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
             else:
                 err = _quadratic(Q, w, i, False, out_index, 0.0)
             dd = nxt[i, 5] - w[i, 5]
-            inp, deg, U = _utility(err, fout[F_U, i], dd, r_w, q1[i])
+            age = dt * math.expm1(age_c * nxt[i, 5])
+            inp, deg, U = _utility(err, fout[F_U, i], dd, r_w, q1[i], age, q_life)
+            fout[F_AGEING, i], fout[F_AGEING_COST, i] = age, q_life * age
             fout[F_TRACKING, i], fout[F_INPUT, i], fout[F_DEGRADATION, i] = err, inp, deg
             fout[F_DELTA_D, i], fout[F_UTILITY, i], fout[F_REWARD, i] = dd, U, -U
     else:
@@ -275,7 +289,9 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
             else:
                 err = _quadratic(Q, w, i, False, out_index, 0.0)
             dd = nxt[i, 5] - w[i, 5]
-            inp, deg, U = _utility(err, u, dd, r_w, q1[i])
+            age = dt * math.expm1(age_c * nxt[i, 5])
+            inp, deg, U = _utility(err, u, dd, r_w, q1[i], age, q_life)
+            fout[F_AGEING, i], fout[F_AGEING_COST, i] = age, q_life * age
             fout[F_TRACKING, i], fout[F_INPUT, i], fout[F_DEGRADATION, i] = err, inp, deg
             fout[F_DELTA_D, i], fout[F_UTILITY, i], fout[F_REWARD, i] = dd, U, -U
     all_rows = active.size == 0
@@ -288,6 +304,7 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
             if not active[i]:
                 fout[F_UTILITY, i] = fout[F_TRACKING, i] = fout[F_INPUT, i] = 0.0
                 fout[F_DEGRADATION, i] = fout[F_DELTA_D, i] = 0.0
+                fout[F_AGEING, i] = fout[F_AGEING_COST, i] = 0.0
                 fout[F_REWARD, i] = -0.0
                 for c in range(width):
                     nxt[i, c] = w[i, c]
@@ -338,8 +355,8 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
     call of :func:`step_rows`. A row stops when it terminates or reaches ``N``; stopped rows are
     inactive for :func:`step_rows` (their state is kept, their costs are zero).
 
-    Writes ``Z`` (T + 1, m, 6) states, ``U`` (T, m) inputs in rad, ``terms`` (4, T, m): tracking,
-    input, degradation, Δd; ``phi`` (2, m) the terminal terms; ``steps`` (m,) the samples each
+    Writes ``Z`` (T + 1, m, 6) states, ``U`` (T, m) inputs in rad, ``terms`` (5, T, m): tracking,
+    input, degradation, Δd, ageing Δa; ``phi`` (2, m) the terminal terms; ``steps`` (m,) the samples each
     row took; ``codes`` (m,) its termination code (0: not terminated). The final buffer is left
     in ``w``. ``round32``: round each action to float32 (as an SB3-style ``predict`` returns it).
     """
@@ -486,7 +503,7 @@ def _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, 
             Z[t + 1, j, c] = state[j, c]
         if not active[j]:
             U[t, j] = 0.0
-            for c in range(4):
+            for c in range(5):
                 terms[c, t, j] = 0.0
             continue
         U[t, j] = fout[F_U, j]
@@ -494,6 +511,7 @@ def _record_sample(t, active, state, fout, bout, code, Z, U, terms, phi, steps, 
         terms[1, t, j] = fout[F_INPUT, j]
         terms[2, t, j] = fout[F_DEGRADATION, j]
         terms[3, t, j] = fout[F_DELTA_D, j]
+        terms[4, t, j] = fout[F_AGEING, j]
         phi[0, j] += fout[F_PHI_E, j]
         phi[1, j] += fout[F_PHI_D, j]
         steps[j] = steps[j] + 1

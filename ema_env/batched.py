@@ -207,7 +207,8 @@ class BatchedEMA:
 
         ``a``: parsed normalised actions, shape (n,). Inactive rows keep their state and get
         zero utility. Returns arrays of shape (n,) (``state``: (n, 6), a column-major copy): ``reward``,
-        ``terminated``, ``truncated``, ``utility``, its terms, ``delta_d``, ``reference``,
+        ``terminated``, ``truncated``, ``utility``, its terms (with ``ageing_cost``), ``delta_d``,
+        ``ageing`` (``Δa_k``), ``reference``,
         ``u``, ``action_clipped``, ``step``, ``terminal_cost`` with its terms
         ``terminal_tracking_cost`` and ``terminal_degradation_cost`` (``None`` when no
         sub-environment ended with a terminal cost), and ``termination_reason`` (an object array of
@@ -246,6 +247,8 @@ class BatchedEMA:
             "input_cost": fout[_kernels.F_INPUT],
             "degradation_cost": fout[_kernels.F_DEGRADATION],
             "delta_d": fout[_kernels.F_DELTA_D],
+            "ageing": fout[_kernels.F_AGEING],
+            "ageing_cost": fout[_kernels.F_AGEING_COST],
             "reference": fout[_kernels.F_REFERENCE],
             "u": fout[_kernels.F_U],
             "action_clipped": bout[_kernels.B_CLIPPED],
@@ -265,8 +268,8 @@ class AffineRollout:
         Z: states (T + 1, m, 6): ``Z[0]`` the rows' states at the call, ``Z[t]`` after ``t`` samples
             (a stopped row keeps its last state).
         U: inputs in rad (T, m) (zero after a row stopped).
-        tracking, input, degradation, delta_d: the terms of ``U_k`` and ``Δd_k`` (T, m), as the
-            env's ``info`` reports them (zero after a row stopped).
+        tracking, input, degradation, delta_d, ageing: the terms of ``U_k``, ``Δd_k`` and the ageing
+            ``Δa_k`` (T, m), as the env's ``info`` reports them (zero after a row stopped).
         terminal_tracking, terminal_degradation: the terms of ``Φ_N`` per row (m,) (zero without a
             terminal cost, or for a row that terminated or did not reach ``N``).
         steps: samples each row took (m,). reason: why each row terminated (m,) (``""``: it did
@@ -279,16 +282,21 @@ class AffineRollout:
     input: np.ndarray
     degradation: np.ndarray
     delta_d: np.ndarray
+    ageing: np.ndarray
     terminal_tracking: np.ndarray
     terminal_degradation: np.ndarray
     steps: np.ndarray
     reason: np.ndarray
+    Q_life: float = 0.0
 
     @property
     def J(self) -> np.ndarray:
-        """``J = Σ U_k + Φ_N`` of each row (m,)."""
-        return (self.tracking.sum(axis=0) + self.input.sum(axis=0) + self.degradation.sum(axis=0)
-                + self.terminal_tracking + self.terminal_degradation)
+        """``J = Σ U_k + Φ_N`` of each row (m,) (with ``Q_life · Σ Δa_k`` when ``Q_life > 0``)."""
+        J = (self.tracking.sum(axis=0) + self.input.sum(axis=0) + self.degradation.sum(axis=0)
+             + self.terminal_tracking + self.terminal_degradation)
+        if self.Q_life > 0.0:
+            J = J + self.Q_life * self.ageing.sum(axis=0)
+        return J
 
 
 def _check_running(core: BatchedEMA, idx: np.ndarray) -> None:
@@ -315,16 +323,17 @@ def _samples(core: BatchedEMA, k0: np.ndarray, steps: int | None) -> int:
 def _rollout_outputs(T: int, m: int) -> tuple[np.ndarray, ...]:
     """The output arrays the rollout kernels fill for ``T`` samples of ``m`` rows: ``Z``, ``U``,
     ``terms``, ``phi``, ``steps``, ``codes`` (:func:`ema_env._kernels.affine_rollout`)."""
-    return (np.empty((T + 1, m, 6)), np.empty((T, m)), np.empty((4, T, m)), np.zeros((2, m)),
+    return (np.empty((T + 1, m, 6)), np.empty((T, m)), np.empty((5, T, m)), np.zeros((2, m)),
             np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int8))
 
 
-def _rollout_result(out: tuple[np.ndarray, ...], t: int) -> AffineRollout:
+def _rollout_result(out: tuple[np.ndarray, ...], t: int, q_life: float) -> AffineRollout:
     """The :class:`AffineRollout` of the ``t`` samples a rollout kernel wrote into ``out``."""
     Z, U, terms, phi, taken, codes = out
     return AffineRollout(Z=Z[: t + 1], U=U[:t], tracking=terms[0, :t], input=terms[1, :t], degradation=terms[2, :t],
-                         delta_d=terms[3, :t], terminal_tracking=phi[0], terminal_degradation=phi[1], steps=taken,
-                         reason=REASONS[codes].astype(str))
+                         delta_d=terms[3, :t], ageing=terms[4, :t], terminal_tracking=phi[0],
+                         terminal_degradation=phi[1], steps=taken, reason=REASONS[codes].astype(str),
+                         Q_life=q_life)
 
 
 def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = None, gain_rows: Any = None,
@@ -412,7 +421,7 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
     core.k[idx] = k
     core.done[idx] |= (out[-1] > 0) | (k >= core.N)  # (out[-1]: the termination codes)
     core._in_step = None
-    return _rollout_result(out, t)
+    return _rollout_result(out, t, float(core.weights.Q_life))
 
 
 POSTS = {"none": _kernels.POST_NONE, "clip": _kernels.POST_CLIP, "tanh": _kernels.POST_TANH}
@@ -476,4 +485,4 @@ def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None
     core._w = w
     core.done |= (out[-1] > 0) | (core.k >= core.N)  # (out[-1]: the termination codes)
     core._in_step = None
-    return _rollout_result(out, t)
+    return _rollout_result(out, t, float(core.weights.Q_life))

@@ -20,6 +20,7 @@ from gymnasium import spaces
 
 from .cost import CostWeights, make_weights
 from .envelope import observation_bounds, operating_envelope
+from .insulation import DEFAULT_HALVING
 from .model import EMAModel
 from .params import PARAMETER_NAMES, EMAParameters
 from .references import REFERENCE_NAMES, check_reference_kwargs, generate_reference, reference_peak
@@ -56,6 +57,10 @@ __all__ = [
 ]
 
 INITIAL_STATES = ("rest", "random")
+#: With ``Q_life > 0``, ``failure_temperature / life_halving`` is at most this many halvings:
+#: ``Q_life · dt · 2^{d/h}`` then stays below float64's largest number (2^900 ≈ 8e270, times
+#: ``Q_life ≤ 1e12``) for every state the env does not terminate.
+MAX_AGEING_EXPONENT = 900.0
 #: Half-widths of the uniform random initial state (``initial_state="random"``): load position
 #: ``theta`` (rad), load speed ``omega`` (rad/s) and temperature ``d`` (K, drawn in [0, d]).
 INIT_DEFAULTS: dict[str, float] = {"theta": 1.0, "omega": 1.0, "d": 0.0}
@@ -422,6 +427,8 @@ def make_config(
     Q1: Any = 1e8,
     S_N: Any = None,
     P_N: Any = None,
+    Q_life: Any = 0.0,
+    life_halving: Any = DEFAULT_HALVING,
     reference: Any = None,
     reference_kwargs: dict[str, Any] | None = None,
     episode_steps: int = 3000,
@@ -452,7 +459,7 @@ def make_config(
         TypeError: an unknown keyword argument.
     """
     given = dict(
-        task=task, Q=Q, R=R, Q1=Q1, S_N=S_N, P_N=P_N, reference=reference,
+        task=task, Q=Q, R=R, Q1=Q1, S_N=S_N, P_N=P_N, Q_life=Q_life, life_halving=life_halving, reference=reference,
         reference_kwargs=reference_kwargs, episode_steps=episode_steps,
         thermal_model=thermal_model, dt=dt, action_limit=action_limit,
         terminal_cost=terminal_cost, preview_steps=preview_steps,
@@ -463,7 +470,8 @@ def make_config(
     )
     if render_mode is not None:
         raise ValueError(f"render_mode must be None (EMADegradation-v0 does not render), got {render_mode!r}")
-    weights = make_weights(task, Q=4000.0 if Q is None else Q, R=R, Q1=Q1, S_N=S_N, P_N=P_N)
+    weights = make_weights(task, Q=4000.0 if Q is None else Q, R=R, Q1=Q1, S_N=S_N, P_N=P_N, Q_life=Q_life,
+                           life_halving=life_halving)
     model = build_model(params, param_overrides, dt, thermal_model, A2c)
     episode_steps = integer("episode_steps", episode_steps, minimum=1)
     preview_steps = integer("preview_steps", preview_steps, minimum=0)
@@ -474,6 +482,12 @@ def make_config(
            episode_bytes(episode_steps, preview_steps, noise), "one episode's reference, observations and noise")
     action_limit = positive_real("action_limit", action_limit)
     failure_temperature = positive_real("failure_temperature", failure_temperature)
+    if weights.Q_life > 0.0 and failure_temperature / weights.life_halving > MAX_AGEING_EXPONENT:
+        raise ValueError(
+            f"failure_temperature={failure_temperature:g} K is more than {MAX_AGEING_EXPONENT:g} halvings "
+            f"(life_halving={weights.life_halving:g} K) above ambient: with Q_life > 0 the ageing of a winding "
+            f"that hot, 2^(d/h), would not be a number; lower failure_temperature or raise life_halving"
+        )
     terminal_cost = boolean("terminal_cost", terminal_cost)
     obs_dtype = _observation_dtype(observation_dtype)
     initial_state, init = build_initial_state(weights.task, initial_state, init_kwargs, failure_temperature)

@@ -26,7 +26,8 @@ from .validate import integer, is_real
 __all__ = ["EMADegradationSB3VecEnv", "make_sb3_vec_env"]
 
 #: Per-step entries copied into each SB3 info dict (with ``TimeLimit.truncated``).
-INFO_KEYS = ("utility", "tracking_cost", "input_cost", "degradation_cost", "delta_d", "u", "action_clipped")
+INFO_KEYS = ("utility", "tracking_cost", "input_cost", "degradation_cost", "ageing_cost", "delta_d", "ageing", "u",
+             "action_clipped")
 
 
 class EMADegradationSB3VecEnv(VecEnv):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ema_env.config import make_config
+from ema_env.insulation import InsulationModel
 from train.evaluation import Scenario, evaluate, make_policies
-from train.evaluation.insulation import InsulationModel
 from train.evaluation.optimum import OptimumPool, cache_key, episode_start
 from train.pareto import OPTIMUM, pareto_points
 

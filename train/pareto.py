@@ -17,7 +17,7 @@ train.evaluation.optimum`: the exact LQT on the linear model, the certified opti
 front** of the two objectives, and no policy can lie below any of the front's supporting lines
 ``x + Q1·y = J*(Q1)`` (up to the certified gap). The engineering view is beside it: tracking
 RMSE against the peak winding temperature and the insulation life consumed (Montsinger's rule,
-:mod:`train.evaluation.insulation`).
+:mod:`ema_env.insulation`).
 """
 
 from __future__ import annotations
@@ -188,7 +188,7 @@ def plot_pareto(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
     ax2.set_title("peak temperature")
     ax3.set_ylabel("extra insulation life consumed (fraction)")
     ax3.set_title("insulation ageing (Montsinger; class F, 40 °C)")
-    if any((p.get("life_consumed") or 0.0) < 0 for p in points):  # train.evaluation.insulation
+    if any((p.get("life_consumed") or 0.0) < 0 for p in points):  # ema_env.insulation
         ax3.text(0.02, 0.02, "below 0: the linear thermal model lets a current\ncool the winding below ambient",
                  transform=ax3.transAxes, fontsize=7, va="bottom")
     for ax in (ax2, ax3):

@@ -79,8 +79,13 @@ class EMADegradationEnv(gym.Env):
         U_k = (C1 x_k − r_k)ᵀ Q (C1 x_k − r_k) + u_kᵀ R u_k + Δd_kᵀ Q1 Δd_k        (task="track")
         U_k = x_kᵀ Q x_k + u_kᵀ R u_k + Δd_kᵀ Q1 Δd_k                            (task="regulate")
 
+    With ``Q_life > 0`` the utility gains the insulation's ageing ``Q_life · Δa_k``,
+    ``Δa_k = dt · (2^{d_{k+1}/h} − 1)`` (s at ambient, Montsinger's rule, ``h = life_halving``;
+    :mod:`ema_env.insulation`); ``Φ_N`` has no ageing term.
+
     ``info`` holds ``utility`` and its terms ``tracking_cost``, ``input_cost``,
-    ``degradation_cost``, and ``delta_d``. With ``terminal_cost=True`` the last step of a
+    ``degradation_cost``, ``ageing_cost`` (``Q_life · Δa_k``), with ``delta_d`` and ``ageing``
+    (``Δa_k``, whatever ``Q_life``). With ``terminal_cost=True`` the last step of a
     truncated episode also subtracts ``Φ_N = (C1 x_N − r_N)ᵀ S̄_N (C1 x_N − r_N) + Δd_Nᵀ P̄_N Δd_N``
     (``info["terminal_cost"]``, with its two terms in ``info["terminal_tracking_cost"]`` and
     ``info["terminal_degradation_cost"]``), so that the return is ``−J`` of eq. (25) without the ``½``.
@@ -111,6 +116,8 @@ class EMADegradationEnv(gym.Env):
     - ``task``: ``"track"`` (default) or ``"regulate"``.
     - ``Q`` (4000; track: 1×1, regulate: 5×5, scalar → ``Q·I``), ``R`` (1), ``Q1`` (1e8),
       ``S_N`` (= Q), ``P_N`` (= Q1): weights, symmetric, ``R > 0``, the others ``≥ 0``.
+    - ``Q_life`` (0, ≤ 1e12, 1/s): weight of the ageing ``Δa_k``; ``life_halving`` (10 K, in
+      [1, 1000]): the temperature rise that halves the insulation's life.
     - ``reference``: ``"random_steps"`` (default), ``"constant"``, ``"step"``, ``"square"``,
       ``"sine"`` or an array of ≥ ``episode_steps + 1`` samples; ``reference_kwargs`` sets the
       generator's parameters (see :mod:`ema_env.references`).
@@ -132,7 +139,9 @@ class EMADegradationEnv(gym.Env):
 
     - v0: initial version; the options ``observation``, ``sensors``, ``sensor_noise``,
       ``process_noise``, ``temperature_noise`` and ``q1_range`` were added later with defaults
-      that keep the original observation, dynamics and draws (the same seed, the same episode).
+      that keep the original observation, dynamics and draws (the same seed, the same episode);
+      ``Q_life`` and ``life_halving`` later still, with ``Q_life = 0`` keeping the paper's reward to
+      the bit (``info["ageing"]`` and ``info["ageing_cost"]`` are new keys).
     """
 
     metadata = {"render_modes": [], "render_fps": 100}
@@ -163,6 +172,7 @@ class EMADegradationEnv(gym.Env):
         self._proc_w: list[float] = []  # the episode's input noise as Python floats (per-step speed)
         self._proc_d: list[float] = []
         self._q1: float | None = None  # the episode's Q1 with q1_range
+        self._q_life = float(cfg.weights.Q_life)
         self._obs_dim = cfg.obs_dim
 
     # ------------------------------------------------------------------ gym API
@@ -207,7 +217,7 @@ class EMADegradationEnv(gym.Env):
         else:  # the plant gets u + w_k, the winding a disturbance w_d,k (the cost keeps u)
             zn = self.model.step(z, u + self._proc_w[k])
             zn[5] += self._proc_d[k]
-        U, e_cost, u_cost, d_cost, dd = stage_utility(self.weights, self.model, z, u, r_k, zn, Q1=self._q1)
+        U, e_cost, u_cost, d_cost, dd, age = stage_utility(self.weights, self.model, z, u, r_k, zn, Q1=self._q1)
         utility = float(U)
         k1 = k + 1
         self._k = k1
@@ -220,6 +230,8 @@ class EMADegradationEnv(gym.Env):
             "input_cost": float(u_cost),
             "degradation_cost": float(d_cost),
             "delta_d": float(dd),
+            "ageing": float(age),
+            "ageing_cost": self._q_life * float(age),
             "reference": float(r_k),
             "u": u,
             "action_clipped": clipped,

@@ -21,8 +21,8 @@ _AUTORESET_NAMES = {
 }
 
 _STEP_KEYS = (
-    "utility", "tracking_cost", "input_cost", "degradation_cost", "delta_d", "reference", "u",
-    "action_clipped",
+    "utility", "tracking_cost", "input_cost", "degradation_cost", "ageing_cost", "delta_d", "ageing", "reference",
+    "u", "action_clipped",
 )
 
 
@@ -41,7 +41,8 @@ class EMADegradationVectorEnv(VectorEnv):
     Infos follow Gymnasium's vector convention: ``info[key]`` is an array over the
     sub-environments and ``info["_" + key]`` says which entries are set. Per-step keys are those
     of the single env (``state``, ``utility``, ``tracking_cost``, ``input_cost``,
-    ``degradation_cost``, ``delta_d``, ``reference``, ``u``, ``action_clipped``, ``step``, and
+    ``degradation_cost``, ``ageing_cost``, ``delta_d``, ``ageing``, ``reference``, ``u``, ``action_clipped``,
+    ``step``, and
     ``terminal_cost`` with its terms and ``termination_reason`` where they apply; the latter only
     in steps where a sub-environment terminated). ``elapsed_steps`` counts each sub-environment's
     steps in its episode. In ``"same_step"`` mode

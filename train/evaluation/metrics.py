@@ -7,7 +7,7 @@ k = 0…T, rad; for the regulator the RMSE of ``‖x‖``), ``peak_temperature``
 ``final_temperature`` (K above ambient), ``sum_dd2`` (``Σ Δd_k²``, K²), ``input_energy``
 (``Σ u_k² dt``, rad²·s), ``life_consumed`` (the fraction of the winding insulation's rated life
 that the episode's heating consumes beyond ageing at ambient temperature: Montsinger's rule,
-class F at a 40 °C ambient, :mod:`train.evaluation.insulation`), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
+class F at a 40 °C ambient, :mod:`ema_env.insulation`), ``saturated_fraction`` (steps at ``|u| = action_limit``), ``ended_early``
 (1 if the episode terminated before N) and ``steps``; for a policy that estimates the state
 (``observation="output"``) ``est_rmse_<state>``, the RMSE of ``ẑ_{k|k} − z_k`` per component. :func:`ratio` divides two costs and says
 ``None`` (undefined) when the denominator is zero (``J* <= ZERO_COST``) or either is not finite;
@@ -16,13 +16,14 @@ class F at a 40 °C ambient, :mod:`train.evaluation.insulation`), ``saturated_fr
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from ema_env.config import EnvConfig
+from ema_env.insulation import InsulationModel, ageing_increment
 
-from .insulation import InsulationModel
 from .rollout import Episode
 
 #: The insulation of the ``life_consumed`` metric (class F, 40 °C ambient, 20 000 h).
@@ -42,14 +43,20 @@ SUMMARY_METRICS = ("J_ratio", "J_ratio_exact", "J", "J_star_gap", "rmse", "peak_
                    "input_energy", "life_consumed", "saturated_fraction", "ended_early")
 
 
-def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel = DEFAULT_INSULATION) -> dict[str, float]:
-    """The metrics of the module docstring for one episode run under ``config``.
+def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel | None = None) -> dict[str, float]:
+    """The metrics of the module docstring for one episode run under ``config``. ``insulation``:
+    default :data:`DEFAULT_INSULATION` with the configuration's ``life_halving``. With
+    ``Q_life > 0`` also ``J_ageing`` (``Q_life · Σ Δa_k``, part of ``J``) and ``ageing`` (``Σ Δa_k``,
+    s at ambient).
 
     Raises:
         FloatingPointError: a metric is inf or NaN (outside what the env's validation allows).
     """
     m = config.model
     T = ep.steps
+    if insulation is None:
+        h = config.weights.life_halving
+        insulation = DEFAULT_INSULATION if h == DEFAULT_INSULATION.halving else replace(DEFAULT_INSULATION, halving=h)
     J_tr = float(ep.tracking.sum()) + ep.terminal_tracking
     J_in = float(ep.input.sum())
     J_de = float(ep.degradation.sum()) + ep.terminal_degradation
@@ -74,6 +81,12 @@ def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel 
         "steps": float(T),
         **_estimation_rmse(ep),
     }
+    if config.weights.Q_life > 0.0:
+        ageing = float(ep.ageing.sum()) if ep.ageing is not None else float(
+            np.sum(ageing_increment(ep.Z[1:, 5], m.dt, config.weights.life_halving)))
+        out["ageing"] = ageing
+        out["J_ageing"] = config.weights.Q_life * ageing
+        out["J"] += out["J_ageing"]
     _check_finite(out)
     return out
 

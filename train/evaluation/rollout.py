@@ -62,14 +62,16 @@ class Episode:
     Attributes:
         Z: states ``z_0 … z_T`` (T + 1, 6). U: inputs ``u_0 … u_{T−1}`` in rad (T,).
         r: references ``r_0 … r_N`` (N + 1,).
-        tracking, input, degradation, delta_d: the terms of ``U_k`` and ``Δd_k`` per step (T,), as
-            the environment's ``info`` reports them.
+        tracking, input, degradation, delta_d, ageing: the terms of ``U_k``, ``Δd_k`` and the
+            insulation's ageing ``Δa_k`` (s at ambient) per step (T,), as the environment's ``info``
+            reports them.
         terminal_tracking, terminal_degradation: the terms of ``Φ_N`` (0 without a terminal cost,
             or if the episode terminated early).
         terminated, reason: whether and why it ended early.
         seed: the seed it was reset with.
         estimates: ``ẑ_{k|k}`` (T, 6) of a policy that estimates the state (``observation="output"``),
             else None.
+        Q_life: the weight of the ageing in ``U_k`` (0: not in the cost).
     """
 
     Z: np.ndarray
@@ -84,7 +86,9 @@ class Episode:
     terminated: bool
     reason: str
     seed: int
+    ageing: np.ndarray | None = None
     estimates: np.ndarray | None = None
+    Q_life: float = 0.0
 
     @property
     def steps(self) -> int:
@@ -93,21 +97,24 @@ class Episode:
     @property
     def J(self) -> float:
         """``J = Σ U_k + Φ_N`` (docs/model.md §2): the negated return."""
-        return float(self.tracking.sum() + self.input.sum() + self.degradation.sum()
-                     + self.terminal_tracking + self.terminal_degradation)
+        J = float(self.tracking.sum() + self.input.sum() + self.degradation.sum()
+                  + self.terminal_tracking + self.terminal_degradation)
+        if self.Q_life > 0.0:
+            J += self.Q_life * float(self.ageing.sum())
+        return J
 
     def recosted(self, config: EnvConfig) -> Episode:
         """The same trajectory costed under ``config``'s weights and terminal setting (the same
         dynamics): for a policy that does not read the weights, an episode under other weights
         need not be simulated again."""
         T = self.steps
-        _, e, ui, de, dd = stage_utility(config.weights, config.model, self.Z[:-1], self.U, self.r[:T], self.Z[1:])
+        _, e, ui, de, dd, age = stage_utility(config.weights, config.model, self.Z[:-1], self.U, self.r[:T], self.Z[1:])
         phi_e = phi_d = 0.0
         if config.terminal_cost and not self.terminated:
             _, pe, pd, _ = terminal_cost(config.weights, config.model, self.Z[-1], self.r[T])
             phi_e, phi_d = float(pe), float(pd)
-        return replace(self, tracking=e, input=ui, degradation=de, delta_d=dd, terminal_tracking=phi_e,
-                       terminal_degradation=phi_d)
+        return replace(self, tracking=e, input=ui, degradation=de, delta_d=dd, ageing=age, terminal_tracking=phi_e,
+                       terminal_degradation=phi_d, Q_life=float(config.weights.Q_life))
 
 
 #: Set to ``0`` to step every row in the Python loop (the default runs the affine policies' rows,
@@ -219,8 +226,9 @@ def _affine_episode(out: AffineRollout, j: int, ref: np.ndarray, seed: int, N: i
     return Episode(
         Z=np.ascontiguousarray(out.Z[: T + 1, j]), U=column(out.U), r=ref, tracking=column(out.tracking),
         input=column(out.input), degradation=column(out.degradation), delta_d=column(out.delta_d),
-        terminal_tracking=float(out.terminal_tracking[j]), terminal_degradation=float(out.terminal_degradation[j]),
-        terminated=bool(T < N), reason=str(out.reason[j]), seed=seed,
+        ageing=column(out.ageing), terminal_tracking=float(out.terminal_tracking[j]),
+        terminal_degradation=float(out.terminal_degradation[j]), terminated=bool(T < N), reason=str(out.reason[j]),
+        seed=seed, Q_life=out.Q_life,
     )
 
 
@@ -232,7 +240,7 @@ def _python_loop(config: EnvConfig, core: BatchedEMA, refs: list[np.ndarray], co
     bounds = np.cumsum([0] + [c.rows for c in controllers])
     Z = np.empty((N + 1, n, 6))
     U = np.zeros((N, n))
-    terms = {key: np.zeros((n, N)) for key in ("tracking_cost", "input_cost", "degradation_cost", "delta_d")}
+    terms = {key: np.zeros((n, N)) for key in ("tracking_cost", "input_cost", "degradation_cost", "delta_d", "ageing")}
     phi = np.zeros((2, n))
     Z[0] = core.z
     T = np.full(n, N)
@@ -282,8 +290,9 @@ def _python_loop(config: EnvConfig, core: BatchedEMA, refs: list[np.ndarray], co
             Z=Z[: T[i] + 1, i].copy(), U=U[: T[i], i].copy(), r=refs[i],
             tracking=terms["tracking_cost"][i, : T[i]].copy(), input=terms["input_cost"][i, : T[i]].copy(),
             degradation=terms["degradation_cost"][i, : T[i]].copy(), delta_d=terms["delta_d"][i, : T[i]].copy(),
-            terminal_tracking=float(phi[0, i]), terminal_degradation=float(phi[1, i]),
-            terminated=bool(T[i] < N), reason=reasons[i], seed=row_seeds[i],
+            ageing=terms["ageing"][i, : T[i]].copy(), terminal_tracking=float(phi[0, i]),
+            terminal_degradation=float(phi[1, i]), terminated=bool(T[i] < N), reason=reasons[i], seed=row_seeds[i],
+            Q_life=float(config.weights.Q_life),
         )
         for i in range(n)
     ]

@@ -1,4 +1,4 @@
-"""Winding insulation life consumed by a temperature history: Montsinger's rule.
+"""Winding insulation ageing: Montsinger's rule, the ageing term of the cost and the life consumed.
 
 Thermal ageing of electrical insulation follows an Arrhenius law; over the range of use it is
 commonly approximated by Montsinger's rule (V. M. Montsinger, "Loading transformers by
@@ -25,15 +25,32 @@ Constants (defaults, all parameters):
   thermal endurance index at 20 000 h).
 - ``T_ambient``: 40 °C, the standard maximum ambient of rotating machines (IEC 60034-1).
 - ``halving``: 10 K (Montsinger).
+
+The ageing term of the cost (env kwarg ``Q_life``, docs/model.md §2) is the step's **extra ageing
+in seconds at ambient**: the winding held at ``d_{k+1}`` K above ambient for ``dt`` seconds ages as
+much as ``dt · 2^{d_{k+1}/h}`` seconds at ambient, so the step's ageing beyond what the same time at
+ambient costs is
+
+    Δa_k = dt · (2^{d_{k+1}/h} − 1)        (:func:`ageing_increment`, h = ``life_halving``)
+
+It depends on the halving ``h`` only, not on the class, the ambient or the rated life: those turn
+seconds at ambient into a fraction of the rated life, ``Σ Δa_k · 2^{(T_ambient − T_class)/h} /
+(3600 L_ref)`` (:meth:`InsulationModel.fraction_of_ambient_seconds`), which is
+:meth:`InsulationModel.extra_consumed` of the same temperatures.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["THERMAL_CLASSES", "InsulationModel"]
+__all__ = ["THERMAL_CLASSES", "DEFAULT_HALVING", "InsulationModel", "ageing_rate", "ageing_increment"]
+
+#: Montsinger's halving interval (K): the life halves for every 10 K.
+DEFAULT_HALVING = 10.0
 
 #: IEC 60085 thermal classes (°C).
 THERMAL_CLASSES = {"A": 105.0, "E": 120.0, "B": 130.0, "F": 155.0, "H": 180.0, "N": 200.0}
@@ -47,7 +64,7 @@ class InsulationModel:
     insulation_class: str | float = "F"
     ambient: float = 40.0
     reference_life_h: float = 20_000.0
-    halving: float = 10.0
+    halving: float = DEFAULT_HALVING
 
     def __post_init__(self) -> None:
         cls = self.insulation_class
@@ -85,3 +102,24 @@ class InsulationModel:
     def aging_hours(self, d: np.ndarray, dt: float) -> float:
         """The same as hours of rated life at the class temperature."""
         return self.consumed(d, dt) * self.reference_life_h
+
+    def fraction_of_ambient_seconds(self, seconds: Any) -> Any:
+        """A number of seconds at ambient (``Σ Δa_k`` of :func:`ageing_increment` with this model's
+        halving) as a fraction of the rated life: ``seconds · 2^{(T_ambient − T_class)/h} / (3600 L_ref)``."""
+        return np.asarray(seconds) * 2.0 ** ((self.ambient - self.class_temperature) / self.halving) / (
+            3600.0 * self.reference_life_h)
+
+
+def ageing_rate(halving: float) -> float:
+    """``c = ln 2 / h`` (1/K): ``2^{d/h} = e^{c d}``."""
+    return math.log(2.0) / float(halving)
+
+
+def ageing_increment(d_next: Any, dt: float, halving: float = DEFAULT_HALVING) -> Any:
+    """``Δa_k = dt · (2^{d_{k+1}/h} − 1)`` (s at ambient) for the temperature(s) ``d_next`` (K above
+    ambient) after each step, computed as ``dt · expm1(c · d)`` with ``c = ln 2 / h``
+    (:func:`ageing_rate`), the expression the compiled step evaluates too. Shape of ``d_next`` (a
+    float for a float)."""
+    if isinstance(d_next, float):
+        return dt * math.expm1(ageing_rate(halving) * d_next)
+    return dt * np.expm1(ageing_rate(halving) * np.asarray(d_next, dtype=np.float64))
