@@ -126,7 +126,7 @@ class _NumpyRows:
         w[:, 6] = u
         c.model.step_stacked(w[:, :7], out=nxt[:, :6])
         z, zn = w[:, :6], nxt[:, :6]
-        U, e, ui, de, dd = stage_utility(c.weights, c.model, z, u, r_k, zn)
+        U, e, ui, de, dd, age = stage_utility(c.weights, c.model, z, u, r_k, zn)
         c.k += 1
         nxt[:, 6 : 6 + self.cols.size] = c._refs_t.ravel()[(c.k * c.n + c._ref_base)[:, None] + self.cols * c.n]
         c._w, c._w_next = nxt, w
@@ -137,7 +137,7 @@ class _NumpyRows:
         c.done |= terminated | truncated
         return {"reward": -U, "terminated": terminated, "truncated": truncated, "state": zn.copy(order="K"),
                 "utility": U, "tracking_cost": e, "input_cost": ui, "degradation_cost": de, "delta_d": dd,
-                "reference": r_k, "u": u, "action_clipped": clipped, "step": c.k.copy()}
+                "ageing": age, "ageing_cost": c.weights.Q_life * age, "reference": r_k, "u": u, "action_clipped": clipped, "step": c.k.copy()}
 
 
 def _batched_run(n: int, steps: int, numpy_path: bool, seed: int = 0) -> Callable[[], int]:
