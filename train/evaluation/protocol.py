@@ -233,9 +233,11 @@ def _run_agent(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], name
 
 def _exact_is_optimum(exact: Episode, config: EnvConfig) -> bool:
     """Whether the exact LQT's episode is the optimum of the linear model: its terminal cost on (as
-    it is designed), no input saturated, not ended early."""
+    it is designed), no ageing term in the cost (``Q_life = 0``: the LQT minimises a quadratic
+    cost), no input saturated, not ended early."""
     limit = config.action_limit * (1 - 1e-12)
-    return bool(config.terminal_cost and not exact.terminated and not np.any(np.abs(exact.U) >= limit))
+    return bool(config.terminal_cost and config.weights.Q_life == 0.0 and not exact.terminated
+                and not np.any(np.abs(exact.U) >= limit))
 
 
 def plan_units(scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry],
