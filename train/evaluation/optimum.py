@@ -3,7 +3,8 @@ model being simulated.
 
 - ``thermal_model="linear"``: the exact finite-horizon LQT (:mod:`controllers.exact`) is the
   optimum, certified by its own derivation (the QP's KKT system; tests), unless its input
-  saturates (``|u| = action_limit``): then the bounded optimum is computed as for ``"abs"``.
+  saturates (``|u| = action_limit``) or the cost has the ageing term (``Q_life > 0``): then the
+  certified optimum is computed as for ``"abs"``.
 - ``thermal_model="abs"``: :func:`controllers.solve_optimal`, the convex relaxation of the env's
   own quadrature with a certified lower bound ``J*`` and the plan's simulated cost as upper
   bound; ``gap = (UB − LB)/LB`` is reported beside every ratio.
