@@ -166,20 +166,50 @@ def test_compiled_exact_lqt_equals_the_env(thermal, action):
 PRETRAINED = Path(__file__).resolve().parents[1] / "train" / "pretrained"
 
 
-@pytest.mark.parametrize(("name", "compiled"), [("lspi", True), ("lspi_q1", True), ("ars", False), ("sac", False)])
-def test_trained_linear_agents_compiled_equal_their_numpy_actor(name, compiled):
+@pytest.mark.parametrize("name", ["lspi", "lspi_q1"])
+def test_trained_linear_agents_compiled_equal_their_numpy_actor(name):
     """LSPI and LSPI scheduled on Q1 (linear actors on the raw observation) run in the compiled loop
     and give the numpy actor's episodes (J to 1e-12; the trajectories to 1e-9: the dot products sum
-    in another order); ARS (a normalised observation) and the MLPs stay in Python (the same numbers)."""
+    in another order)."""
     from train.evaluation.protocol import agent_config
     from train.rl.agents import load_agent
 
     agent = load_agent(PRETRAINED / name)
     cfg = agent_config(agent, {"Q1": 1e5, "episode_steps": 2000, "terminal_cost": True}, None, {})
     rows = agent.rows(cfg, 2)
-    assert rows.compilable_linear is compiled
+    assert rows.compilable_linear
     fast = simulate(cfg, [4, 5], [rows])
     slow = simulate(cfg, [4, 5], [agent.rows(cfg, 2)], compiled=False)
     for a, b in zip(fast, slow):
-        _same(a, b, rtol=1e-9 if compiled else 0.0, j_rtol=1e-12 if compiled else 0.0)
+        _same(a, b, rtol=1e-9, j_rtol=1e-12)
         assert a.steps == 2000
+
+
+@pytest.mark.parametrize("name", ["ars", "sac"])
+def test_python_rows_of_agents_equal_the_env_stepped_by_their_sb3_model(name):
+    """ARS (a normalised observation) and an MLP actor are not compiled: ``simulate`` steps them in
+    Python with the numpy copy of their weights. Their episodes equal ``gym.make`` stepped one step
+    at a time by the agent's ``predict`` (SB3's torch model): J to 1e-6, the states to 1e-5 of their
+    scale (float32 network arithmetic in another order)."""
+    from train.evaluation.protocol import agent_config
+    from train.rl.agents import load_agent
+
+    agent = load_agent(PRETRAINED / name)
+    cfg = agent_config(agent, {"Q1": 1e5, "episode_steps": 2000, "terminal_cost": True}, None, {})
+    rows = agent.rows(cfg, 2)
+    assert not rows.compilable_linear
+    for ep, seed in zip(simulate(cfg, [4, 5], [rows]), [4, 5]):
+        env = gym.make("EMADegradation-v0", **cfg.kwargs)
+        obs, _ = env.reset(seed=seed)
+        J, Z, done, first = 0.0, [env.unwrapped.state], False, True
+        while not done:
+            action, _ = agent.predict(obs, episode_start=np.array([first]))
+            first = False
+            obs, reward, terminated, truncated, info = env.step(action)
+            J -= reward
+            Z.append(info["state"])
+            done = terminated or truncated
+        Z = np.array(Z)
+        assert ep.steps == len(Z) - 1 == 2000
+        assert abs(ep.J - J) <= 1e-6 * abs(J)
+        assert np.abs(ep.Z - Z).max() <= 1e-5 * np.abs(Z).max()
