@@ -7,16 +7,22 @@ Importing this package registers ``EMADegradation-v0`` with Gymnasium::
     env = gym.make("EMADegradation-v0", Q1=1e8, reference="constant", episode_steps=3000)
 """
 
+from importlib import metadata as _metadata
+
 from gymnasium.envs.registration import register, registry
 
 from .config import EnvConfig, make_config
 from .cost import CostWeights, make_weights, stage_utility, terminal_cost
 from .envs import EMADegradationEnv
+from .insulation import InsulationModel, ageing_increment
 from .model import EMAModel
 from .params import EMAParameters
 from .references import REFERENCE_NAMES
 
-__version__ = "0.1.0"
+try:  # the installed distribution's version (pyproject.toml's at install time)
+    __version__ = _metadata.version("ema-degradation")
+except _metadata.PackageNotFoundError:  # pragma: no cover - a copy of the source that is not installed
+    __version__ = "unknown"
 
 ENV_ID = "EMADegradation-v0"
 
@@ -34,7 +40,9 @@ __all__ = [
     "EMAModel",
     "EMAParameters",
     "EnvConfig",
+    "InsulationModel",
     "REFERENCE_NAMES",
+    "ageing_increment",
     "make_config",
     "make_weights",
     "stage_utility",
