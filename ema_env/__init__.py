@@ -7,8 +7,6 @@ Importing this package registers ``EMADegradation-v0`` with Gymnasium::
     env = gym.make("EMADegradation-v0", Q1=1e8, reference="constant", episode_steps=3000)
 """
 
-from importlib import metadata as _metadata
-
 from gymnasium.envs.registration import register, registry
 
 from .config import EnvConfig, make_config
@@ -18,11 +16,9 @@ from .insulation import InsulationModel, ageing_increment
 from .model import EMAModel
 from .params import EMAParameters
 from .references import REFERENCE_NAMES
+from .version import project_version
 
-try:  # the installed distribution's version (pyproject.toml's at install time)
-    __version__ = _metadata.version("ema-degradation")
-except _metadata.PackageNotFoundError:  # pragma: no cover - a copy of the source that is not installed
-    __version__ = "unknown"
+__version__ = project_version()
 
 ENV_ID = "EMADegradation-v0"
 

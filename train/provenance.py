@@ -14,13 +14,14 @@ import contextvars
 import importlib.metadata as md
 import os
 import platform
-import re
 import shlex
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
+
+from ema_env.version import project_version
 
 __all__ = ["PROJECT_ROOT", "command_line", "invocation", "portable_path", "project_version", "versions"]
 
@@ -29,21 +30,6 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
 #: Distributions whose versions a results file records.
 RECORDED_DISTRIBUTIONS = ("ema-degradation", "numpy", "scipy", "torch", "stable-baselines3", "gymnasium")
-
-
-def project_version() -> str:
-    """The version of ema-degradation: ``pyproject.toml``'s in a source checkout (an editable
-    install's metadata keeps the version it was installed with), else the installed metadata's,
-    else ``"unknown"``."""
-    pyproject = PROJECT_ROOT / "pyproject.toml"
-    if pyproject.is_file():
-        match = re.search(r'^version\s*=\s*"([^"]+)"', pyproject.read_text(encoding="utf-8"), re.MULTILINE)
-        if match:
-            return match.group(1)
-    try:
-        return md.version("ema-degradation")
-    except md.PackageNotFoundError:
-        return "unknown"
 
 
 #: The arguments of the command being run (set by :func:`invocation`); None: ``sys.argv[1:]``.
