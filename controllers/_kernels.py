@@ -331,11 +331,12 @@ def paper_recursion(A1, A2, A3, A4, B1, Qx, Q1, R, S_N, P_N, q, v_N, Kx, Kd, ff)
 
 
 @nb.njit(cache=True)
-def _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi):  # pragma: no cover
+def _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi, wd):  # pragma: no cover
     """One backward Riccati pass and one forward rollout of the horizon QP of :func:`mpc_plan`.
 
     Stage ``j``: ``A_j = A0`` with row 5 replaced by ``e_5ᵀ + E[j]``, ``B_j = B0`` with
-    ``B_j[5] = b[j]``; cost ``zᵀQc z − 2qc[j]ᵀz + R u² + Q1 (E[j]ᵀz + b[j] u)²``. The input of a
+    ``B_j[5] = b[j]``; cost ``zᵀQc z + wd[j] d² − 2qc[j]ᵀz + R u² + Q1 (E[j]ᵀz + b[j] u)²``
+    (``wd``: a weight on the temperature ``d = z[5]`` per stage, the ageing term's expansion). The input of a
     stage is free (``act[j] = 0``), held at ``act[j]·umax`` (``act[j] = ±1``) or given by the law
     ``u = −Kh[j]ᵀz`` (``act[j] = 2``: a node group's current held at zero). Writes the value
     functions ``V_j = zᵀPs[j]z − 2vs[j]ᵀz`` (``j = h`` the terminal), the laws (``u = −Ks[j]ᵀz +
@@ -413,6 +414,8 @@ def _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks
         for i in range(n):
             for c in range(i, n):
                 s = Qc[i, c] + Q1 * E[j, i] * E[j, c]
+                if i == 5 and c == 5:
+                    s += wd[j]
                 for l in range(n):
                     s += At[l, i] * PA[l, c]
                 if aj == 0:
@@ -478,9 +481,10 @@ def _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b):  # pragma: no c
 
 @nb.njit(cache=True)
 def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf, z0, umax, act, sig,
-             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, LIM=4):  # pragma: no cover - compiled
+             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, wd, LIM=4):  # pragma: no cover - compiled
     """The horizon QP of :class:`controllers.mpc.MPCController` (``h = U.size`` stages, one input)
-    by Riccati passes (:func:`_mpc_pass`) inside an active-set loop.
+    by Riccati passes (:func:`_mpc_pass`) inside an active-set loop (``wd``: the stages' weights
+    on the temperature, :func:`_mpc_pass`).
 
     Each stage's input is free, at a bound ``±umax`` (``act[j] = ±1``) or, on the abs model,
     holds one node group's current at zero (``act[j] = 2``, the group ``p`` with ``sig[j, p] =
@@ -516,7 +520,7 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
     while it < max_it:
         it += 1
         _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b)
-        _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi)
+        _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi, wd)
         changed = False
         stuck_bound = False
         for j in range(h):

@@ -41,6 +41,24 @@ Terminal cost ``V_f`` (``terminal=``):
 At the episode's end (``k + h = N``) ``V_f`` is the env's ``Φ_N`` iff ``config.terminal_cost``,
 so that with ``H ≥ N`` the controller solves the whole remaining problem at every step.
 
+Insulation ageing (``config.weights.Q_life > 0``, the env's ``Q_life · Δa_k``, ``Δa_k = dt ·
+expm1(c d_{k+1})``, ``c = ln 2 / life_halving``): the term is smooth and the temperature moves by
+~1e-4 K per step, so each step expands ``f(d) = Q_life dt (e^{cd} − 1)`` to second order around
+the temperatures ``d̂_1 … d̂_h`` the previous plan predicted (shifted by one stage; ``d_k`` held at
+an episode's start): a weight ``½ f''(d̂_s)`` on ``d_s²`` and a linear term on ``d_s`` at every
+state of the horizon, which the Riccati recursion and the OSQP QP take as they take the other
+weights. The plan is expanded again around its own temperatures until they move by less than
+:data:`AGEING_TOL` ``/ c`` (a Newton iteration on the smooth term: with ``H ≥ N`` the MPC then
+solves the whole remaining problem with ageing). The ageing is cumulative: heat added within the
+horizon raises ``d`` for the rest of the episode, so ``V_f`` also prices ``d_h`` with the ageing
+of the ``M = N − k − h`` steps after the horizon, expanded around ``d̂_h`` held: ``f'(d̂_h)
+Σ_{m=1}^{M} A4^m`` per kelvin (and ``½ f''(d̂_h) Σ A4^{2m}`` on ``(d_h − d̂_h)²``), the abs
+model's sensitivity of ``d_{h+m}`` to ``d_h`` (its heat does not depend on ``d``). The ``"tail"``
+terminal (linear plan) prices the same linear part with the linear model's value function for a
+cost ``d_j`` on every later state, computed once per episode beside the exact LQT's (the future
+inputs respond to the price there, e.g. the linear model's "cooling" current). With
+``Q_life = 0`` none of this is computed: the controller is the one without the term.
+
 Solvers (``solver=``):
 
 - ``"riccati"`` (default): each step's QP solved by Riccati recursions over the horizon (compiled,
@@ -73,6 +91,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ema_env.config import env_config
+from ema_env.insulation import ageing_rate
 from ema_env.model import abs_quadrature
 
 from . import _kernels, _qp
@@ -101,6 +120,12 @@ SIGN_TOL = 1e-4
 #: Riccati solver: passes (one Riccati recursion each, ~20 µs at H = 50) before a step is handed
 #: to OSQP. On the held-out abs episodes at Q1 = 1e8 ~97 % of the steps settle within 3 passes.
 MAX_PASSES = 12
+#: Ageing term (``Q_life > 0``): the plan is expanded again around its own temperatures while they
+#: differ from the expansion point by more than ``AGEING_TOL / c`` K (``c = ln 2 / h``; the price
+#: ``Q_life dt c e^{c d}`` of the expansion is then right to ``AGEING_TOL² / 2`` relative), at most
+#: ``AGEING_EXPANSIONS`` times per step.
+AGEING_TOL = 1e-3
+AGEING_EXPANSIONS = 4
 #: Default horizon (samples): see NOTES / ``controllers.bench.bench_mpc`` (cost vs H vs time).
 DEFAULT_HORIZON = 50
 
@@ -188,8 +213,22 @@ class _Structure:
                 e_idx = np.concatenate([xi, [di]])
                 e_val = np.concatenate([A3, [(A4 - 1.0) / s]])
                 coo.add(np.repeat(e_idx, 6), np.tile(e_idx, 6), 2 * pn * np.outer(e_val, e_val).ravel())
+        d_idx = (js + 1) * nv + 5  # d̃_1 … d̃_h (d̃_h = di)
+        if ctl.Q_life > 0.0:  # the ageing expansion's weights, set at every step (:meth:`ageing_update`)
+            coo.add(d_idx, d_idx, np.zeros(h))
         Pm = coo.matrix((n, n), 1.0 / c)
         self.P = sp.triu(Pm, format="csc")
+        self.d_idx = d_idx
+        if ctl.Q_life > 0.0:
+            pos = np.empty(h, dtype=np.int64)
+            for s_, col in enumerate(d_idx):
+                lo, hi = self.P.indptr[col], self.P.indptr[col + 1]
+                hit = np.flatnonzero(self.P.indices[lo:hi] == col)
+                if hit.size != 1:
+                    raise RuntimeError(f"the QP's weight on the temperature of stage {s_ + 1} is not stored")
+                pos[s_] = lo + hit[0]
+            self.age_pos = pos
+            self.age_base = self.P.data[pos].copy()
         # linear term: q = q_theta ⊙ r (stage θ targets) + terminal target term
         self.theta_idx = X(js, 3)
         self.theta_coef = -2.0 * float(w.Q[0, 0]) / c if w.task == "track" else 0.0
@@ -251,6 +290,12 @@ class _Structure:
         self.l, self.u = l, u
         self.u_idx = js * nv + 6
 
+    def ageing_update(self, q: np.ndarray, w: np.ndarray, lin: np.ndarray, c: float) -> np.ndarray:
+        """Add the ageing expansion ``w_s d_s² + lin_s d_s`` (s = 1 … h, kelvin) to ``q`` in place
+        and return the new values of ``P`` at :attr:`age_pos` (``d̃ = D_SCALE d``, cost scale ``c``)."""
+        q[self.d_idx] += lin / (_S * c)
+        return self.age_base + 2.0 * w / (_S**2 * c)
+
     def linear_term(self, r: np.ndarray, target: np.ndarray | None) -> np.ndarray:
         """``q`` for stage references ``r`` (h,) and the terminal target (x̄ (5,) or r_h)."""
         q = np.zeros(self.n)
@@ -274,6 +319,7 @@ class _Row:
         self.act: np.ndarray | None = None
         self.sig: np.ndarray | None = None
         self.plan: np.ndarray | None = None  # the last step's planned inputs (h,)
+        self.dplan: np.ndarray | None = None  # the last step's planned temperatures d_0 … d_h (K)
 
 
 class MPCController:
@@ -400,6 +446,7 @@ class MPCController:
         self.cost_scale = max(1.0, float(np.max(np.abs(cfg.weights.Q))) * 0.01 * self.horizon)
         self.settings = {**_DEFAULT_OSQP, "max_iter": int(max_iter), **(osqp_settings or {})}
         self.solver = solver
+        self._ageing_setup()
         self._riccati_setup(lq)
         self._structures: dict[tuple[int, str], _Structure] = {}
         self._rows: list[_Row] = []
@@ -428,6 +475,58 @@ class MPCController:
             solver.setup(st.P, np.zeros(st.n), st.A, st.l.copy(), st.u.copy(), **self.settings)
             row.solvers[key] = solver
         return row.solvers[key]
+
+    def _ageing_setup(self) -> None:
+        """Constants of the ageing term ``Q_life · dt · expm1(c d_{k+1})`` (module docstring)."""
+        w = self.weights
+        self.Q_life = float(w.Q_life)
+        self._age_c = ageing_rate(w.life_halving)
+        self._age_a = self.Q_life * float(self.model.dt)
+        # Σ_{m=1}^{M} A4^m and Σ A4^{2m} for M = 0 … N: the sensitivity of the temperatures after the
+        # horizon to d_h (the abs model's d_{j+1} = A4 d_j + heat_j, heat independent of d)
+        p = self.A4 ** np.arange(1, self.N + 1, dtype=np.float64)
+        self._age_S1 = np.concatenate([[0.0], np.cumsum(p)])
+        self._age_S2 = np.concatenate([[0.0], np.cumsum(p * p)])
+
+    def _ageing_point(self, row: _Row, h: int, z: np.ndarray) -> np.ndarray:
+        """Expansion temperatures ``d̂_0 … d̂_h``: the last plan's shifted by one stage (its last
+        one held), or ``d_k`` held without a plan."""
+        out = np.full(h + 1, float(z[5]))
+        dp = row.dplan
+        if dp is not None and dp.size > 1:
+            m = min(h, dp.size - 1)  # out[s] = dp[s + 1] for s < m
+            out[:m] = dp[1 : m + 1]
+            out[m:] = dp[-1]
+            out[0] = z[5]
+        return out
+
+    def _ageing_terms(self, k: int, h: int, dhat: np.ndarray, kind: str
+                      ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray | None]:
+        """The ageing's second-order expansion around ``dhat`` (h + 1,): ``w_s d_s² + lin_s d_s`` on
+        the states ``s = 0 … h − 1`` (``w_0 = lin_0 = 0``: ``d_0`` is measured) and ``(w_h, lin_h)``
+        on ``d_h``, which also prices the ageing of the episode after the horizon, ``Σ_{m=1}^{M}
+        f(d_{h+m})`` (``M = N − k − h``, ``f(d) = Q_life dt (e^{cd} − 1)``) expanded around ``d̂_h``
+        held: with ``d_{h+m} = A4^m d_h + (heat after the horizon)`` (terminals other than
+        ``"tail"``; returns ``None`` last), or, ``kind="tail"``, its linear part ``f'(d̂_h) Σ_m
+        d_{h+m}`` as the tail's value function ``−2 aᵀz_h`` of the linear model (the future inputs
+        respond to the price; returns ``f'(d̂_h) a``, to be added to the terminal's ``p_f``)."""
+        c = self._age_c
+        f1 = self._age_a * c * np.exp(c * dhat)  # f'(d̂)
+        f2 = c * f1  # f''(d̂)
+        w = 0.5 * f2
+        lin = f1 - f2 * dhat
+        w[0] = lin[0] = 0.0
+        n_in = self.N - k  # states 1 … N − k are in the episode (shrink=False plans beyond it)
+        if h > n_in:
+            w[n_in + 1 :] = lin[n_in + 1 :] = 0.0
+        M = max(0, self.N - k - h)
+        S1, S2 = self._age_S1[M], self._age_S2[M]
+        wh = float(w[h] + 0.5 * f2[h] * S2)
+        lh = float(lin[h] - f2[h] * S2 * dhat[h])
+        if kind == "tail":
+            self._tail_values()
+            return w[:h], lin[:h], wh, lh, f1[h] * self._tail_age[k + h]
+        return w[:h], lin[:h], wh, float(lh + f1[h] * S1), None
 
     def _riccati_setup(self, lq: Any) -> None:
         """Matrices of the Riccati solver (original coordinates ``z = [x; d]``, kelvin)."""
@@ -463,6 +562,7 @@ class MPCController:
         self._term["none"] = (np.zeros((6, 6)), np.zeros(6))
         self._work: dict[int, tuple[np.ndarray, ...]] = {}
         self._tail: tuple[np.ndarray, np.ndarray] | None = None
+        self._tail_age: np.ndarray | None = None
 
     def _tail_values(self) -> tuple[np.ndarray, np.ndarray]:
         """``P_j`` (N+1, 6, 6) and ``w_j`` (N+1, 6) of the whole episode's exact value function
@@ -475,23 +575,32 @@ class MPCController:
             E = np.repeat(self._e_lin[None, :], N, axis=0)
             b = np.full(N, self._b_lin)
             Pf, pf = self._term["env"] if self.config.terminal_cost else self._term["none"]
+            work = (np.zeros(N, dtype=np.int64), np.zeros((N, 6)), Ps, vs, np.empty((N, 6)), np.empty(N),
+                    np.empty(N), np.empty((N + 1, 6)), np.empty(N), np.empty(N), np.zeros(N))
             _kernels._mpc_pass(self._A0, self._B0, self._Qc, qc, self._R, self._Q1, E, b, Pf, pf, np.zeros(6),
-                               self.u_max, np.zeros(N, dtype=np.int64), np.zeros((N, 6)), Ps, vs, np.empty((N, 6)),
-                               np.empty(N), np.empty(N), np.empty((N + 1, 6)), np.empty(N), np.empty(N))
+                               self.u_max, *work)
             self._tail = (Ps, vs)
+            if self.Q_life > 0.0:  # the same value function for the cost d_j on every state j = 1 … N
+                va = np.empty((N + 1, 6))
+                qa = np.zeros((N, 6))
+                qa[:, 5] = -0.5
+                _kernels._mpc_pass(self._A0, self._B0, self._Qc, qa, self._R, self._Q1, E, b, Pf, qa[0],
+                                   np.zeros(6), self.u_max, *work[:3], va, *work[4:])
+                va[:N] -= qa  # without the state's own term: the cost of the states after it
+                self._tail_age = va
         return self._tail
 
     def _workspace(self, h: int) -> tuple[np.ndarray, ...]:
         if h not in self._work:
             self._work[h] = (np.empty((h + 1, 6, 6)), np.empty((h + 1, 6)), np.empty((h, 6)), np.empty(h),
                              np.empty(h), np.empty((h + 1, 6)), np.empty(h), np.empty((h, 6)), np.empty(h),
-                             np.empty((h, 6)), np.zeros((h, 6)), np.empty(h))
+                             np.empty((h, 6)), np.zeros((h, 6)), np.empty(h), np.zeros(h))
         return self._work[h]
 
     def _control_row_riccati(self, row: _Row, k: int, h: int, kind: str, rr: np.ndarray, z: np.ndarray
                              ) -> tuple[float, int, bool]:
         """The horizon QP by :func:`controllers._kernels.mpc_plan`: ``(u_0, passes, converged)``."""
-        Ps, vs, Ks, fs, U, Z, g, E, b, qc, Kh, pi = self._workspace(h)
+        Ps, vs, Ks, fs, U, Z, g, E, b, qc, Kh, pi, wd = self._workspace(h)
         np.multiply(rr[:h, None], self._qc_unit[None, :], out=qc)
         if kind == "tail":
             Pt, vt = self._tail_values()
@@ -514,14 +623,45 @@ class MPCController:
         else:
             a = np.zeros(h, dtype=np.int64)
             sg = np.ones((h, P))
-        it, conv = _kernels.mpc_plan(
-            self._A0, self._B0, self._Qc, qc, self._R, self._Q1, self.plan_abs, self._e_lin, self._b_lin,
-            self._Gg, self._hg, self._a4m1, Pf, pf, z, self.u_max, a, sg, MAX_PASSES,
-            SIGN_TOL, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi,
-        )
+        args = (self._A0, self._B0, self._Qc)
+        rest = (self._R, self._Q1, self.plan_abs, self._e_lin, self._b_lin, self._Gg, self._hg, self._a4m1)
+        work = (SIGN_TOL, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, wd)
+        if self.Q_life > 0.0:
+            it, conv = self._plan_with_ageing(row, k, h, kind, z, args, qc, rest, Pf, pf, a, sg, work)
+        else:
+            it, conv = _kernels.mpc_plan(*args, qc, *rest, Pf, pf, z, self.u_max, a, sg, MAX_PASSES, *work)
         row.act, row.sig = a, sg
         row.plan = U.copy()
+        row.dplan = Z[:, 5].copy()
         return float(min(max(U[0], -self.u_max), self.u_max)), int(it), bool(conv)
+
+    def _plan_with_ageing(self, row: _Row, k: int, h: int, kind: str, z: np.ndarray, args: tuple, qc: np.ndarray,
+                          rest: tuple,
+                          Pf: np.ndarray, pf: np.ndarray, a: np.ndarray, sg: np.ndarray, work: tuple
+                          ) -> tuple[int, bool]:
+        """:func:`controllers._kernels.mpc_plan` with the ageing expanded around the last plan's
+        temperatures (:meth:`_ageing_terms`), expanded again around the new plan's while the plan's
+        temperatures move by more than :data:`AGEING_TOL` ``/ c`` from the expansion point (a
+        Newton step on the smooth term; at most :data:`AGEING_EXPANSIONS` expansions)."""
+        dhat = self._ageing_point(row, h, z)
+        wd, Z = work[-1], work[6]
+        Pfa, pfa, qa = Pf.copy(), pf.copy(), np.empty_like(qc)
+        passes, conv = 0, False
+        for _ in range(AGEING_EXPANSIONS):
+            w, lin, wh, lh, pv = self._ageing_terms(k, h, dhat, kind)
+            wd[:] = w
+            qa[:] = qc
+            qa[:, 5] -= 0.5 * lin
+            Pfa[5, 5] = Pf[5, 5] + wh
+            pfa[:] = pf if pv is None else pf + pv
+            pfa[5] -= 0.5 * lh
+            it, conv = _kernels.mpc_plan(*args, qa, *rest, Pfa, pfa, z, self.u_max, a, sg, MAX_PASSES, *work)
+            passes += it
+            moved = self._age_c * float(np.max(np.abs(Z[1:, 5] - dhat[1:])))
+            dhat = Z[:, 5].copy()
+            if not conv or moved <= AGEING_TOL:
+                break
+        return passes, conv
 
     def _adopt_plan(self, row: _Row, st: _Structure, x: np.ndarray) -> None:
         """Bound activity and group signs of an OSQP plan, as the Riccati solver's next first guess."""
@@ -608,7 +748,7 @@ class MPCController:
         row = self._rows[i]
         row.reference = np.zeros(self.N + 1) if self.config.task == "regulate" else r[: self.N + 1].copy()
         row.last = None
-        row.act = row.sig = row.plan = None
+        row.act = row.sig = row.plan = row.dplan = None
 
     # ------------------------------------------------------------------ control
     def control(self, k: int, z: np.ndarray) -> np.ndarray | float:
@@ -688,6 +828,10 @@ class MPCController:
         l[:5] = xi
         u[:5] = xi
         l[5] = u[5] = _S * z[5]
+        if self.Q_life > 0.0:  # the ageing expanded around the last plan's temperatures
+            w, lin, wh, lh, _ = self._ageing_terms(k, h, self._ageing_point(row, h, z), kind)
+            Px = st.ageing_update(q, np.r_[w[1:], wh], np.r_[lin[1:], lh], self.cost_scale)
+            solver.update(Px=Px, Px_idx=st.age_pos)
         solver.update(q=q, l=l, u=u)
         if self.warm and row.last is not None:
             x_ws, y_ws = self._shift(row.last, st)
@@ -702,6 +846,7 @@ class MPCController:
             uk = float(np.clip(x[st.u_idx[0]], -self.u_max, self.u_max))
             row.last = (h, np.array(x), np.array(y))
             row.plan = np.array(x[st.u_idx])
+            row.dplan = np.r_[z[5], x[st.d_idx] / _S]
             if self.solver == "riccati":  # the next Riccati step starts from this plan
                 self._adopt_plan(row, st, x)
         else:  # fall back to the previous plan's next input (or zero)
@@ -709,6 +854,7 @@ class MPCController:
             if row.last is not None and row.last[0] > 1:
                 uk = float(np.clip(row.last[1][st.nv + 6], -self.u_max, self.u_max))
             row.last = None
+            row.dplan = None
         if record:
             self._times.append(time.perf_counter() - t0)
             self._cpu.append(time.thread_time() - c0)
