@@ -22,6 +22,22 @@ like ``N²`` (Clarabel stalls on it at ``N = 30000``). Constraints in Clarabel's
     "abs":    δ̃_k − (A4 − 1) d̃_k − Σ_{g ∈ k} t̃_g = 0             (1 row per k)
     "abs":    ± s (G_g x_k + h_g u_k) − t̃_g ≤ 0                   (2 rows per group)
     ± u_k ≤ ū                                                     (2 rows per k)
+
+Insulation ageing (:func:`add_ageing`, only when the ageing enters the problem: ``Q_life > 0`` or
+a life budget; otherwise the QP above is assembled and solved unchanged). New variables
+``τ_0 … τ_{N−1}`` after ``t̃``, epigraphs of ``e^{c d_{k+1}}`` (``c = ln 2 / h``), each an
+exponential cone of Clarabel, ``(ξ, η, ζ) ∈ K_exp ⇔ η e^{ξ/η} ≤ ζ, η > 0``, through the affine map
+``σ = b − A w``:
+
+    (c d̃_{k+1}/s, 1, τ_k) ∈ K_exp              (3 rows per k: −c/s on d̃_{k+1}; b = 1; −1 on τ_k)
+    objective += Σ_k ω dt (τ_k − 1) / scale     (ω = Q_life, or 0 in the budget form)
+    budget:   (1/N) Σ_k τ_k ≤ 1 + B/(N dt)      (one row: Σ_k Δa_k ≤ B; a NonnegativeCone)
+
+The rows come after the QP's (zero cone, nonnegative cone, [budget row], exponential cones), so
+the solver's multipliers of the QP's rows keep their places for :func:`certify`.
+:func:`tangent_qp` gives the QP (no ``τ``, no cones) whose ageing term is the tangent of
+``ω dt (e^{c d} − 1)`` at a point ``d̂``: a global under-estimator (the term is convex), so its
+minimum is at most the true one, and :func:`certify` bounds it from below unchanged.
 """
 
 from __future__ import annotations
@@ -38,10 +54,13 @@ __all__ = [
     "Grouping",
     "QPData",
     "build_qp",
+    "add_ageing",
+    "ageing_price",
     "certify",
     "group_coefficients",
     "node_currents",
     "refine_grouping",
+    "tangent_qp",
     "uniform_grouping",
 ]
 
@@ -344,6 +363,12 @@ class QPData:
     group_k: np.ndarray | None = None
     G: np.ndarray | None = None
     h: np.ndarray | None = None
+    # insulation ageing (add_ageing): offset of τ in w (None: no ageing variables), the QP without
+    # them, the budget row (0 or 1 row after the QP's) and the exponential cones (one per k)
+    otau: int | None = None
+    base: QPData | None = None
+    n_budget: int = 0
+    n_exp: int = 0
 
     @property
     def n_var(self) -> int:
@@ -355,8 +380,14 @@ class QPData:
         X = w[self.ox : self.od].reshape(N + 1, 5)
         d = w[self.od : self.ou] / D_SCALE
         U = w[self.ou : self.oe]
-        t = w[self.ot :] / D_SCALE
+        t = w[self.ot : self.otau] / D_SCALE
         return X, d, U, t
+
+    def tau(self, w: np.ndarray) -> np.ndarray:
+        """The ageing epigraph variables ``τ_k ≥ e^{c d_{k+1}}`` (N,) of a solution vector."""
+        if self.otau is None:
+            raise ValueError("this QP has no ageing variables")
+        return w[self.otau : self.otau + self.N]
 
 
 def build_qp(
@@ -489,6 +520,65 @@ def build_qp(
         z0=np.array(z0, dtype=np.float64), u_max=float(u_max), scale=float(scale),
         group_k=gk, G=G, h=h,
     )
+
+
+# ----------------------------------------------------------------------------- insulation ageing
+def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | None) -> QPData:
+    """The problem of ``qp`` with the ageing variables, cones and (``budget`` not None) the budget
+    row of the module docstring; ``q_life`` (≥ 0) weighs ``Σ_k dt (τ_k − 1)`` in the objective."""
+    N, n, s = qp.N, qp.n_var, D_SCALE
+    m = qp.A.shape[0]
+    ks = np.arange(N)
+    P = sp.csc_matrix((qp.P.data, qp.P.indices, np.concatenate([qp.P.indptr, np.full(N, qp.P.indptr[-1])])),
+                      shape=(n + N, n + N))
+    q = np.concatenate([qp.q, np.full(N, q_life * dt / qp.scale)])
+    const = qp.const - q_life * dt * N / qp.scale
+    A = qp.A.tocoo()
+    rows, cols, vals = [A.row], [A.col], [A.data]
+    b_extra = []
+    r0 = m
+    n_budget = 0
+    if budget is not None:
+        rows.append(np.full(N, r0))
+        cols.append(n + ks)
+        vals.append(np.full(N, 1.0 / N))
+        b_extra.append(np.array([1.0 + budget / (N * dt)]))
+        r0 += 1
+        n_budget = 1
+    re = r0 + 3 * ks
+    rows += [re, re + 2]
+    cols += [qp.od + ks + 1, n + ks]
+    vals += [np.full(N, -c / s), -np.ones(N)]
+    be = np.zeros((N, 3))
+    be[:, 1] = 1.0
+    b_extra.append(be.ravel())
+    A2 = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(r0 + 3 * N, n + N))
+    fields = {**qp.__dict__, "P": P, "q": q, "const": const, "A": A2, "b": np.concatenate([qp.b, *b_extra]),
+              "otau": n, "base": qp, "n_budget": n_budget, "n_exp": N}
+    return QPData(**fields)
+
+
+def tangent_qp(qp: QPData, d_hat: np.ndarray, weight: float, dt: float, c: float) -> QPData:
+    """The QP of ``qp.base`` (``qp`` itself if it has no ageing variables) with the tangent of
+    ``weight · Σ_k dt (e^{c d_{k+1}} − 1)`` at ``d̂_1 … d̂_N`` (K, the QP's temperatures) added:
+    ``f(d̂) + f′(d̂)(d̃ − s d̂)/s`` on the column of ``d̃_{k+1}``, a lower bound of the term everywhere."""
+    base = qp.base if qp.base is not None else qp
+    N, s = base.N, D_SCALE
+    e = np.exp(c * d_hat)
+    f = weight * dt * np.expm1(c * d_hat) / base.scale
+    g = weight * dt * c * e / base.scale  # df/dd (K⁻¹)
+    q = base.q.copy()
+    q[base.od + 1 : base.od + 1 + N] += g / s
+    const = base.const + float(np.sum(f - g * d_hat))
+    return QPData(**{**base.__dict__, "q": q, "const": const})
+
+
+def ageing_price(d_next: np.ndarray, a4: float, weight: float, dt: float, c: float) -> np.ndarray:
+    """The marginal cost of heat added at step ``k`` through the ageing of all later steps,
+    ``p_k = Σ_{j ≥ k} A4^{j−k} · weight · dt · c · e^{c d_{j+1}}`` (per K), ``d_next = d_1 … d_N``."""
+    g = weight * dt * c * np.exp(c * np.asarray(d_next, dtype=np.float64))
+    return backward(np.array([[a4]]), g[:, None])[:, 0]
 
 
 # ----------------------------------------------------------------------------- certificate

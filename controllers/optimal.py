@@ -75,7 +75,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -83,6 +83,7 @@ import scipy.sparse as sp
 
 from ema_env.config import EnvConfig, env_config
 from ema_env.cost import stage_utility, terminal_cost
+from ema_env.insulation import ageing_increment, ageing_rate
 from ema_env.model import abs_quadrature
 from ema_env.validate import reference_samples
 
@@ -144,6 +145,11 @@ class OptimalResult:
         stats: :class:`SolverStats` of the last solve.
         history: one dict per solve (groups, LB, UB, gap, times).
         total_time: wall time of :func:`solve_optimal`, s.
+        reference, z0: the episode solved.
+        ageing: ``Σ_k Δa_k`` of the simulated plan (s at ambient), whatever ``Q_life``.
+        life_budget: the budget ``B`` of the budget form (s at ambient), else None.
+        life_multiplier: the budget form's multiplier ``μ ≥ 0`` of ``Σ Δa_k ≤ B`` (1/s; 0 when
+            the budget is slack), else None.
     """
 
     lower_bound: float
@@ -161,6 +167,9 @@ class OptimalResult:
     total_time: float = 0.0
     reference: np.ndarray | None = None
     z0: np.ndarray | None = None
+    ageing: float = 0.0
+    life_budget: float | None = None
+    life_multiplier: float | None = None
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -264,6 +273,10 @@ def _clarabel(qp: _qp.QPData, settings: dict[str, Any]):
             raise ValueError(f"solver_settings: Clarabel has no setting {key!r}")
         setattr(st, key, val)
     cones = [clarabel.ZeroConeT(qp.n_eq), clarabel.NonnegativeConeT(qp.n_in)]
+    if qp.n_budget:
+        cones.append(clarabel.NonnegativeConeT(qp.n_budget))
+    if qp.n_exp:
+        cones += [clarabel.ExponentialConeT() for _ in range(qp.n_exp)]
     solver = clarabel.DefaultSolver(sp.triu(qp.P, format="csc"), qp.q, qp.A, qp.b, cones, st)
     setup = time.perf_counter() - t0
     sol = solver.solve()
@@ -296,6 +309,77 @@ def _status_name(status: Any) -> str:
     return s.split(".")[-1]
 
 
+_INFEASIBLE = ("PrimalInfeasible", "AlmostPrimalInfeasible")
+
+
+def _life_budget(value: Any) -> float | None:
+    """``life_budget`` validated: None or a finite real (s at ambient).
+
+    Raises:
+        ValueError: if it is neither.
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not math.isfinite(
+        float(value)
+    ):
+        raise ValueError(f"life_budget must be None or a finite number of seconds at ambient, got {value!r}")
+    return float(value)
+
+
+def _plan_ageing(Z_or_d: np.ndarray, dt: float, halving: float) -> float:
+    """``Σ_k Δa_k`` (s at ambient) of a trajectory: states (N + 1, 6) or temperatures (N + 1,)."""
+    d = Z_or_d[:, 5] if Z_or_d.ndim == 2 else Z_or_d
+    return float(np.sum(ageing_increment(d[1:], dt, halving)))
+
+
+def _ageing_floor(abs_model: bool, a4: float, d0: float, N: int, dt: float, c: float) -> float:
+    """A lower bound of ``Σ_k Δa_k`` over every input: ``"abs"`` heat is ≥ 0, so ``d_{k+1} ≥
+    A4^{k+1} d_0``; on the linear model ``Δa_k > −dt``."""
+    if not abs_model:
+        return -N * dt
+    d_min = d0 * a4 ** np.arange(1, N + 1, dtype=np.float64)
+    return float(np.sum(np.minimum(0.0, dt * np.expm1(c * d_min))))
+
+
+def _least_ageing(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.ndarray, dt: float, c: float,
+                  u_max: float) -> float | None:
+    """The simulated ``Σ Δa_k`` of a plan of least ageing (an ageing that is reachable, within
+    round-off of the least on the linear model): the problem with the ageing weighted 1e6 times
+    the rest of the cost, so the ageing dominates and the quadratic terms keep it well posed.
+    None if that solve fails."""
+    base = qp.base
+    aq = _qp.add_ageing(base, 1e6 * base.scale / (base.N * dt), dt, c, None)
+    try:
+        sol, _, _, _ = _clarabel(aq, {"iterative_refinement_enable": True})
+    except Exception:  # pragma: no cover - the message stays useful without it
+        return None
+    if _status_name(sol.status) not in _OK:
+        return None
+    u = np.clip(np.asarray(sol.x, dtype=np.float64)[aq.ou : aq.oe], -u_max, u_max)
+    return _plan_ageing(_qp.fast_states(config.model, u, z0), dt, config.weights.life_halving)
+
+
+def _tighten(budget: float, solved: float, age_sim: float, dt: float) -> float:
+    """The budget to solve for next when the plan solved for ``solved`` ages ``age_sim`` (> the
+    budget ``B``, through the relaxation's slack on ``"abs"`` or the solver's tolerance): ``B``
+    less 1.1 times that excess (and 1e-9 relative), so that the next plan meets ``B``; back
+    towards ``B`` when the excess shrinks."""
+    return budget - max(0.0, 1.1 * (age_sim - solved)) - 1e-9 * max(abs(budget), dt)
+
+
+def _budget_infeasible(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.ndarray, budget: float, dt: float,
+                       c: float, u_max: float) -> ValueError:
+    """The error for a ``life_budget`` the solver proved infeasible (even for the relaxation on
+    ``"abs"``), with the ageing of a plan of least ageing (:func:`_least_ageing`)."""
+    least = _least_ageing(qp, config, r, z0, dt, c, u_max)
+    msg = (f"life_budget={budget:g} s is infeasible: no input within ±action_limit={u_max:g} ages the winding "
+           "that little on this episode")
+    if least is not None:
+        msg += f"; the least extra ageing reachable is about {least:.6g} s at ambient (a plan reaches it)"
+    return ValueError(msg)
+
+
 def solve_optimal(
     config_or_env: Any,
     reference: Any = None,
@@ -305,8 +389,15 @@ def solve_optimal(
     gap_tol: float = 1e-3,
     max_solves: int = 8,
     solver_settings: dict[str, Any] | None = None,
+    life_budget: Any = None,
 ) -> OptimalResult:
     """Certified finite-horizon optimum of the environment's cost on its own model.
+
+    With ``config.weights.Q_life > 0`` the cost is the env's, ageing term included (module
+    docstring, "Insulation ageing"). With ``life_budget=B`` it is the **budget form**: the least
+    cost *without* the ageing term (tracking, input and the ``Q1`` term as configured, ``Φ_N`` as
+    configured; the config's ``Q_life`` is ignored) subject to ``Σ_k Δa_k ≤ B`` on the simulated
+    plan.
 
     Args:
         config_or_env: an :class:`ema_env.config.EnvConfig` or an ``EMADegradation-v0`` env
@@ -326,12 +417,18 @@ def solve_optimal(
         solver_settings: extra Clarabel settings (e.g. ``{"tol_gap_rel": 1e-10}``), applied on
             top of each of :data:`SOLVER_LADDER`'s settings (tried in turn when a solve fails or
             leaves a gap the grouping cannot close).
+        life_budget: ``None`` (default), or the budget ``B`` of the extra insulation ageing
+            ``Σ_k Δa_k`` in seconds at ambient (a finite real; negative budgets are reachable on
+            the linear thermal model, whose currents can cool the winding).
 
     Returns:
-        :class:`OptimalResult`.
+        :class:`OptimalResult` (``ageing``: the plan's ``Σ Δa_k``; budget form:
+        ``life_budget``, ``life_multiplier`` μ; ``lower_bound``/``upper_bound`` bound the cost
+        without ageing, and the plan meets the budget in simulation).
 
     Raises:
-        ValueError: an invalid argument (named).
+        ValueError: an invalid argument (named), or a ``life_budget`` below the least ageing any
+            input within ``±action_limit`` reaches on the episode (the message gives it).
         OptimalControlError: the solver failed with every setting of :data:`SOLVER_LADDER`
             (status named), a verification failed, or the gap is above ``gap_tol`` after
             ``max_solves`` solves or with nothing left to refine or to solve more carefully.
@@ -349,12 +446,24 @@ def solve_optimal(
         raise ValueError(f"max_solves must be an integer >= 1, got {max_solves!r}")
     if solver_settings is not None and not isinstance(solver_settings, dict):
         raise ValueError(f"solver_settings must be a dict or None, got {type(solver_settings).__name__}")
+    budget = _life_budget(life_budget)
     r, z0v = _episode(config, env, reference, z0)
     model, weights = config.model, config.weights
     N = config.episode_steps
     u_max = float(config.action_limit)
     abs_model = model.thermal_model == "abs"
     q1 = float(weights.Q1[0, 0])
+    # Insulation ageing: its weight in the objective (0 in the budget form), whether the cones are
+    # needed at all (else the QP is built and solved as without the term), the cost the plan is
+    # charged (budget form: without ageing) and a lower bound of Σ Δa_k over every input.
+    dt = float(model.dt)
+    q_life = 0.0 if budget is not None else float(weights.Q_life)
+    ageing_on = budget is not None or q_life > 0.0
+    c_age = ageing_rate(weights.life_halving)
+    a4 = float(model.A4[0, 0])
+    cost_config = config if budget is None else replace(config, weights=replace(weights, Q_life=0.0))
+    age_floor = _ageing_floor(abs_model, a4, float(z0v[5]), N, dt, c_age) if ageing_on else 0.0
+    budget_solve = budget
 
     # Objective scale: the linear model's exact LQT cost (cheap, same order as the optimum).
     lqt = exact_design(model, weights, r)
@@ -379,6 +488,8 @@ def solve_optimal(
             Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
             Za = _qp.fast_states(model, Ul, z0v)
             weight = 2.0 * q1 * np.abs(np.diff(Za[:, 5])) + 1e-300
+            if q_life > 0.0:
+                weight = weight + _qp.ageing_price(Za[1:, 5], a4, q_life, dt, c_age)
             grouping, est, n_split = _qp.refine_grouping(
                 grouping, Zl[:N, :5], Ul, *quad, weight, 0.1 * gap_tol * scale
             )
@@ -397,19 +508,33 @@ def solve_optimal(
     for it in range(int(max_solves)):
         t0 = time.perf_counter()
         qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
+        if ageing_on:
+            qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve)
         t_build = time.perf_counter() - t0
         while True:
             sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
             status = _status_name(sol.status)
             if status in _OK:
                 break
+            if budget is not None and status in _INFEASIBLE:
+                if budget_solve < budget:
+                    raise OptimalControlError(
+                        f"life_budget={budget:g} s: no plan of the relaxation meets the budget tightened to "
+                        f"{budget_solve:.10g} s so that the simulated plan meets it ({len(history)} solves)"
+                    )
+                raise _budget_infeasible(qp, config, r, z0v, budget, dt, c_age, u_max)
             if rung + 1 == len(SOLVER_LADDER):
+                hint = ""
+                if budget is not None:
+                    least = _least_ageing(qp, config, r, z0v, dt, c_age, u_max)
+                    hint = (f"; life_budget={budget:g} s may be at or below the least extra ageing reachable"
+                            + ("" if least is None else f" (about {least:.6g} s at ambient)"))
                 raise OptimalControlError(
                     f"Clarabel failed on the {model.thermal_model!r} QP (N = {N}, "
                     f"{qp.n_var} variables, {qp.n_eq + qp.n_in} constraints) with each of its "
                     f"{len(SOLVER_LADDER)} settings (SOLVER_LADDER): last status {status} after "
                     f"{info.iterations} iterations (primal residual {info.res_primal:.3g}, dual "
-                    f"residual {info.res_dual:.3g})"
+                    f"residual {info.res_dual:.3g}){hint}"
                 )
             rung += 1
         w = np.asarray(sol.x, dtype=np.float64)
@@ -432,14 +557,31 @@ def solve_optimal(
         t0 = time.perf_counter()
         if abs_model:  # the final plan is re-simulated step by step below
             Z = _qp.fast_states(model, u_plan, z0v)
-            J_ub = _cost(config, Z, u_plan, r)
+            J_ub = _cost(cost_config, Z, u_plan, r)
         else:
-            J_ub, Z, _ = simulate_inputs(config, u_plan, r, z0v)
+            J_ub, Z, _ = simulate_inputs(cost_config, u_plan, r, z0v)
+        age_sim = _plan_ageing(Z, dt, weights.life_halving)
         t_sim = time.perf_counter() - t0
         t0 = time.perf_counter()
-        cert = _qp.certify(qp, w, zd, J_ub / scale, q1)
+        mu = None
+        if ageing_on:
+            # The tangent of the ageing term at the QP's temperatures (an under-estimator) turns the
+            # problem into a QP whose minimum is at most the true one; certify bounds it (weak
+            # duality). Budget form: the same with the weight μ ≥ 0 (the solver's multiplier of the
+            # budget row) bounds the Lagrangian, and LB = LB(Lagrangian) − μ B.
+            if budget is None:
+                w_age = q_life
+            else:
+                mu = max(0.0, float(zd[qp.n_eq + qp.n_in])) * scale / (N * dt)
+                w_age = mu
+            cqp = _qp.tangent_qp(qp, d_qp[1:], w_age, dt, c_age)
+            ub_c = J_ub + w_age * (age_sim if budget is not None else 0.0) - w_age * age_floor
+            cert = _qp.certify(cqp, w[: cqp.n_var], zd[: cqp.n_eq + cqp.n_in], ub_c / scale, q1)
+            lb = cert["lower"] * scale - (mu * budget if mu is not None else 0.0)
+        else:
+            cert = _qp.certify(qp, w, zd, J_ub / scale, q1)
+            lb = cert["lower"] * scale
         t_cert = time.perf_counter() - t0
-        lb = cert["lower"] * scale
         if not math.isfinite(lb):
             raise OptimalControlError(
                 "the lower bound could not be certified: the relaxation prices heat negatively at "
@@ -449,9 +591,11 @@ def solve_optimal(
         # checks Q, R, Q1, S_N, P_N), so J >= 0 for every input: 0 is a valid lower bound, and a
         # negative certificate (the dual's round-off around an optimum of 0, e.g. a zero reference
         # from rest) is raised to it rather than reported as a negative J*.
-        lb = max(lb, 0.0)
-        gap = _gap(lb, J_ub)
-        if lb > J_ub + 1e-9 * max(1.0, abs(J_ub)):
+        # With the ageing term J >= Q_life · (a lower bound of Σ Δa_k), negative on the linear model.
+        lb = max(lb, q_life * age_floor)
+        budget_ok = budget is None or age_sim <= budget - 1e-12 * max(abs(budget), dt)
+        gap = _gap(lb, J_ub) if budget_ok else math.inf
+        if budget_ok and lb > J_ub + 1e-9 * max(1.0, abs(J_ub)):
             raise OptimalControlError(
                 f"verification failed: the certified lower bound {lb!r} exceeds the simulated cost "
                 f"{J_ub!r} of a feasible input sequence (a model mismatch between QP and env)"
@@ -475,6 +619,9 @@ def solve_optimal(
             "certify_time": t_cert, "n_variables": qp.n_var, "n_constraints": qp.n_eq + qp.n_in,
             "nnz_kkt_factor": nnzL,
         }
+        if ageing_on:
+            rec.update({"ageing": age_sim, "ageing_qp": _plan_ageing(d_qp, dt, weights.life_halving),
+                        "life_budget_solved": budget_solve, "life_multiplier": mu})
         if it == 0:
             rec.update(presplit)
         history.append(rec)
@@ -482,11 +629,16 @@ def solve_optimal(
         result = OptimalResult(
             lower_bound=lb, upper_bound=J_ub, gap=gap, u=u_plan, z=Z, z_qp=Zqp, qp_value=f_here * scale,
             thermal_model=model.thermal_model, panels=per if P_uniform is None else P_uniform,
-            n_groups=n_groups, stats=stats, history=history, reference=r, z0=z0v,
+            n_groups=n_groups, stats=stats, history=history, reference=r, z0=z0v, ageing=age_sim,
+            life_budget=budget, life_multiplier=mu,
         )
         if gap <= gap_tol:
             break
+        tightened = False
         if not abs_model:
+            if budget is not None and not budget_ok:
+                budget_solve = _tighten(budget, budget_solve, age_sim, dt)
+                continue
             raise OptimalControlError(
                 f"linear thermal model: the gap {gap:.3g} exceeds gap_tol={gap_tol:g} although the "
                 f"QP is the model itself (solver status {status}, duality gap {info.gap_rel:.3g}); "
@@ -505,13 +657,22 @@ def solve_optimal(
             dd_sim = np.diff(Z[:, 5])
             dd_qp = np.diff(d_qp)
             weight = q1 * np.abs(dd_sim + dd_qp) + 1e-300
-            budget = 0.1 * gap_tol * max(abs(lb), 1e-12)
+            w_price = q_life if budget is None else (mu or 0.0)
+            if ageing_on and w_price > 0.0:
+                weight = weight + _qp.ageing_price(Z[1:, 5], a4, w_price, dt, c_age)
+            slack_budget = 0.1 * gap_tol * max(abs(lb), 1e-12)
             t0 = time.perf_counter()
-            new, est, n_split = _qp.refine_grouping(grouping, X[:N], U, *quad, weight, budget)
+            new, est, n_split = _qp.refine_grouping(grouping, X[:N], U, *quad, weight, slack_budget)
             history[-1]["refine_time"] = time.perf_counter() - t0
             history[-1]["slack_estimate"] = est
             history[-1]["groups_split"] = n_split
-            if n_split == 0:
+            if budget is not None and (not budget_ok or budget_solve < budget):
+                # the plan exceeds the budget (the relaxation's slack), or a tightened budget
+                # leaves a gap: solve (on the refined grouping) for a budget corrected by the excess
+                new_b = _tighten(budget, budget_solve, age_sim, dt)
+                tightened = new_b != budget_solve
+                budget_solve = new_b
+            if n_split == 0 and not tightened:
                 if rung + 1 == len(SOLVER_LADDER):
                     break
                 rung += 1
@@ -521,15 +682,17 @@ def solve_optimal(
     if abs_model:
         # The upper bound exactly as the env accounts it: config.model.step, one step at a time.
         t0 = time.perf_counter()
-        J_env, Z_env, _ = simulate_inputs(config, result.u, r, z0v)
+        J_env, Z_env, _ = simulate_inputs(cost_config, result.u, r, z0v)
         history[-1]["simulate_env_time"] = time.perf_counter() - t0
         if abs(J_env - result.upper_bound) > 1e-9 * max(1.0, abs(J_env)):
             raise OptimalControlError(
                 f"verification failed: the step-by-step simulation costs {J_env!r}, the batched one "
                 f"{result.upper_bound!r}"
             )
-        result = OptimalResult(**{**result.__dict__, "upper_bound": J_env, "z": Z_env,
-                                  "gap": _gap(result.lower_bound, J_env)})
+        age_env = _plan_ageing(Z_env, dt, weights.life_halving)
+        ok = budget is None or age_env <= budget
+        result = OptimalResult(**{**result.__dict__, "upper_bound": J_env, "z": Z_env, "ageing": age_env,
+                                  "gap": _gap(result.lower_bound, J_env) if ok else math.inf})
     total = time.perf_counter() - t_start
     result = OptimalResult(**{**result.__dict__, "total_time": total})
     if result.gap > gap_tol:
@@ -537,7 +700,10 @@ def solve_optimal(
         raise OptimalControlError(
             f"gap {result.gap:.3g} above gap_tol={gap_tol:g} after {len(history)} solve(s) "
             f"({last['n_groups']} node groups, up to {last['max_groups_per_sample']} per sample; "
-            f"LB {result.lower_bound:.10g}, UB {result.upper_bound:.10g}). The remaining gap is "
+            f"LB {result.lower_bound:.10g}, UB {result.upper_bound:.10g}"
+            + (f"; the plan ages {result.ageing:.10g} s > life_budget={budget:g} s" if result.gap == math.inf
+               and budget is not None else "")
+            + "). The remaining gap is "
             + ("not from the grouping (nothing left to refine): heat lowers the cost somewhere, "
                "e.g. through the terminal term's sign" if len(history) < max_solves else
                "still closing: raise max_solves"),
