@@ -1,10 +1,13 @@
 """``ema-degradation pareto``: the trade-off between tracking and winding wear over ``Q1``, the
-optimum's curve as the front (:mod:`train.pareto`)."""
+optimum's curve as the front (:mod:`train.pareto`); with ``--objective ageing``, tracking against
+insulation ageing, the ageing-optimal front over ``Q_life`` beside the paper's proxy over ``Q1``
+(:mod:`train.pareto_ageing`)."""
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +21,7 @@ from ..evaluation.protocol import check_inputs
 from ..evaluation.scenarios import heldout_scenarios
 from ..io import StagedDir, write_json
 from ..pareto import DEFAULT_Q1_GRID, pareto_points, pareto_scenarios, plot_pareto, write_points
+from ..pareto_ageing import GROUPS as AGEING_GROUPS
 from ..provenance import command_line, portable_path, project_version
 from ..ray_cluster import check_ray_request, start_ray
 from .options import OnceList, accept_negative_numbers, load_agents, parse_key_values
@@ -29,24 +33,43 @@ __all__ = ["register", "run"]
 DEFAULT_POLICIES = ("exact", "paper", "causal", "classical", "mpc")
 
 
-def _positive_float(text: str) -> float:
-    """A ``Q1`` of the grid: a number in ``(0, MAX_WEIGHT]`` (the env's bound of every weight)."""
-    accepted = f"a positive finite number <= {MAX_WEIGHT:g} (the largest Q1 the env accepts)"
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
-    if not 0 < v <= MAX_WEIGHT:
-        raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}")
-    return v
+def _weight_value(name: str) -> Callable[[str], float]:
+    """The type of a grid flag of weight ``name``: a number in ``(0, MAX_WEIGHT]`` (the env's bound
+    of every weight)."""
+    accepted = f"a positive finite number <= {MAX_WEIGHT:g} (the largest {name} the env accepts)"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}") from None
+        if not 0 < v <= MAX_WEIGHT:
+            raise argparse.ArgumentTypeError(f"expected {accepted}, got {text!r}")
+        return v
+
+    parse.__name__ = name  # argparse names the type in its message
+    return parse
+
+
+#: A ``Q1`` of the grid.
+_positive_float = _weight_value("Q1")
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("pareto", help="tracking vs winding wear over Q1: every policy's curve and the optimum's front",
                        description=pareto_module.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     accept_negative_numbers(p)  # --q1 -1e8: a value to refuse, not a flag
+    p.add_argument("--objective", choices=("proxy", "ageing"), default="proxy",
+                   help="proxy (default): tracking against the paper's Σ Δd² over Q1; ageing: tracking against "
+                        "insulation ageing, the ageing-optimal front over Q_life beside the proxy's policies over "
+                        "Q1, on Fig. 3 and the held-out episodes")
     p.add_argument("--q1", nargs="+", type=_positive_float, metavar="Q1", action=OnceList,
                    help="the grid of Q1 (default 1e2 … 1e10, one per decade)")
+    p.add_argument("--q-life", nargs="+", type=_weight_value("Q_life"), metavar="Q_LIFE", action=OnceList,
+                   help="with --objective ageing: the grid of Q_life, 1/s (default 1e-1 … 1e7, one per decade)")
+    p.add_argument("--groups", nargs="+", choices=list(AGEING_GROUPS), metavar="GROUP", action=OnceList,
+                   help=f"with --objective ageing: the scenario groups (default: {' '.join(AGEING_GROUPS)}; "
+                        "heldout only with --quick)")
     p.add_argument("--policy", nargs="+", choices=list(POLICY_NAMES), metavar="NAME", action=OnceList,
                    help=f"model-based policies (default: {' '.join(DEFAULT_POLICIES)}; choices {list(POLICY_NAMES)})")
     p.add_argument("--agent", nargs="+", metavar="PATH", action=OnceList,
@@ -57,7 +80,8 @@ def register(sub: Any) -> None:
     p.add_argument("--env-kwargs", nargs="+", metavar="KEY:VALUE", action=OnceList,
                    help="environment overrides, e.g. thermal_model:abs")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the disk cache of optima (~/.cache/ema-degradation); the optima shipped with the package are still used (ema-degradation optima check re-solves them)")
-    p.add_argument("--out", "-o", default="results/pareto", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--out", "-o", metavar="DIR",
+                   help="output folder (default: results/pareto, results/pareto_ageing with --objective ageing)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_workers_flag(p)
     p.add_argument("--address", metavar="ADDR",
@@ -68,6 +92,13 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.objective == "ageing":
+        return _run_ageing(args)
+    for flag, value in (("--q-life", args.q_life), ("--groups", args.groups)):
+        if value is not None:
+            raise UsageError(f"{flag} applies to --objective ageing only (the proxy's grid is --q1)")
+    if args.out is None:
+        args.out = "results/pareto"
     t0 = time.perf_counter()
     if args.address is not None:
         if args.workers is not None:
@@ -164,4 +195,130 @@ def _print(points: list[dict[str, Any]]) -> None:
     for name in dict.fromkeys(p["policy"] for p in points):
         by_q = {p["Q1"]: p for p in points if p["policy"] == name}
         table.add_row(name, *(fmt(by_q[q]["J_ratio"]) if q in by_q else "" for q in qs))
+    Console(width=220).print(table)
+
+
+# ----------------------------------------------------------------------------- --objective ageing
+def _ageing_inputs(args: argparse.Namespace) -> tuple[dict[str, list[Any]], tuple[float, ...], tuple[float, ...]]:
+    """The groups' episodes and the two grids of ``--objective ageing``, checked.
+
+    Raises:
+        UsageError: a flag that does not apply, or a bad value (named).
+    """
+    from ..pareto_ageing import DEFAULT_Q_LIFE_GRID, fig3_episode, q_life_scenarios
+
+    for flag, value in (("--policy", args.policy), ("--agent", args.agent)):
+        if value is not None:
+            raise UsageError(f"{flag} does not apply to --objective ageing: its series are fixed (the optimum and the "
+                             "MPC over Q_life, the exact LQT and the paper's recursion over Q1, the classical tracker)")
+    held = heldout_scenarios()
+    if args.quick:
+        if args.episodes is not None:
+            raise UsageError("--quick sets the episodes; it cannot be combined with --episodes")
+        episodes = [held[0], held[1], held[10], held[11], held[15]]
+        q1 = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID[::2]
+        q_life = tuple(args.q_life) if args.q_life else DEFAULT_Q_LIFE_GRID[::2]
+        names = args.groups or ["heldout"]
+    else:
+        n = len(held) if args.episodes is None else args.episodes
+        if not 1 <= n <= len(held):
+            raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
+        episodes = held[:n]
+        q1 = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID
+        q_life = tuple(args.q_life) if args.q_life else DEFAULT_Q_LIFE_GRID
+        names = args.groups or list(AGEING_GROUPS)
+    q1, q_life = tuple(sorted(q1)), tuple(sorted(q_life))
+    pareto_scenarios(episodes[:1], q1)  # two values under one name: refused naming --q1
+    q_life_scenarios(episodes[:1], q_life)  # … naming --q-life
+    groups = {g: [fig3_episode()] if g == "fig3" else episodes for g in AGEING_GROUPS if g in names}
+    return groups, q1, q_life
+
+
+def _run_ageing(args: argparse.Namespace) -> int:
+    """``pareto --objective ageing``: every input checked before any work, then the run."""
+    from ..pareto_ageing import plan_run
+
+    t0 = time.perf_counter()
+    if args.address is not None:
+        if args.workers is not None:
+            raise UsageError("--workers sizes the worker processes of this machine; with --address the grid runs as "
+                             "Ray tasks on the cluster's CPUs: give one of them")
+        check_ray_request(args.address, None)
+    workers = resolve_workers(args.workers)
+    phases = Phases()
+    groups, q1, q_life = _ageing_inputs(args)
+    overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
+    for key, flag in (("Q1", "--q1"), ("Q_life", "--q-life")):
+        if key in overrides:
+            raise UsageError(f"--env-kwargs: {key} is what the grids vary; give it with {flag}")
+    with user_input("--env-kwargs"), phases("configs"):
+        run = plan_run(groups, q1, q_life, overrides)
+    args.out = args.out or "results/pareto_ageing"
+    started = start_ray(args.address, None, threads=1) if args.address is not None else False
+    try:
+        final, paths, points, workers = _ageing_files(args, run, workers, phases, t0)
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+    _print_ageing(points)
+    for p in points:
+        for miss in p.get("not_certified", []):
+            print(f"pareto: no certified optimum for {miss['scenario']} ({miss['reason']}): the front's point at "
+                  f"Q_life = {p['value']:g} is left out")
+    print("wrote " + ", ".join(str(final / p.name) for p in paths))
+    print_peak_memory("pareto")
+    where = f"Ray at {args.address}, {workers} CPUs" if args.address else f"{workers} worker{'s' if workers > 1 else ''}"
+    on = ", ".join(f"{g} ({len(e)} episode{'s' if len(e) > 1 else ''})" for g, e in groups.items())
+    print(f"pareto: the ageing front ({len(q_life)} values of Q_life) and the proxy ({len(q1)} values of Q1) on {on} "
+          f"in {time.perf_counter() - t0:.1f} s ({where})")
+    return 0
+
+
+def _ageing_files(args: argparse.Namespace, run: Any, workers: int, phases: Phases,
+                  t0: float) -> tuple[Path, list[Path], list[dict[str, Any]], int]:
+    """The points and files of ``--objective ageing`` (in the staged output folder, committed)."""
+    from ..pareto_ageing import ageing_points, plot_ageing
+    from ..pareto_ageing import write_points as write_ageing
+
+    with StagedDir(args.out, "--out", command="pareto") as stage:
+        with run_pools(workers, args.no_cache, ray=args.address is not None) as (executor, pool):
+            if executor is not None:
+                workers = executor.workers
+            points = ageing_points(run, optimum_pool=pool, progress=not args.no_progress, executor=executor,
+                                   phases=phases)
+        thermal = run.env_overrides.get("thermal_model", "linear")
+        record = {"command": command_line(), "version": project_version(), "objective": "ageing",
+                  "q1_grid": list(run.q1_grid), "q_life_grid": list(run.q_life_grid),
+                  "groups": {g: [s.as_dict() for s in eps] for g, eps in run.groups.items()},
+                  "env_overrides": run.env_overrides, "insulation": {"class": "F", "ambient_C": 40.0,
+                                                                      "rated_life_h": 20_000.0}}
+        with phases("writing"):
+            paths = write_ageing(stage.path, points, record)
+        with phases("plots"):
+            paths.append(plot_ageing(stage.path / "pareto_ageing.png", points,
+                                     f"thermal_model={thermal!r}: tracking against insulation ageing\nthe ageing-"
+                                     f"optimal front over Q_life = {run.q_life_grid[0]:g} … {run.q_life_grid[-1]:g}, "
+                                     f"the proxy over Q1 = {run.q1_grid[0]:g} … {run.q1_grid[-1]:g}"))
+        write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases, args.address))
+        paths.append(stage.path / "timing.json")
+        final = stage.commit()
+    return final, paths, points, workers
+
+
+def _print_ageing(points: list[dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from ..evaluation.results import fmt
+    from ..pareto_ageing import proxy_excess
+
+    table = Table(title="the proxy's extra ageing at equal tracking (front: the ageing-optimal controller)")
+    for col in ("group", "policy", "Q1", "tracking + input", "ageing (s)", "front's (s)", "× front",
+                "extra h of rated life / 1000 h"):
+        table.add_column(col, justify="left" if col in ("group", "policy") else "right")
+    for e in proxy_excess(points):
+        table.add_row(e["group"], e["policy"], f"{e['Q1']:g}", fmt(e["tracking_input"]), fmt(e["ageing"]),
+                      fmt(e["front_ageing"]), fmt(e["excess_ratio"]), fmt(e["excess_hours_per_1000h"]))
     Console(width=220).print(table)
