@@ -481,7 +481,7 @@ def _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b):  # pragma: no c
 
 @nb.njit(cache=True)
 def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf, z0, umax, act, sig,
-             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, wd, LIM=4):  # pragma: no cover - compiled
+             max_it, sign_tol, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, wd, cost_tol, LIM=4):  # pragma: no cover - compiled
     """The horizon QP of :class:`controllers.mpc.MPCController` (``h = U.size`` stages, one input)
     by Riccati passes (:func:`_mpc_pass`) inside an active-set loop (``wd``: the stages' weights
     on the temperature, :func:`_mpc_pass`).
@@ -498,6 +498,9 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
     - a group current of the other sign than planned is held at zero (a free stage) or flipped;
       a group held at zero is released to the side its multiplier points to unless
       ``|g_j| ≤ pi_j |h_p|`` (the subgradient condition of ``pi_j Σ|s|``, ``pi_j`` the heat price).
+      A group current ``s`` of the other sign is accepted when the plan's heat is off by little:
+      by at most ``2 × sign_tol × (the largest group current)``, or by a cost ``2 |pi_j s| ≤
+      cost_tol`` (with no price on the heat, e.g. ``Q1 = 0`` and no ageing, the sign is free).
 
     Returns ``(passes, converged)``: converged when a pass changes nothing. A group held at zero
     is released at most 4 times per call (then it stays at zero: a feasible, consistent plan
@@ -568,7 +571,7 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
                     s = hg[p] * U[j]
                     for c in range(5):
                         s += Gg[p, c] * Z[j, c]
-                    if s * sp < -stol:
+                    if s * sp < -stol and 2.0 * abs(pi[j] * s) > cost_tol:
                         if a == 0 and hg[p] != 0.0:
                             sig[j, p] = 0.0
                             act[j] = 2

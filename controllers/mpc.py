@@ -117,6 +117,11 @@ SOLVERS = ("riccati", "osqp")
 #: current) of zero on the other side than planned counts as consistent (its heat is then off by
 #: at most 2 × that); without it the active set can cycle between two plans that differ by that.
 SIGN_TOL = 1e-4
+#: Riccati solver, abs plan: a node group's current ``s`` of the other sign than planned is also
+#: consistent when the heat it misstates costs ``2 |π s| ≤ SIGN_COST_TOL × cost_scale`` (``π`` the
+#: stage's heat price; ``cost_scale`` the QP's, :class:`MPCController`); without it the active
+#: set cycles where the heat has (almost) no price, e.g. ``Q1 = 0`` with little or no ageing.
+SIGN_COST_TOL = 1e-7
 #: Riccati solver: passes (one Riccati recursion each, ~20 µs at H = 50) before a step is handed
 #: to OSQP. On the held-out abs episodes at Q1 = 1e8 ~97 % of the steps settle within 3 passes.
 MAX_PASSES = 12
@@ -629,7 +634,8 @@ class MPCController:
         if self.Q_life > 0.0:
             it, conv = self._plan_with_ageing(row, k, h, kind, z, args, qc, rest, Pf, pf, a, sg, work)
         else:
-            it, conv = _kernels.mpc_plan(*args, qc, *rest, Pf, pf, z, self.u_max, a, sg, MAX_PASSES, *work)
+            it, conv = _kernels.mpc_plan(*args, qc, *rest, Pf, pf, z, self.u_max, a, sg, MAX_PASSES, *work,
+                                         SIGN_COST_TOL * self.cost_scale)
         row.act, row.sig = a, sg
         row.plan = U.copy()
         row.dplan = Z[:, 5].copy()
@@ -655,7 +661,8 @@ class MPCController:
             Pfa[5, 5] = Pf[5, 5] + wh
             pfa[:] = pf if pv is None else pf + pv
             pfa[5] -= 0.5 * lh
-            it, conv = _kernels.mpc_plan(*args, qa, *rest, Pfa, pfa, z, self.u_max, a, sg, MAX_PASSES, *work)
+            it, conv = _kernels.mpc_plan(*args, qa, *rest, Pfa, pfa, z, self.u_max, a, sg, MAX_PASSES, *work,
+                                         SIGN_COST_TOL * self.cost_scale)
             passes += it
             moved = self._age_c * float(np.max(np.abs(Z[1:, 5] - dhat[1:])))
             dhat = Z[:, 5].copy()

@@ -177,3 +177,27 @@ def test_horizon_rule_and_bad_solver_arguments():
     ctl = MPCController(cfg, horizon=5)
     with pytest.raises(RuntimeError, match="plan"):
         ctl.last_plan()
+
+
+@pytest.mark.parametrize("q_life", [0.0, 0.1])
+def test_abs_plan_settles_without_a_price_on_the_heat(q_life):
+    """``Q1 = 0`` with no (or a tiny) ageing price: the sign of a node group's current does not
+    matter to the cost, so every Riccati step settles without OSQP (it used to cycle between
+    signs on most steps), and the closed loop costs the certified optimum."""
+    N = 300
+    env = gym.make("EMADegradation-v0", thermal_model="abs", episode_steps=N, initial_state="random",
+                   terminal_cost=True, Q1=0.0, Q_life=q_life, reference="random_steps", observation_dtype=np.float64)
+    env.reset(seed=1)
+    cfg = env.unwrapped.config
+    r, z0 = env.unwrapped.reference_trajectory[:, 0], env.unwrapped.state
+    opt = solve_optimal(env)
+    ctl = MPCController(cfg)
+    ctl.reset(r)
+    z = z0.copy()
+    U = np.empty(N)
+    for k in range(N):
+        U[k] = ctl.control(k, z)
+        z = cfg.model.step(z, U[k])
+    assert ctl.stats()["osqp_fallback_steps"] == 0
+    J = simulate_inputs(cfg, U, r, z0)[0]
+    assert opt.lower_bound * (1 - 1e-9) <= J <= 1.001 * opt.upper_bound
