@@ -76,7 +76,7 @@ def test_the_files_record_the_run_and_the_excess(ageing_run):
                                               "excess.csv", "timing.json"}
     assert (out / "pareto_ageing.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert rec["command"].startswith("ema-degradation pareto --objective ageing")
-    assert rec["q_life_grid"] == [1e2, 1e5] and rec["q1_grid"] == [1e2, 1e8]
+    assert rec["q_life_grid"] == {"heldout": [1e2, 1e5]} and rec["q1_grid"] == [1e2, 1e8]
     rows = (out / "pareto_ageing.csv").read_text().splitlines()
     assert len(rows) == 1 + len(rec["points"])
     col = rows[0].split(",").index("ageing")

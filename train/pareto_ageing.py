@@ -68,13 +68,19 @@ from .evaluation.scenarios import Scenario, heldout_scenarios, paper_scenarios
 from .io import atomic_save, atomic_write_text, write_json
 from .pareto import DEFAULT_Q1_GRID, q1_label
 
-__all__ = ["DEFAULT_Q_LIFE_GRID", "DEFAULT_Q1_GRID", "GROUPS", "MPC_MAX_STEPS", "OPTIMUM", "PROXY", "SERIES",
+__all__ = ["DEFAULT_Q_LIFE_GRIDS", "DEFAULT_Q1_GRID", "GROUPS", "MPC_MAX_STEPS", "OPTIMUM", "PROXY", "SERIES",
            "AgeingRun", "ageing_groups", "fig3_episode", "q_life_scenarios", "plan_run", "episode_ageing",
            "life_hours", "ageing_points", "proxy_excess", "supporting_violations", "plot_ageing", "write_points"]
 
-#: The grid of ``Q_life`` (1/s): 1e-1 … 1e7, one per decade (module docstring of the docs: from
-#: "ageing ignored" on Fig. 3 to "ageing dominant" on the held-out episodes).
-DEFAULT_Q_LIFE_GRID = tuple(10.0**e for e in range(-1, 8))
+#: The grid of ``Q_life`` (1/s) of each group, one value per decade, from where the ageing starts to
+#: move the optimum to where it dominates (the front's "ageing ignored" end is its ``Q_life = 0``
+#: point): the ratio of the two objectives sets where the weight matters. Fig. 3 (3000 s at about
+#: 10 K: tracking and input ≈ 3.1e5 against ≈ 970 s at ambient): 1e1 … 1e4; the held-out episodes
+#: (30 s under 1 K: ≈ 1.5e4 … 2e4 against ≈ 0.6 s): 1e3 … 1e7.
+DEFAULT_Q_LIFE_GRIDS: dict[str, tuple[float, ...]] = {
+    "fig3": tuple(10.0**e for e in range(1, 5)),
+    "heldout": tuple(10.0**e for e in range(3, 8)),
+}
 #: The scenario groups, in order.
 GROUPS = ("fig3", "heldout")
 #: The series, in drawing order.
@@ -153,13 +159,16 @@ class AgeingRun:
     ``Q1 = 0`` and over the ``Q1`` grid, ``Q_life = 0``) run by ``proxy_policies`` (exact, paper,
     classical), ``ageing`` (over the ``Q_life`` grid, ``Q1 = 0``) by ``ageing_policies`` (the MPC)
     and solved by the optimum; ``group_of``: each scenario's group, ``weight_of``: its ``Q1`` or
-    ``Q_life``; ``proxy_configs``, ``ageing_configs``: their validated configurations."""
+    ``Q_life``; ``proxy_configs``, ``ageing_configs``: their validated configurations;
+    ``q_life_grids``: the grid of each group (``q_life_grid``: one for every group, or one per group)."""
 
-    def __init__(self, groups: dict[str, list[Scenario]], q1_grid: Sequence[float], q_life_grid: Sequence[float],
+    def __init__(self, groups: dict[str, list[Scenario]], q1_grid: Sequence[float],
+                 q_life_grid: Sequence[float] | dict[str, Sequence[float]],
                  env_overrides: dict[str, Any] | None = None, mpc: bool = True) -> None:
         self.groups = {g: list(eps) for g, eps in groups.items()}
         self.q1_grid = tuple(float(q) for q in q1_grid)
-        self.q_life_grid = tuple(float(q) for q in q_life_grid)
+        grids = q_life_grid if isinstance(q_life_grid, dict) else {g: q_life_grid for g in self.groups}
+        self.q_life_grids = {g: tuple(float(q) for q in grids[g]) for g in self.groups}
         self.env_overrides = dict(env_overrides or {})
         self.proxy: list[Scenario] = []
         self.ageing: list[Scenario] = []
@@ -169,7 +178,7 @@ class AgeingRun:
             for sc in _proxy_scenarios(eps, self.q1_grid, g):
                 self.proxy.append(sc)
                 self.group_of[sc.name], self.weight_of[sc.name] = g, float(sc.env_kwargs["Q1"])
-            for sc in q_life_scenarios(eps, self.q_life_grid, g):
+            for sc in q_life_scenarios(eps, self.q_life_grids[g], g):
                 self.ageing.append(sc)
                 self.group_of[sc.name], self.weight_of[sc.name] = g, float(sc.env_kwargs["Q_life"])
         self.proxy_policies = make_policies([*PROXY_POLICIES, "classical"])
@@ -180,7 +189,7 @@ class AgeingRun:
 
 
 def plan_run(groups: dict[str, list[Scenario]], q1_grid: Sequence[float] = DEFAULT_Q1_GRID,
-             q_life_grid: Sequence[float] = DEFAULT_Q_LIFE_GRID, env_overrides: dict[str, Any] | None = None,
+             q_life_grid: Sequence[float] | dict[str, Sequence[float]] | None = None, env_overrides: dict[str, Any] | None = None,
              mpc: bool = True) -> AgeingRun:
     """The run's scenarios, policies and configurations, validated before any work.
 
@@ -188,7 +197,8 @@ def plan_run(groups: dict[str, list[Scenario]], q1_grid: Sequence[float] = DEFAU
         UsageError: a ``Q1`` or ``Q_life`` given twice (naming ``--q1``/``--q-life``).
         ValueError, TypeError: a configuration that is not valid (naming the scenario and argument).
     """
-    return AgeingRun(groups, q1_grid, q_life_grid, env_overrides, mpc)
+    return AgeingRun(groups, q1_grid, DEFAULT_Q_LIFE_GRIDS if q_life_grid is None else q_life_grid, env_overrides,
+                     mpc)
 
 
 def _insulation(config: EnvConfig) -> InsulationModel:
@@ -316,7 +326,7 @@ def _group_points(run: AgeingRun, group: str, proxy_rows: list[dict[str, Any]], 
         rows = [{**r, "J_star": r["J"], "J_ratio": 1.0, "J_star_gap": 0.0} for r in ok]
         points.append({"group": group, "series": OPTIMUM, "policy": OPTIMUM, "weight": "Q_life", "value": 0.0,
                        **_summary(rows, configs), "not_certified": [], "source": "exact LQT at Q1 = 0"})
-    for q in run.q_life_grid:
+    for q in run.q_life_grids[group]:
         plans, missing, planless = [], [], False
         for sc in run.ageing:
             if run.group_of[sc.name] != group or run.weight_of[sc.name] != q:
@@ -338,7 +348,7 @@ def _group_points(run: AgeingRun, group: str, proxy_rows: list[dict[str, Any]], 
             points.append({"group": group, "series": PROXY, "policy": name, "weight": "Q1", "value": q,
                            **_summary(rows, configs), "unavailable": _unavailable(rows)})
     for p in run.ageing_policies:
-        for q in run.q_life_grid:
+        for q in run.q_life_grids[group]:
             rows = _rows_of(ageing_rows, run, group, p.name, q)
             points.append({"group": group, "series": MPC_SERIES, "policy": p.name, "weight": "Q_life", "value": q,
                            **_summary(rows, configs), "unavailable": _unavailable(rows)})

@@ -66,7 +66,8 @@ def register(sub: Any) -> None:
     p.add_argument("--q1", nargs="+", type=_positive_float, metavar="Q1", action=OnceList,
                    help="the grid of Q1 (default 1e2 … 1e10, one per decade)")
     p.add_argument("--q-life", nargs="+", type=_weight_value("Q_life"), metavar="Q_LIFE", action=OnceList,
-                   help="with --objective ageing: the grid of Q_life, 1/s (default 1e-1 … 1e7, one per decade)")
+                   help="with --objective ageing: the grid of Q_life, 1/s, of every group (default one per decade, "
+                        "1e1 … 1e4 on fig3, 1e3 … 1e7 on heldout)")
     p.add_argument("--groups", nargs="+", choices=list(AGEING_GROUPS), metavar="GROUP", action=OnceList,
                    help=f"with --objective ageing: the scenario groups (default: {' '.join(AGEING_GROUPS)}; "
                         "heldout only with --quick)")
@@ -199,13 +200,15 @@ def _print(points: list[dict[str, Any]]) -> None:
 
 
 # ----------------------------------------------------------------------------- --objective ageing
-def _ageing_inputs(args: argparse.Namespace) -> tuple[dict[str, list[Any]], tuple[float, ...], tuple[float, ...]]:
-    """The groups' episodes and the two grids of ``--objective ageing``, checked.
+def _ageing_inputs(args: argparse.Namespace) -> tuple[dict[str, list[Any]], tuple[float, ...],
+                                                      dict[str, tuple[float, ...]]]:
+    """The groups' episodes, the grid of ``Q1`` and each group's grid of ``Q_life`` of
+    ``--objective ageing``, checked.
 
     Raises:
         UsageError: a flag that does not apply, or a bad value (named).
     """
-    from ..pareto_ageing import DEFAULT_Q_LIFE_GRID, fig3_episode, q_life_scenarios
+    from ..pareto_ageing import DEFAULT_Q_LIFE_GRIDS, fig3_episode, q_life_scenarios
 
     for flag, value in (("--policy", args.policy), ("--agent", args.agent)):
         if value is not None:
@@ -217,7 +220,7 @@ def _ageing_inputs(args: argparse.Namespace) -> tuple[dict[str, list[Any]], tupl
             raise UsageError("--quick sets the episodes; it cannot be combined with --episodes")
         episodes = [held[0], held[1], held[10], held[11], held[15]]
         q1 = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID[::2]
-        q_life = tuple(args.q_life) if args.q_life else DEFAULT_Q_LIFE_GRID[::2]
+        q_life = {g: tuple(args.q_life) if args.q_life else grid[::2] for g, grid in DEFAULT_Q_LIFE_GRIDS.items()}
         names = args.groups or ["heldout"]
     else:
         n = len(held) if args.episodes is None else args.episodes
@@ -225,13 +228,15 @@ def _ageing_inputs(args: argparse.Namespace) -> tuple[dict[str, list[Any]], tupl
             raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
         episodes = held[:n]
         q1 = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID
-        q_life = tuple(args.q_life) if args.q_life else DEFAULT_Q_LIFE_GRID
+        q_life = {g: tuple(args.q_life) if args.q_life else grid for g, grid in DEFAULT_Q_LIFE_GRIDS.items()}
         names = args.groups or list(AGEING_GROUPS)
-    q1, q_life = tuple(sorted(q1)), tuple(sorted(q_life))
+    q1 = tuple(sorted(q1))
     pareto_scenarios(episodes[:1], q1)  # two values under one name: refused naming --q1
-    q_life_scenarios(episodes[:1], q_life)  # … naming --q-life
     groups = {g: [fig3_episode()] if g == "fig3" else episodes for g in AGEING_GROUPS if g in names}
-    return groups, q1, q_life
+    grids = {g: tuple(sorted(q_life[g])) for g in groups}
+    for grid in grids.values():
+        q_life_scenarios(episodes[:1], grid)  # … naming --q-life
+    return groups, q1, grids
 
 
 def _run_ageing(args: argparse.Namespace) -> int:
@@ -271,7 +276,8 @@ def _run_ageing(args: argparse.Namespace) -> int:
     print_peak_memory("pareto")
     where = f"Ray at {args.address}, {workers} CPUs" if args.address else f"{workers} worker{'s' if workers > 1 else ''}"
     on = ", ".join(f"{g} ({len(e)} episode{'s' if len(e) > 1 else ''})" for g, e in groups.items())
-    print(f"pareto: the ageing front ({len(q_life)} values of Q_life) and the proxy ({len(q1)} values of Q1) on {on} "
+    n_life = sorted({len(g) for g in q_life.values()})
+    print(f"pareto: the ageing front ({'/'.join(map(str, n_life))} values of Q_life) and the proxy ({len(q1)} values of Q1) on {on} "
           f"in {time.perf_counter() - t0:.1f} s ({where})")
     return 0
 
@@ -290,7 +296,7 @@ def _ageing_files(args: argparse.Namespace, run: Any, workers: int, phases: Phas
                                    phases=phases)
         thermal = run.env_overrides.get("thermal_model", "linear")
         record = {"command": command_line(), "version": project_version(), "objective": "ageing",
-                  "q1_grid": list(run.q1_grid), "q_life_grid": list(run.q_life_grid),
+                  "q1_grid": list(run.q1_grid), "q_life_grid": {g: list(v) for g, v in run.q_life_grids.items()},
                   "groups": {g: [s.as_dict() for s in eps] for g, eps in run.groups.items()},
                   "env_overrides": run.env_overrides, "insulation": {"class": "F", "ambient_C": 40.0,
                                                                       "rated_life_h": 20_000.0}}
@@ -299,7 +305,8 @@ def _ageing_files(args: argparse.Namespace, run: Any, workers: int, phases: Phas
         with phases("plots"):
             paths.append(plot_ageing(stage.path / "pareto_ageing.png", points,
                                      f"thermal_model={thermal!r}: tracking against insulation ageing\nthe ageing-"
-                                     f"optimal front over Q_life = {run.q_life_grid[0]:g} … {run.q_life_grid[-1]:g}, "
+                                     f"optimal front over Q_life = {min(map(min, run.q_life_grids.values())):g} … "
+                                     f"{max(map(max, run.q_life_grids.values())):g}, "
                                      f"the proxy over Q1 = {run.q1_grid[0]:g} … {run.q1_grid[-1]:g}"))
         write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases, args.address))
         paths.append(stage.path / "timing.json")
