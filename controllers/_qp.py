@@ -383,11 +383,6 @@ class QPData:
         t = w[self.ot : self.otau] / D_SCALE
         return X, d, U, t
 
-    def tau(self, w: np.ndarray) -> np.ndarray:
-        """The ageing epigraph variables ``τ_k ≥ e^{c d_{k+1}}`` (N,) of a solution vector."""
-        if self.otau is None:
-            raise ValueError("this QP has no ageing variables")
-        return w[self.otau : self.otau + self.N]
 
 
 def build_qp(
@@ -523,15 +518,22 @@ def build_qp(
 
 
 # ----------------------------------------------------------------------------- insulation ageing
-def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | None) -> QPData:
+def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | None,
+               d_ref: np.ndarray | None = None) -> QPData:
     """The problem of ``qp`` with the ageing variables, cones and (``budget`` not None) the budget
-    row of the module docstring; ``q_life`` (≥ 0) weighs ``Σ_k dt (τ_k − 1)`` in the objective."""
+    row of the module docstring; ``q_life`` (≥ 0) weighs ``Σ_k dt (τ_k − 1)`` in the objective.
+
+    ``d_ref`` (N,) K, optional: temperatures near the solution's ``d_1 … d_N``; the cones are then
+    written on ``τ_k ≥ e^{c (d_{k+1} − d_ref,k)}`` (``τ_k ≈ 1``: better scaled for the solver)
+    with ``e^{c d_ref,k}`` on ``τ_k`` in the objective and the budget row: the same problem."""
     N, n, s = qp.N, qp.n_var, D_SCALE
     m = qp.A.shape[0]
     ks = np.arange(N)
+    ref = np.zeros(N) if d_ref is None else np.asarray(d_ref, dtype=np.float64)
+    gain = np.exp(c * ref)
     P = sp.csc_matrix((qp.P.data, qp.P.indices, np.concatenate([qp.P.indptr, np.full(N, qp.P.indptr[-1])])),
                       shape=(n + N, n + N))
-    q = np.concatenate([qp.q, np.full(N, q_life * dt / qp.scale)])
+    q = np.concatenate([qp.q, q_life * dt * gain / qp.scale])
     const = qp.const - q_life * dt * N / qp.scale
     A = qp.A.tocoo()
     rows, cols, vals = [A.row], [A.col], [A.data]
@@ -541,7 +543,7 @@ def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | N
     if budget is not None:
         rows.append(np.full(N, r0))
         cols.append(n + ks)
-        vals.append(np.full(N, 1.0 / N))
+        vals.append(gain / N)
         b_extra.append(np.array([1.0 + budget / (N * dt)]))
         r0 += 1
         n_budget = 1
@@ -550,6 +552,7 @@ def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | N
     cols += [qp.od + ks + 1, n + ks]
     vals += [np.full(N, -c / s), -np.ones(N)]
     be = np.zeros((N, 3))
+    be[:, 0] = -c * ref
     be[:, 1] = 1.0
     b_extra.append(be.ravel())
     A2 = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),

@@ -3,7 +3,7 @@
 Problem. For a reference ``r_0 … r_N`` and an initial state ``z_0 = [x_0; d_0]``, minimise the
 cost the environment accounts (docs/model.md §2, eq. (25) without ``½``)
 
-    J(u) = Σ_{k<N} (C1 x_k − r_k)ᵀQ(C1 x_k − r_k) + u_kᵀR u_k + Q1 Δd_k²   [+ Φ_N]
+    J(u) = Σ_{k<N} (C1 x_k − r_k)ᵀQ(C1 x_k − r_k) + u_kᵀR u_k + Q1 Δd_k²   [+ Q_life Δa_k]   [+ Φ_N]
     Φ_N  = (C1 x_N − r_N)ᵀS̄_N(C1 x_N − r_N) + P̄_N (A3 x_N + (A4 − 1) d_N)²
 
 (``task="regulate"``: ``x_kᵀQx_k`` and ``x_NᵀS̄_N x_N``; ``Φ_N`` iff ``config.terminal_cost``)
@@ -56,6 +56,40 @@ certificate), its sparse LDLᵀ factorisation handles the banded KKT system in `
 memory, and it returns primal and dual iterates. One thread; temperatures in millikelvin and
 the objective divided by a rough size of the optimum (the linear model's exact LQT cost), so
 that the solver sees a well-scaled problem.
+
+Insulation ageing (``config.weights.Q_life > 0``). The stage utility gains ``Q_life Δa_k``,
+``Δa_k = dt (e^{c d_{k+1}} − 1)``, ``c = ln 2 / h`` (``h = life_halving``; docs/model.md §2), a
+convex function of ``d_{k+1}``, so the problem stays convex. Its epigraphs are exponential cones
+(:func:`controllers._qp.add_ageing`): ``τ_k ≥ e^{c d_{k+1}}`` as ``(c d_{k+1}, 1, τ_k) ∈ K_exp``
+(``y e^{x/y} ≤ z``) and the objective gains ``Q_life dt Σ_k (τ_k − 1)``. On ``"abs"`` the relaxation
+is still a lower bound of the model (a true trajectory with ``t = Σ iw|i|`` and ``τ_k = e^{c d_{k+1}}``
+is feasible at its own cost); the higher the heat's price, the more the plan is worth a current
+that changes sign inside a group, and the more groups the refinement needs. Lower bound: the tangent of the term at the solver's temperatures ``d̂``,
+``Q_life dt (e^{c d̂} − 1 + c e^{c d̂} (d − d̂))``, is below the term everywhere (convexity); the QP
+with that linear term in place of the cones has a minimum ``≤`` the true one, and the certificate
+above (unchanged) bounds it from below by weak duality. At the solver's optimum that QP has the same
+KKT point (the cone's multiplier is the tangent's slope), so the bound is as tight as without ageing.
+The costate bound of the certificate uses ``UB − Q_life · A_min`` for the heat, ``A_min`` a lower
+bound of ``Σ Δa_k`` (``Σ min(0, dt(e^{c A4^{k+1} d_0} − 1))`` on ``"abs"``, ``−N dt`` on the linear
+model, where a current can cool the winding), and ``LB ≥ Q_life A_min`` replaces ``LB ≥ 0``. The
+grouping is refined with the heat's price including the ageing of every later step,
+``p_k = Σ_{j≥k} A4^{j−k} Q_life dt c e^{c d_{j+1}}`` (heat at ``k`` raises ``d_{j+1}`` by ``A4^{j−k}``).
+Without the term (``Q_life = 0``, no budget) the QP above is assembled and solved exactly as before.
+
+Budget form (``life_budget=B``). ``min J₀(u)`` — the cost without the ageing term (tracking,
+input, ``Q1``, ``Φ_N`` as configured; the config's ``Q_life`` is not used) — subject to
+``Σ_k Δa_k ≤ B`` (s at ambient): the cones without their objective term and one row
+``(1/N) Σ_k τ_k ≤ 1 + B/(N dt)``. Lower bound by Lagrangian duality: for every ``μ ≥ 0``,
+``min_{A(u) ≤ B} J₀ ≥ min_u [J₀ + μ A(u)] − μ B``; with ``μ`` the solver's multiplier of the budget
+row, the inner minimum is the ``Q_life = μ`` problem, bounded by the same tangent certificate.
+Upper bound: ``J₀`` of the simulated plan **if it meets the budget in simulation**. On ``"abs"`` the
+relaxation's temperature is below the simulated one where the current changes sign inside a group,
+and the solver meets its row to a tolerance, so a plan can age a little more than ``B``; then the
+budget solved for is lowered to ``B − 1.1·(A_sim − B_solved)`` (and ``1e-9`` relative) and solved
+again with the refined grouping (raised back towards ``B`` as the excess shrinks), within
+``max_solves``. A ``B`` that the solver proves infeasible (for the relaxation too) is a
+``ValueError`` with the ageing of a plan of least ageing (the problem with the ageing weighted 1e6
+times the rest). The result's ``life_multiplier`` is ``μ``, ``ageing`` the plan's ``Σ Δa_k``.
 
 Verification (as :func:`controllers.solve_dare` verifies its solutions): the solver status; the
 objective re-evaluated here at the returned point; the primal residuals; and the lower bound is
@@ -333,13 +367,17 @@ def _plan_ageing(Z_or_d: np.ndarray, dt: float, halving: float) -> float:
     return float(np.sum(ageing_increment(d[1:], dt, halving)))
 
 
-def _ageing_floor(abs_model: bool, a4: float, d0: float, N: int, dt: float, c: float) -> float:
-    """A lower bound of ``Σ_k Δa_k`` over every input: ``"abs"`` heat is ≥ 0, so ``d_{k+1} ≥
-    A4^{k+1} d_0``; on the linear model ``Δa_k > −dt``."""
+def _ageing_steps_min(abs_model: bool, a4: float, d0: float, N: int, dt: float, c: float) -> np.ndarray:
+    """Lower bounds of each ``Δa_k`` over every input: ``"abs"`` heat is ≥ 0, so ``d_{k+1} ≥
+    A4^{k+1} d_0`` (the winding without current); on the linear model ``Δa_k > −dt``."""
     if not abs_model:
-        return -N * dt
-    d_min = d0 * a4 ** np.arange(1, N + 1, dtype=np.float64)
-    return float(np.sum(np.minimum(0.0, dt * np.expm1(c * d_min))))
+        return np.full(N, -dt)
+    return dt * np.expm1(c * d0 * a4 ** np.arange(1, N + 1, dtype=np.float64))
+
+
+def _ageing_floor(abs_model: bool, a4: float, d0: float, N: int, dt: float, c: float) -> float:
+    """``Σ_k min(0, ·)`` of :func:`_ageing_steps_min`: a lower bound ``≤ 0`` of ``Σ_k Δa_k``."""
+    return float(np.sum(np.minimum(0.0, _ageing_steps_min(abs_model, a4, d0, N, dt, c))))
 
 
 def _least_ageing(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.ndarray, dt: float, c: float,
@@ -349,7 +387,8 @@ def _least_ageing(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.ndarr
     the rest of the cost, so the ageing dominates and the quadratic terms keep it well posed.
     None if that solve fails."""
     base = qp.base
-    aq = _qp.add_ageing(base, 1e6 * base.scale / (base.N * dt), dt, c, None)
+    aq = _qp.add_ageing(base, 1e6 * base.scale / (base.N * dt), dt, c, None,
+                        np.asarray(z0[5]) * base.A4 ** np.arange(1, base.N + 1))
     try:
         sol, _, _, _ = _clarabel(aq, {"iterative_refinement_enable": True})
     except Exception:  # pragma: no cover - the message stays useful without it
@@ -463,6 +502,13 @@ def solve_optimal(
     a4 = float(model.A4[0, 0])
     cost_config = config if budget is None else replace(config, weights=replace(weights, Q_life=0.0))
     age_floor = _ageing_floor(abs_model, a4, float(z0v[5]), N, dt, c_age) if ageing_on else 0.0
+    if budget is not None and abs_model:
+        least = float(np.sum(_ageing_steps_min(True, a4, float(z0v[5]), N, dt, c_age)))
+        if budget < least:
+            raise ValueError(
+                f"life_budget={budget:g} s is infeasible: on the 'abs' thermal model heat is never negative, so "
+                f"the winding ages at least {least:.6g} s at ambient on this episode (its ageing without current)"
+            )
     budget_solve = budget
 
     # Objective scale: the linear model's exact LQT cost (cheap, same order as the optimum).
@@ -500,6 +546,12 @@ def solve_optimal(
     # the bound), then more careful settings when a solve fails or leaves a gap that refining the
     # grouping cannot close. The caller's solver_settings apply on top of every rung.
     rung = 0
+    d_ref = None
+    if ageing_on:
+        # the cones are written around temperatures near the solution's (module docstring of _qp):
+        # the exact LQT's clipped plan simulated on the model first, then the last solve's
+        Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
+        d_ref = (_qp.fast_states(model, Ul, z0v) if abs_model else Zl)[1:, 5].copy()
 
     history: list[dict[str, Any]] = []
     presplit: dict[str, Any] = {}
@@ -509,7 +561,7 @@ def solve_optimal(
         t0 = time.perf_counter()
         qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
         if ageing_on:
-            qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve)
+            qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve, d_ref)
         t_build = time.perf_counter() - t0
         while True:
             sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
@@ -527,8 +579,10 @@ def solve_optimal(
                 hint = ""
                 if budget is not None:
                     least = _least_ageing(qp, config, r, z0v, dt, c_age, u_max)
-                    hint = (f"; life_budget={budget:g} s may be at or below the least extra ageing reachable"
-                            + ("" if least is None else f" (about {least:.6g} s at ambient)"))
+                    hint = (f"; life_budget={budget:g} s is close to or below the least extra ageing reachable"
+                            + ("" if least is None else f", about {least:.6g} s at ambient")
+                            + ", or binds so hard that the ageing must be accurate beyond the solver's reach: "
+                            "a larger budget, or Q_life in the cost, solves")
                 raise OptimalControlError(
                     f"Clarabel failed on the {model.thermal_model!r} QP (N = {N}, "
                     f"{qp.n_var} variables, {qp.n_eq + qp.n_in} constraints) with each of its "
@@ -554,6 +608,8 @@ def solve_optimal(
         )
         X, d_qp, U, _ = qp.unpack(w)
         u_plan = np.clip(U, -u_max, u_max)
+        if ageing_on:
+            d_ref = d_qp[1:].copy()
         t0 = time.perf_counter()
         if abs_model:  # the final plan is re-simulated step by step below
             Z = _qp.fast_states(model, u_plan, z0v)
