@@ -182,6 +182,67 @@ def test_budget_infeasible_refused_with_the_least_ageing():
         solve_optimal(cfg, r, z0, life_budget=-2.0)  # below −N·dt: no temperature reaches it
 
 
+def _rollout(env, seed, actions=None, policy=None):
+    """``(J, Σ info["ageing"])`` of the gym env stepped with ``actions`` (rad) or a policy."""
+    obs, _ = env.reset(seed=seed)
+    limit = env.unwrapped.config.action_limit
+    J, A, k, done = 0.0, 0.0, 0, False
+    while not done:
+        if policy is not None:
+            action, _ = policy.predict(obs, deterministic=True)
+        else:
+            action = np.array([actions[k] / limit], dtype=np.float32)
+        obs, rew, term, trunc, info = env.step(action)
+        J -= float(rew)
+        A += info["ageing"]
+        k += 1
+        done = term or trunc
+    return J, A
+
+
+def _abs_budget_env():
+    env = gym.make("EMADegradation-v0", thermal_model="abs", episode_steps=300, initial_state="random",
+                   init_kwargs={"d": 3.0}, terminal_cost=True)
+    env.reset(seed=3)
+    m = env.unwrapped.config.model
+    d0 = env.unwrapped.state[5]
+    # heat is never negative on abs: without current d_{k+1} = A4^{k+1} d_0, the least ageing possible
+    floor = m.dt * np.sum(2.0 ** (d0 * m.A4[0, 0] ** np.arange(1, 301) / 10.0) - 1.0)
+    return env, floor
+
+
+def test_budget_abs_lagrangian_bound_below_env_rollouts():
+    """On abs, a binding budget: the plan meets it in the env's own accounting, and the certified
+    bound is below J₀ + μ (A − B) of every other plan and policy (weak duality), so below J₀ of
+    every one that meets the budget."""
+    env, floor = _abs_budget_env()
+    free = solve_optimal(env)
+    assert free.ageing > floor
+    B = free.ageing - 0.2 * (free.ageing - floor)
+    res = solve_optimal(env, life_budget=B)
+    mu = res.life_multiplier
+    assert res.gap <= 1e-3 and mu > 0.0
+    assert res.ageing <= B
+    assert res.upper_bound > free.upper_bound * 1.001
+    J, A = _rollout(env, 3, res.u)
+    assert J == pytest.approx(res.upper_bound, rel=1e-6)
+    assert A == pytest.approx(res.ageing, rel=1e-6)
+    rng = np.random.default_rng(1)
+    limit = env.unwrapped.config.action_limit
+    for scale in (1e-3, 1e-2, 1e-1):
+        J, A = _rollout(env, 3, np.clip(res.u + scale * limit * rng.standard_normal(300), -limit, limit))
+        assert J + mu * (A - B) >= res.lower_bound
+    for pol in (LQTPolicy(env, method="exact"), LQTPolicy(env, method="classical")):
+        J, A = _rollout(env, 3, policy=pol)
+        assert J + mu * (A - B) >= res.lower_bound
+
+
+def test_budget_below_the_ageing_without_current_refused_on_abs():
+    env, floor = _abs_budget_env()
+    with pytest.raises(ValueError, match=f"life_budget=.* is infeasible.* ages at least {floor:.6g} s"):
+        solve_optimal(env, life_budget=floor - 1e-4)
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), "1", True, [1.0]])
 def test_life_budget_validated(bad):
     cfg, r, z0 = _linear_budget_case(20)
