@@ -9,8 +9,11 @@ policies' episodes; by policy family beside it: ``analytic`` — the LQT family 
 ``other`` (the rest of the process's wall time: the interpreter's start, the tables printed).
 The same scenarios are then stepped with the zero policy alone (``--policy zero --no-agents
 --no-optimum --no-plots``: the floor of the env itself), and the suite's wall time and rollout
-time are given as ratios to it. Peak memory: the largest resident set of the suite's process and
-of its workers.
+time are given as ratios to it. Peak memory (``peak_GB``, the goal's measure): the suite's
+process's peak plus each of its workers' peaks (``total`` of
+:func:`train.evaluation.parallel.peak_rss_mb`, sampled while they run: the processes run side by
+side, so this bounds what they held together), beside the fullest sampled instant
+(``concurrent``) and each process's own.
 
 With one worker (``--workers 1``, the default of the bench) the rollouts' families add up to the
 rollout phase; with more they are seconds of work in the workers.
@@ -102,7 +105,7 @@ def bench_compare(quick: bool = False, horizon: int | None = None, workers: int 
         "rollouts_over_zero_policy": suite["phases_s"].get("rollouts", 0.0) / max(floor["phases_s"].get("rollouts", 0.0),
                                                                                     1e-9),
         "wall_s": wall,
-        "peak_GB": peak["max"] / 1024,
+        "peak_GB": (peak.get("total") or peak["max"]) / 1024,
     }
     judged = horizon is None
     goals = {"wall_over_zero_policy": None, "rollouts_over_zero_policy": None,
@@ -121,4 +124,6 @@ def print_compare(res: dict[str, Any]) -> None:
     for name, s in res["rollouts_by_family_s"].items():
         print(f"  rollouts of the {name:21s} {s:8.2f} s")
     peak = res["peak_rss_MB"]
-    print(f"  peak memory {peak['self']:.0f} MB (this process), {peak['children']:.0f} MB (largest worker)")
+    together = f"{peak['total']:.0f} MB in all (the processes' peaks summed"
+    together += f"; {peak['concurrent']:.0f} MB at the fullest sampled instant)" if peak.get("concurrent") else ")"
+    print(f"  peak memory {together}: {peak['self']:.0f} MB (this process), {peak['children']:.0f} MB (largest worker)")

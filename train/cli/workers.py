@@ -10,7 +10,15 @@ from collections.abc import Iterator
 from typing import Any
 
 from ..evaluation.optimum import OptimumPool, default_cache_dir
-from ..evaluation.parallel import LocalPool, Phases, RayPool, SharedOptimumPool, available_cores, peak_rss_mb
+from ..evaluation.parallel import (
+    LocalPool,
+    Phases,
+    RayPool,
+    SharedOptimumPool,
+    available_cores,
+    peak_rss_mb,
+    start_memory_monitor,
+)
 from .options import positive_int
 
 __all__ = ["add_workers_flag", "resolve_workers", "run_pools", "timing_record", "print_peak_memory"]
@@ -34,7 +42,9 @@ def run_pools(workers: int, no_cache: bool, ray: bool = False) -> Iterator[tuple
     """``(executor, optimum pool)`` of a run: with one worker and no Ray, no executor (the units
     run in this process) and the optimum pool of one worker process (the run as it always was);
     else the units and the optima on one :class:`LocalPool` of ``workers`` processes, or as Ray
-    tasks (``ray``: Ray connected already). Both are closed at the end."""
+    tasks (``ray``: Ray connected already). Both are closed at the end. The run's memory is
+    sampled from here on, this process's and its workers' (:func:`peak_rss_mb`)."""
+    start_memory_monitor()
     cache = None if no_cache else default_cache_dir()
     if not ray and workers == 1:
         with OptimumPool(workers=1, cache_dir=cache) as pool:
@@ -58,9 +68,11 @@ def timing_record(wall: float, workers: int, phases: Phases, address: str | None
     return rec
 
 
-def print_peak_memory(prog: str) -> dict[str, float]:
-    """Print the run's peak memory (this process and its largest worker); returns it."""
+def print_peak_memory(prog: str) -> dict[str, float | None]:
+    """Print the run's peak memory (this process and its workers together, and each); returns it."""
     peak = peak_rss_mb()
-    print(f"{prog}: peak memory {peak['self']:.0f} MB in this process, {peak['children']:.0f} MB in the largest "
-          "worker process")
+    together = f"{peak['total']:.0f} MB at most in all (the sum of the processes' peaks"
+    together += f"; {peak['concurrent']:.0f} MB at the fullest sampled instant)" if peak["concurrent"] else ")"
+    print(f"{prog}: peak memory {together}: {peak['self']:.0f} MB in this process, {peak['children']:.0f} MB in the "
+          "largest worker process")
     return peak

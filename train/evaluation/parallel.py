@@ -32,6 +32,7 @@ import multiprocessing
 import os
 import resource
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -42,7 +43,7 @@ from typing import Any
 from .optimum import OptimumPool
 
 __all__ = ["THREAD_VARIABLES", "available_cores", "pin_threads", "start_worker", "LocalPool", "RayPool", "SharedOptimumPool",
-           "AgentFolder", "Phases", "peak_rss_mb"]
+           "AgentFolder", "Phases", "MemoryMonitor", "MEMORY", "start_memory_monitor", "peak_rss_mb"]
 
 #: Environment variables that pin a worker's math libraries to one thread.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
@@ -237,10 +238,114 @@ class Phases:
         self.seconds[name] = self.seconds.get(name, 0.0) + float(seconds)
 
 
-def peak_rss_mb() -> dict[str, float]:
-    """Peak resident memory in MB (``resource.getrusage``, Linux ``ru_maxrss`` in KiB): ``self``
-    (this process), ``children`` (the largest child process that has ended: the workers) and
-    ``max`` of the two."""
+class MemoryMonitor:
+    """The resident memory of this process and of every process it started (its workers, theirs),
+    sampled every ``interval`` seconds by a daemon thread from ``/proc`` (Linux; elsewhere it
+    records nothing): ``concurrent`` the largest sum of their resident sets at one sampled
+    instant (the run's peak as a whole, to the sampling's resolution), and each process's own
+    peak (``VmHWM``, the kernel's high-water mark, read at each sample), whose sum bounds the
+    run's peak from above."""
+
+    def __init__(self, interval: float = 0.05) -> None:
+        self.interval = float(interval)
+        self.concurrent_kb = 0
+        self.peaks_kb: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def available(self) -> bool:
+        """Whether this system has ``/proc/self/status`` to read."""
+        return os.path.exists("/proc/self/status")
+
+    def start(self) -> MemoryMonitor:
+        """Start sampling (once; a started monitor goes on until :meth:`stop`)."""
+        if self._thread is None and self.available:
+            self.sample()
+            self._thread = threading.Thread(target=self._run, name="memory-monitor", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop sampling (one last sample first)."""
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+            self.sample()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval):
+            self.sample()
+
+    def sample(self) -> None:
+        """One sample of this process and its descendants."""
+        total = 0
+        for pid in _process_tree(os.getpid()):
+            rss, hwm = _status_kb(pid)
+            total += rss
+            if hwm:
+                self.peaks_kb[pid] = max(self.peaks_kb.get(pid, 0), hwm)
+        self.concurrent_kb = max(self.concurrent_kb, total)
+
+    def others_peak_kb(self) -> int:
+        """The sum of the peaks of the processes other than this one."""
+        me = os.getpid()
+        return sum(v for pid, v in self.peaks_kb.items() if pid != me)
+
+
+def _process_tree(root: int) -> list[int]:
+    """``root`` and its descendants (``/proc/<pid>/task/<tid>/children``)."""
+    tree, i = [root], 0
+    while i < len(tree):
+        try:
+            tasks = os.listdir(f"/proc/{tree[i]}/task")
+        except OSError:
+            tasks = []
+        for tid in tasks:
+            try:
+                with open(f"/proc/{tree[i]}/task/{tid}/children") as fh:
+                    tree += [int(x) for x in fh.read().split()]
+            except (OSError, ValueError):
+                continue
+        i += 1
+    return tree
+
+
+def _status_kb(pid: int) -> tuple[int, int]:
+    """``(VmRSS, VmHWM)`` of ``pid`` in KiB (zeros for a process that has ended)."""
+    rss = hwm = 0
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+                elif line.startswith("VmHWM:"):
+                    hwm = int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return 0, 0
+    return rss, hwm
+
+
+#: The process's monitor: :func:`start_memory_monitor` starts it, :func:`peak_rss_mb` reads it.
+MEMORY = MemoryMonitor()
+
+
+def start_memory_monitor() -> MemoryMonitor:
+    """Start sampling this process's memory and its workers' (:class:`MemoryMonitor`; once per process)."""
+    return MEMORY.start()
+
+
+def peak_rss_mb() -> dict[str, float | None]:
+    """Peak resident memory in MB (``resource.getrusage``, Linux ``ru_maxrss`` in KiB, and the
+    samples of :data:`MEMORY` once it has started): ``self`` (this process), ``children`` (the
+    largest child process that has ended: the workers), ``max`` of the two, ``total`` (this
+    process's peak plus every sampled worker's: the run's peak is at most that) and
+    ``concurrent`` (the most the processes held together at one sampled instant: at least the
+    run's peak to the sampling's resolution; None when nothing was sampled)."""
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    return {"self": own, "children": children, "max": max(own, children)}
+    sampled = MEMORY.concurrent_kb > 0
+    others = MEMORY.others_peak_kb() / 1024
+    return {"self": own, "children": children, "max": max(own, children),
+            "total": own + max(others, children), "concurrent": MEMORY.concurrent_kb / 1024 if sampled else None}
