@@ -19,7 +19,7 @@ from typing import Any
 
 from .evaluation.optimum import OptimumPool
 from .evaluation.parallel import Phases, peak_rss_mb
-from .evaluation.plots import plot_trajectories
+from .evaluation.plots import MAX_POINTS, plot_trajectories
 from .evaluation.policies import PolicyEntry
 from .evaluation.protocol import RunConfigs, check_inputs, evaluate
 from .evaluation.results import write_results
@@ -86,8 +86,10 @@ def compare(
         run = configs if configs is not None else check_inputs(scenarios, policies, env_overrides)
     dt = {name: c.model.dt for name, c in zip(run.names, run.scenarios)}
     keep = [name for name in PLOT_SCENARIOS if name in dt] if plots else []
+    # the plotted episodes come back thinned to the plot's points (a worker ships no whole trajectory)
     result = evaluate(scenarios, policies, env_overrides=env_overrides, keep_trajectories=keep, progress=progress,
-                      optimum=optimum, optimum_pool=optimum_pool, configs=run, executor=executor, phases=clock)
+                      optimum=optimum, optimum_pool=optimum_pool, configs=run, executor=executor, phases=clock,
+                      trajectory_points=MAX_POINTS)
     out = Path(out_dir)
     with clock("writing"):
         paths = write_results(out, result, record)

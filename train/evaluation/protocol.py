@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import as_completed
 from dataclasses import dataclass, replace
 from typing import Any
@@ -37,11 +37,11 @@ from ema_env.config import EnvConfig, make_config
 from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
 from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
-from .rollout import Episode, simulate
+from .rollout import CHUNK_BYTES, Episode, runs_compiled, simulate
 from .scenarios import Scenario
 
 __all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
-           "plan_units", "run_unit", "evaluate"]
+           "plan_units", "run_unit", "trace_stride", "evaluate"]
 
 #: Weight kwargs: they change the cost, not the dynamics (a trajectory of a weight-blind policy
 #: can be re-costed under other weights instead of re-simulated).
@@ -172,28 +172,30 @@ class Unit:
 class UnitResult:
     """What a unit gives back, per member (in the order of ``members``): each policy's metrics
     (:func:`episode_metrics` under the configuration it ran), the episodes asked for
-    (``episodes``: the kept scenarios'), the reasons of the policies that did not run
+    (``episodes``: the kept scenarios', as :class:`~train.evaluation.rollout.Episode` or thinned
+    :class:`~train.evaluation.rollout.Trace`), the reasons of the policies that did not run
     (``unavailable``), whether the exact LQT's episode is the optimum of the linear model
     (``exact_is_optimum``: no input saturated, not ended early; None where it did not run), and
     the seconds it spent by family (``analytic``, ``mpc``, ``agents``)."""
 
     metrics: list[dict[str, dict[str, float]]]
-    episodes: list[dict[str, Episode]]
+    episodes: list[dict[str, Any]]
     unavailable: list[dict[str, str]]
     exact_is_optimum: list[bool | None]
     seconds: dict[str, float]
 
 
 def run_unit(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], entries: Sequence[PolicyEntry],
-             keep: Sequence[bool], sizes: Sequence[int], progress: Any = None) -> UnitResult:
+             keep: Sequence[bool], sizes: Sequence[int], progress: Any = None,
+             points: int | None = None) -> UnitResult:
     """Run one :class:`Unit`: ``entries`` (the model-based policies, or one agent: its ``spec``
     the loaded agent or an :class:`~train.evaluation.parallel.AgentFolder`) on the members'
     ``scenarios`` with their ``configs`` (an agent's configurations for them), in groups of
-    ``sizes`` consecutive members; the episodes of members whose ``keep`` is true are returned.
-    Runs in this process or a worker's."""
-    n = len(scenarios)
-    episodes: list[dict[str, Episode]] = [{} for _ in range(n)]
-    unavailable: list[dict[str, str]] = [{} for _ in range(n)]
+    ``sizes`` consecutive members; the episodes of members whose ``keep`` is true are returned
+    (``points``: as :class:`~train.evaluation.rollout.Trace` of about that many points,
+    :func:`trace_stride`). Each episode is reduced to its metrics as soon as it is complete, so
+    that the unit holds only the trajectories it returns. Runs in this process or a worker's."""
+    out = _Collector(configs, keep, points)
     bounds = np.cumsum([0, *sizes])
     t0 = time.perf_counter()
     if entries[0].kind == "agent":
@@ -201,32 +203,66 @@ def run_unit(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], entrie
 
         agent = entries[0].spec.load() if isinstance(entries[0].spec, AgentFolder) else entries[0].spec
         for a, b in zip(bounds[:-1], bounds[1:]):
-            _run_agent(scenarios[a:b], configs[a:b], entries[0].name, agent, episodes[a:b], progress)
+            _run_agent(scenarios[a:b], configs[a:b], entries[0].name, agent, out.view(a), progress)
         seconds = {"agents": time.perf_counter() - t0}
     else:
         mpc = 0.0
         for a, b in zip(bounds[:-1], bounds[1:]):
-            mpc += _run_model_based(scenarios[a:b], configs[a:b], list(range(b - a)), entries, episodes[a:b],
-                                    unavailable[a:b], progress)
+            mpc += _run_model_based(scenarios[a:b], configs[a:b], list(range(b - a)), entries, out.view(a),
+                                    out.unavailable[a:b], progress)
         seconds = {"analytic": time.perf_counter() - t0 - mpc, "mpc": mpc}
-    metrics = [{name: episode_metrics(ep, cfg) for name, ep in eps.items()} for eps, cfg in zip(episodes, configs)]
-    exact = [None if "exact" not in eps else _exact_is_optimum(eps["exact"], cfg) for eps, cfg in zip(episodes, configs)]
-    kept = [eps if k else {} for eps, k in zip(episodes, keep)]
-    return UnitResult(metrics, kept, unavailable, exact, seconds)
+    return UnitResult(out.metrics, out.episodes, out.unavailable, out.exact, seconds)
+
+
+def trace_stride(config: EnvConfig, points: int) -> int:
+    """The stride of a kept episode thinned to about ``points`` points
+    (:meth:`~train.evaluation.rollout.Episode.thinned`): ``max(1, (N + 1) // points)``, the
+    decimation of :func:`~train.evaluation.plots.plot_trajectories` for a whole episode of ``config``."""
+    return max(1, (config.episode_steps + 1) // int(points))
+
+
+class _Collector:
+    """A unit's results, filled one episode at a time (:meth:`add`): each episode's metrics under
+    its member's configuration, whether the exact LQT's is the optimum, and the episode itself
+    only for a kept member (thinned with ``points``)."""
+
+    def __init__(self, configs: Sequence[EnvConfig], keep: Sequence[bool], points: int | None) -> None:
+        self.configs = list(configs)
+        self.keep = list(keep)
+        self.points = points
+        n = len(self.configs)
+        self.metrics: list[dict[str, dict[str, float]]] = [{} for _ in range(n)]
+        self.episodes: list[dict[str, Any]] = [{} for _ in range(n)]
+        self.unavailable: list[dict[str, str]] = [{} for _ in range(n)]
+        self.exact: list[bool | None] = [None] * n
+
+    def add(self, j: int, name: str, ep: Episode) -> None:
+        """Member ``j``'s episode of policy ``name`` (run under the member's configuration)."""
+        config = self.configs[j]
+        self.metrics[j][name] = episode_metrics(ep, config)
+        if name == "exact":
+            self.exact[j] = _exact_is_optimum(ep, config)
+        if self.keep[j]:
+            self.episodes[j][name] = ep if self.points is None else ep.thinned(trace_stride(config, self.points))
+
+    def view(self, offset: int) -> Callable[[int, str, Episode], None]:
+        """:meth:`add` for the members of a group starting at ``offset`` (indexed from 0 there)."""
+        return lambda j, name, ep: self.add(offset + j, name, ep)
 
 
 def _run_agent(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], name: str, agent: Any,
-               episodes: Sequence[dict[str, Episode]], progress: Any) -> None:
+               record: Callable[[int, str, Episode], None], progress: Any) -> None:
     """An agent on one group: it ignores the weights (simulated once, costed per scenario) unless
-    it is conditioned on Q1: then it observes each scenario's and acts on it."""
+    it is conditioned on Q1: then it observes each scenario's and acts on it. Each episode goes
+    to ``record(member, name, episode)``."""
     conditioned = agent.env_kwargs.get("q1_range") is not None
     first = None
     for j, (sc, aconfig) in enumerate(zip(scenarios, configs)):
         if first is None or conditioned:
             first = simulate(aconfig, sc.seed, [agent.rows(aconfig, 1)], progress=progress)[0]
-            episodes[j][name] = first
+            record(j, name, first)
         else:
-            episodes[j][name] = first.recosted(aconfig)
+            record(j, name, first.recosted(aconfig))
             if progress is not None:
                 progress(aconfig.episode_steps)
 
@@ -290,24 +326,24 @@ def _unit_cost(unit: Unit, args: tuple) -> float:
 
 
 def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs, policies: Sequence[PolicyEntry],
-               keep: set[str], executor: Any, bar: Any) -> list[UnitResult]:
+               keep: set[str], executor: Any, bar: Any, points: int | None = None) -> list[UnitResult]:
     """Every unit's result, in the order of ``units``: in this process (``executor`` None), else
     on the executor, the costliest first; an executor whose ``agents_here`` is true leaves the
     agents' units to this process, which runs them meanwhile (its agents are loaded: a worker
-    would first import torch and load them again)."""
+    would first import torch and load them again). ``points``: :func:`run_unit`'s."""
     if executor is None:
-        return [run_unit(*_unit_args(u, scenarios, run, policies, keep, portable=False), progress=bar.update)
-                for u in units]
+        return [run_unit(*_unit_args(u, scenarios, run, policies, keep, portable=False), progress=bar.update,
+                         points=points) for u in units]
     here = [j for j, u in enumerate(units) if u.agent is not None and getattr(executor, "agents_here", False)]
     away = [j for j in range(len(units)) if j not in here]
     args = {j: _unit_args(units[j], scenarios, run, policies, keep, portable=True) for j in away}
     order = sorted(away, key=lambda j: -_unit_cost(units[j], args[j]))
-    jobs = {executor.submit(run_unit, *args[j]): j for j in order}
+    jobs = {executor.submit(run_unit, *args[j], None, points): j for j in order}
     results: list[UnitResult | None] = [None] * len(units)
     try:
         for j in here:
             results[j] = run_unit(*_unit_args(units[j], scenarios, run, policies, keep, portable=False),
-                                  progress=bar.update)
+                                  progress=bar.update, points=points)
         for job in as_completed(jobs):
             j = jobs[job]
             results[j] = job.result()
@@ -330,6 +366,7 @@ def evaluate(
     configs: RunConfigs | None = None,
     executor: Any | None = None,
     phases: Any | None = None,
+    trajectory_points: int | None = None,
 ) -> dict[str, Any]:
     """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...},
     "optima": {scenario: Optimum}}``.
@@ -340,7 +377,9 @@ def evaluate(
     scenario's configuration is validated before the first step (and each agent's fit to it), or
     given as ``configs`` (:func:`check_inputs` of these scenarios, policies and overrides).
     Episodes of the scenarios named in ``keep_trajectories`` are returned as
-    ``{scenario: {policy: Episode}}``. ``optimum``: compute ``J*`` (``optimum_pool``: where the
+    ``{scenario: {policy: Episode}}`` (with ``trajectory_points``: thinned to about that many
+    points for a plot, :class:`~train.evaluation.rollout.Trace`, :func:`trace_stride`; no other
+    episode is held longer than it takes to compute its metrics). ``optimum``: compute ``J*`` (``optimum_pool``: where the
     certified optima are solved; default one worker process, no cache). ``executor``: run the
     independent units (:func:`plan_units`) on it (:mod:`train.evaluation.parallel`: worker
     processes or Ray tasks; the results are the same, bit for bit, as in this process, the
@@ -351,8 +390,10 @@ def evaluate(
 
     Raises:
         ValueError, TypeError: a scenario or agent configuration that is not valid (naming it);
-            ``configs`` of other scenarios, agents or overrides.
+            ``configs`` of other scenarios, agents or overrides; ``trajectory_points`` below 1.
     """
+    if trajectory_points is not None and (isinstance(trajectory_points, bool) or int(trajectory_points) < 1):
+        raise ValueError(f"trajectory_points must be an integer >= 1 or None, got {trajectory_points!r}")
     if configs is None:
         run = check_inputs(scenarios, policies, env_overrides)
     else:
@@ -387,7 +428,8 @@ def evaluate(
     exact_ok: list[bool | None] = [None] * len(scenarios)
     try:
         with clock("rollouts"):
-            results = _run_units(units, scenarios, run, policies, set(keep_trajectories), executor, bar)
+            results = _run_units(units, scenarios, run, policies, set(keep_trajectories), executor, bar,
+                                 trajectory_points)
         for unit, res in zip(units, results):  # merged in the order of the units
             for j, i in enumerate(unit.members):
                 metrics[i].update(res.metrics[j])
@@ -482,33 +524,79 @@ def _linear_optimum(config: EnvConfig, scenario: Scenario, exact: dict[str, floa
     return pool.result(pool.submit(config, *episode_start(config, scenario.seed)))
 
 
+def _rows_per_simulation(config: EnvConfig) -> int:
+    """Analytic rows of one scenario designed and run together in the compiled loop: as many as
+    keep their laws (7 numbers per step: ``K_k``, ``f_k``) and trajectories (13 per step: the
+    state, the input and the five cost terms) within :data:`~train.evaluation.rollout.CHUNK_BYTES`
+    (every row of a scenario for the short episodes; at least two: the compiled loop of one row
+    is another specialisation of its kernels, compiled once more)."""
+    N = config.episode_steps
+    return max(2, CHUNK_BYTES // (8 * (7 * N + 6 * (N + 1) + 6 * N)))
+
+
 def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], members: list[int],
-                     entries: Sequence[PolicyEntry], episodes: list[dict[str, Episode]],
+                     entries: Sequence[PolicyEntry], record: Callable[[int, str, Episode], None],
                      unavailable: list[dict[str, str]], progress: Any) -> float:
-    """The analytic and MPC policies of the scenarios ``members`` (same dynamics and episode) as
-    the rows of one simulation under the first one's configuration; results into
-    ``episodes``/``unavailable``. Returns the seconds the MPC rows spent choosing their actions."""
+    """The analytic and MPC policies of the scenarios ``members`` (same dynamics and episode)
+    under the first one's configuration, each episode costed under its own scenario's and given
+    to ``record(member, policy, episode)``; the reasons of those that cannot run into
+    ``unavailable``. The analytic rows that run in the compiled loop run scenario by scenario
+    (designed, run and reduced before the next scenario's are designed: a long episode's laws and
+    trajectories are not all held at once); the rows stepped in Python (the MPC, estimators) run
+    together in one simulation. Returns the seconds the MPC rows spent choosing their actions."""
     analytic = [p for p in entries if p.kind == "analytic"]
     mpc = [p for p in entries if p.kind == "mpc"]
-    owners: list[tuple[int, str]] = []  # (scenario index, policy name) of each row
-    pols_all: list[Any] = []
+    base, seed = configs[members[0]], scenarios[members[0]].seed
+    steps = [0]  # the most steps of a compiled row (the progress of a run without Python rows)
+
+    def deliver(i: int, name: str, ep: Episode) -> None:
+        steps[0] = max(steps[0], ep.steps)
+        record(i, name, ep if i == members[0] else ep.recosted(configs[i]))
+
+    def stream(ctl: AnalyticRows, owners: list[tuple[int, str]]) -> None:
+        """``ctl``'s rows in the compiled loop, each episode delivered as it completes."""
+        def done(r: int, ep: Episode) -> None:
+            if r not in ctl.failed:  # (a row whose design failed ran u = 0: not its policy's episode)
+                deliver(*owners[r], ep)
+
+        simulate(base, seed, [ctl], on_episode=done)
+        for r, reason in ctl.failed.items():
+            unavailable[owners[r][0]][owners[r][1]] = reason
+
+    owners: list[tuple[int, str]] = []  # (scenario index, policy name) of each row stepped in Python
+    controllers: list[Any] = []
+    loop_pols: list[Any] = []
+    per_run = _rows_per_simulation(base)
     for i in members:
         pols, failed = design_policies(analytic, configs[i])
         unavailable[i].update(failed)
-        owners += [(i, p.name) for p in analytic if p.name not in failed]
-        pols_all += pols
-    controllers: list[Any] = []
-    rows_ctl = AnalyticRows(pols_all, configs[members[0]]) if pols_all else None
+        names = [(i, p.name) for p in analytic if p.name not in failed]
+        if not pols:
+            continue
+        if not runs_compiled(AnalyticRows(pols[:1], base)):
+            owners += names
+            loop_pols += pols
+            continue
+        for a in range(0, len(pols), per_run):  # (released as they have run: their designs with them)
+            chunk, pols[a : a + per_run] = pols[a : a + per_run], [None] * len(pols[a : a + per_run])
+            stream(AnalyticRows(chunk, base), names[a : a + per_run])
+            del chunk
+    rows_ctl = AnalyticRows(loop_pols, base) if loop_pols else None
     if rows_ctl is not None:
         controllers.append(rows_ctl)
     for i in members:  # the full-information reference where the policies see y or the plant is noisy
         if needs_full_information(configs[i]):
             try:
-                ref = LQTPolicy(configs[i], estimator="kalman" if configs[i].observation == "output" else None)
-                controllers.append(AnalyticRows([ref], configs[members[0]], full_information=True))
-                owners.append((i, FULL_INFORMATION))
+                ref = AnalyticRows([LQTPolicy(configs[i], estimator="kalman" if configs[i].observation == "output"
+                                              else None)], base, full_information=True)
             except (ValueError, RuntimeError) as exc:
                 unavailable[i][FULL_INFORMATION] = f"{type(exc).__name__}: {exc}"
+                continue
+            if runs_compiled(ref):
+                stream(ref, [(i, FULL_INFORMATION)])
+            else:
+                controllers.append(ref)
+                owners.append((i, FULL_INFORMATION))
     for i in members:
         for p in mpc:
             budget = p.max_steps
@@ -522,9 +610,10 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
             except (ValueError, RuntimeError) as exc:
                 unavailable[i][p.name] = f"{type(exc).__name__}: {exc}"
     if not owners:
+        if progress is not None and steps[0]:
+            progress(steps[0])
         return 0.0
-    base = configs[members[0]]
-    eps = simulate(base, scenarios[members[0]].seed, controllers, progress=progress)
+    eps = simulate(base, seed, controllers, progress=progress)
     failed_rows = dict(rows_ctl.failed) if rows_ctl is not None else {}
     estimates = []  # per row: the controller's state estimates (observation="output")
     for c in controllers:
@@ -536,5 +625,6 @@ def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig]
             continue
         if estimates[r] is not None:
             ep = replace(ep, estimates=estimates[r][: ep.steps])
-        episodes[i][name] = ep if i == members[0] else ep.recosted(configs[i])
+        deliver(i, name, ep)
+        eps[r] = None  # (reduced: its trajectory is no longer held here)
     return float(sum(np.sum(c.controller.step_times()["wall"]) for c in controllers if isinstance(c, MPCRows)))

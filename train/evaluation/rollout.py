@@ -15,9 +15,9 @@ not recomputed; an episode that terminates early keeps its state and adds no cos
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -25,7 +25,7 @@ from ema_env.batched import AffineRollout, BatchedEMA, run_affine, run_linear_po
 from ema_env.config import EnvConfig
 from ema_env.cost import stage_utility, terminal_cost
 
-__all__ = ["COMPILED_ENV", "RowController", "Episode", "simulate"]
+__all__ = ["COMPILED_ENV", "CHUNK_BYTES", "RowController", "Episode", "Trace", "runs_compiled", "simulate"]
 
 
 class RowController(Protocol):
@@ -116,6 +116,30 @@ class Episode:
         return replace(self, tracking=e, input=ui, degradation=de, delta_d=dd, ageing=age, terminal_tracking=phi_e,
                        terminal_degradation=phi_d, Q_life=float(config.weights.Q_life))
 
+    def thinned(self, stride: int) -> Trace:
+        """Every ``stride``-th state and reference of the episode (what a plot of it draws), as a
+        :class:`Trace` that no longer holds the whole trajectory."""
+        stride = int(stride)
+        if stride < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        return Trace(Z=self.Z[::stride].copy(), r=self.r[::stride].copy(), stride=stride, length=int(self.Z.shape[0]))
+
+
+@dataclass
+class Trace:
+    """An episode thinned for a plot (:meth:`Episode.thinned`).
+
+    Attributes:
+        Z: the states ``z_0, z_s, z_2s …`` (about length / s, 6), ``s = stride``.
+        r: the references ``r_0, r_s …`` of the whole episode (``r_0 … r_N`` thinned).
+        stride: ``s``. length: the states of the episode it was thinned from (T + 1).
+    """
+
+    Z: np.ndarray
+    r: np.ndarray
+    stride: int
+    length: int
+
 
 #: Set to ``0`` to step every row in the Python loop (the default runs the affine policies' rows,
 #: :attr:`RowController` ``compilable``, in the compiled episode loop): :func:`simulate`'s ``compiled``.
@@ -135,6 +159,25 @@ def _compilable(c: RowController) -> bool:
     return bool(getattr(c, "compilable", False) or getattr(c, "compilable_linear", False))
 
 
+def runs_compiled(controller: RowController, compiled: bool | None = None) -> bool:
+    """Whether :func:`simulate` (with the same ``compiled``) runs ``controller``'s rows in the
+    compiled episode loop rather than the Python loop."""
+    return _use_compiled(compiled) and _compilable(controller)
+
+
+#: The rows of a compiled rollout run in chunks whose trajectory buffers (states, inputs and cost
+#: terms of every sample) take at most about this many bytes (at least two rows per chunk): a long
+#: episode's rows do not all hold their trajectories at once (:func:`simulate`'s ``on_episode``).
+CHUNK_BYTES = 64 * 2**20
+
+
+def _chunk_rows(rows: int, steps: int) -> int:
+    """Rows per chunk of a compiled rollout of ``steps`` samples (:data:`CHUNK_BYTES`; at least
+    two: the compiled loop of a single row is another specialisation of its kernels)."""
+    per_row = 8 * (6 * (steps + 1) + 6 * steps)  # Z (6 per state), U and the five terms per sample
+    return min(rows, max(2, CHUNK_BYTES // per_row))
+
+
 def _seeded_core(config: EnvConfig, seeds: Sequence[int]) -> tuple[BatchedEMA, list[np.ndarray]]:
     """A batched simulator of ``len(seeds)`` rows, row ``i`` reset with ``seeds[i]``, and the rows'
     references ``r_0 … r_N``."""
@@ -151,7 +194,8 @@ def simulate(
     controllers: Sequence[RowController],
     progress: Callable[[int], object] | None = None,
     compiled: bool | None = None,
-) -> list[Episode]:
+    on_episode: Callable[[int, Episode], Any] | None = None,
+) -> list[Any]:
     """Run ``sum(c.rows)`` episodes of ``config`` in lock-step (module docstring).
 
     The rows of a controller that is ``compilable`` (an affine law on the state, e.g.
@@ -167,9 +211,13 @@ def simulate(
             compiled rows only).
         compiled: run compilable controllers in the compiled loop; ``False`` steps every row in
             Python. Default: on unless the environment variable ``EMA_COMPILED_ROLLOUTS`` is ``0``.
+        on_episode: called as ``on_episode(row, episode)`` as soon as a row's episode is complete
+            (the compiled rows chunk by chunk, :data:`CHUNK_BYTES`; the Python loop's at its end);
+            what it returns takes the episode's place in the list returned (e.g. its metrics, or
+            ``None``), so that a run of many long rows need not hold all their trajectories.
 
     Returns:
-        One :class:`Episode` per row, in row order.
+        One :class:`Episode` per row, in row order (or what ``on_episode`` returned for it).
     """
     n = int(sum(c.rows for c in controllers))
     if n < 1:
@@ -194,26 +242,47 @@ def simulate(
         else:
             c.start(loop_core[1][offset : offset + c.rows])
             offset += c.rows
-    episodes: list[Episode | None] = [None] * n
+    episodes: list[Any] = [None] * n
+
+    def finish(row: int, ep: Episode) -> None:
+        episodes[row] = ep if on_episode is None else on_episode(row, ep)
+
     done = 0
     for j, (core, refs) in cores.items():
         c = controllers[j]
-        if getattr(c, "compilable", False):
-            K, f, Kw = c.affine_law()
-            out = run_affine(core, K, f, Kw, full_information=bool(getattr(c, "full_information", False)))
-        else:
-            out = run_linear_policy(core, **c.linear_policy(core.observe()))
-        done = max(done, int(out.steps.max()))
-        for r in range(core.n):
-            episodes[bounds[j] + r] = _affine_episode(out, r, refs[r], row_seeds[bounds[j] + r], config.episode_steps)
+        for first, out in _compiled_chunks(c, core):
+            done = max(done, int(out.steps.max()))
+            for r in range(out.steps.size):
+                row = bounds[j] + first + r
+                finish(row, _affine_episode(out, r, refs[first + r], row_seeds[row], config.episode_steps))
+            del out  # (the chunk's buffers go with its last episode's arrays)
     if loop_core is not None:
         eps = _python_loop(config, loop_core[0], loop_core[1], [controllers[j] for j in in_loop],
                            [row_seeds[i] for i in loop_rows], progress)
         for i, ep in zip(loop_rows, eps):
-            episodes[i] = ep
+            finish(i, ep)
     elif progress is not None and done:
         progress(done)
-    return episodes  # type: ignore[return-value]
+    return episodes
+
+
+def _compiled_chunks(c: RowController, core: BatchedEMA) -> Iterator[tuple[int, AffineRollout]]:
+    """The compiled rollout of ``c``'s rows on ``core``: ``(first row, its chunk's rollout)``, the
+    rows of an affine law in chunks of :func:`_chunk_rows` (each row's episode is the same in any
+    chunk: the rows are independent), a linear policy's rows at once."""
+    if not getattr(c, "compilable", False):
+        yield 0, run_linear_policy(core, **c.linear_policy(core.observe()))
+        return
+    K, f, Kw = c.affine_law()
+    full = bool(getattr(c, "full_information", False))
+    size = _chunk_rows(core.n, core.N - int(core.k.min()))
+    if size >= core.n:
+        yield 0, run_affine(core, K, f, Kw, full_information=full)
+        return
+    for first in range(0, core.n, size):
+        rows = np.arange(first, min(first + size, core.n))
+        yield first, run_affine(core, K, f[first : rows[-1] + 1], Kw, rows=rows, gain_rows=rows,
+                                full_information=full)
 
 
 def _affine_episode(out: AffineRollout, j: int, ref: np.ndarray, seed: int, N: int) -> Episode:
@@ -285,12 +354,15 @@ def _python_loop(config: EnvConfig, core: BatchedEMA, refs: list[np.ndarray], co
                 break
         if progress is not None and (k + 1) % tick == 0:
             progress(tick)
+    def own(a: np.ndarray) -> np.ndarray:  # a row's samples: a view where contiguous (one row), else a copy
+        return np.array(a, copy=not a.flags.c_contiguous)
+
     return [
         Episode(
-            Z=Z[: T[i] + 1, i].copy(), U=U[: T[i], i].copy(), r=refs[i],
-            tracking=terms["tracking_cost"][i, : T[i]].copy(), input=terms["input_cost"][i, : T[i]].copy(),
-            degradation=terms["degradation_cost"][i, : T[i]].copy(), delta_d=terms["delta_d"][i, : T[i]].copy(),
-            ageing=terms["ageing"][i, : T[i]].copy(), terminal_tracking=float(phi[0, i]),
+            Z=own(Z[: T[i] + 1, i]), U=own(U[: T[i], i]), r=refs[i],
+            tracking=own(terms["tracking_cost"][i, : T[i]]), input=own(terms["input_cost"][i, : T[i]]),
+            degradation=own(terms["degradation_cost"][i, : T[i]]), delta_d=own(terms["delta_d"][i, : T[i]]),
+            ageing=own(terms["ageing"][i, : T[i]]), terminal_tracking=float(phi[0, i]),
             terminal_degradation=float(phi[1, i]), terminated=bool(T[i] < N), reason=reasons[i], seed=row_seeds[i],
             Q_life=float(config.weights.Q_life),
         )
