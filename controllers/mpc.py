@@ -36,7 +36,10 @@ Terminal cost ``V_f`` (``terminal=``):
 - ``"env"``: the env's terminal term ``Φ`` (S̄_N, P̄_N, eq. (25)) at the horizon's end;
 - ``"none"``;
 - ``"auto"`` (default): ``"tail"`` for the linear plan with the Riccati solver; otherwise
-  ``"dare"`` for ``task="track"`` and ``"dare_plant"`` for ``"regulate"``.
+  ``"dare"`` for ``task="track"`` with ``Q1 > 0`` and ``"dare_plant"`` for ``"regulate"`` or
+  ``Q1 = 0`` (measured on 4 held-out abs episodes at ``Q1 = 0`` with the ageing term,
+  ``Q_life`` 10-1e3: ``"dare_plant"`` 1.0001-1.001 × J*, ``"dare"`` up to 1.054 × J*; both
+  1.0000 at ``Q_life = 0``, 1.015-1.036 at 1e5).
 
 At the episode's end (``k + h = N``) ``V_f`` is the env's ``Φ_N`` iff ``config.terminal_cost``,
 so that with ``H ≥ N`` the controller solves the whole remaining problem at every step.
@@ -133,6 +136,11 @@ AGEING_TOL = 1e-3
 AGEING_EXPANSIONS = 4
 #: Default horizon (samples): see NOTES / ``controllers.bench.bench_mpc`` (cost vs H vs time).
 DEFAULT_HORIZON = 50
+
+
+def _dare_kind(cfg: Any) -> str:
+    """The ``"auto"`` terminal of the abs plan (module docstring)."""
+    return "dare" if cfg.task == "track" and float(cfg.weights.Q1[0, 0]) > 0.0 else "dare_plant"
 
 
 def horizon_for(q1: float) -> int:
@@ -396,7 +404,7 @@ class MPCController:
             if thermal_model == "linear" and solver == "riccati":
                 terminal = "tail"
             else:
-                terminal = "dare" if cfg.task == "track" else "dare_plant"
+                terminal = _dare_kind(cfg)
         self.terminal = terminal
         self.shrink = bool(shrink)
         self.warm = bool(warm_start)
@@ -460,7 +468,7 @@ class MPCController:
         self._iters: list[int] = []
         self._capped = 0
         self._fallbacks = 0
-        self.terminal_fallback = "dare" if cfg.task == "track" else "dare_plant"
+        self.terminal_fallback = _dare_kind(cfg)
         self._failed = 0
 
     # ------------------------------------------------------------------ set-up

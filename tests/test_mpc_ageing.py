@@ -13,7 +13,7 @@ import pytest
 import ema_env  # noqa: F401
 from controllers.env_access import episode_reference
 from controllers.mpc import MPCController, MPCPolicy
-from controllers.optimal import simulate_inputs
+from controllers.optimal import simulate_inputs, solve_optimal
 from ema_env.config import make_config
 
 
@@ -182,3 +182,22 @@ def test_zero_q_life_closed_loop_as_before():
                   terminal_cost=True, Q1=1e9)
         J, _, _ = env_rollout(kw, 3, horizon=40)
         assert J == pytest.approx(J_before, rel=1e-10)
+
+
+HELDOUT_SINE = dict(episode_steps=3000, initial_state="random", terminal_cost=True, reference="sine",
+                    reference_kwargs={"amplitude": 0.611, "period": 16.1645}, thermal_model="abs")
+
+
+@pytest.mark.parametrize("q1, q_life, tol", [(1e8, 1e4, 1.01), (0.0, 10.0, 1.002), (0.0, 1e3, 1.002)])
+def test_abs_mpc_with_ageing_near_the_certified_optimum(q1, q_life, tol):
+    """A held-out sine episode of the abs model (seed and kwargs of ``heldout_sine_00``): the MPC's
+    closed-loop cost with the ageing term (env rollout) is above the certified lower bound and
+    within ``tol`` of the optimum. At ``Q1 = 0`` the default terminal is the plant-only DARE (the
+    augmented DARE's cost 1.054 × J* at ``Q_life = 10``)."""
+    kw = {**HELDOUT_SINE, "Q1": q1, "Q_life": q_life}
+    env = gym.make("EMADegradation-v0", **kw)
+    env.reset(seed=900015)
+    opt = solve_optimal(env)
+    J, _, pol = env_rollout(kw, 900015)
+    assert pol.controller.terminal == ("dare" if q1 > 0 else "dare_plant")
+    assert opt.lower_bound <= J <= tol * opt.upper_bound
