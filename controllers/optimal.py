@@ -470,7 +470,8 @@ def solve_optimal(
             input within ``±action_limit`` reaches on the episode (the message gives it).
         OptimalControlError: the solver failed with every setting of :data:`SOLVER_LADDER`
             (status named), a verification failed, or the gap is above ``gap_tol`` after
-            ``max_solves`` solves or with nothing left to refine or to solve more carefully.
+            ``max_solves`` solves or with nothing left to refine or to solve more carefully
+            (budget form: also when no plan met the budget in simulation, ``gap = inf``).
     """
     t_start = time.perf_counter()
     config, env = resolve_source(config_or_env)
@@ -694,6 +695,10 @@ def solve_optimal(
         if not abs_model:
             if budget is not None and not budget_ok:
                 budget_solve = _tighten(budget, budget_solve, age_sim, dt)
+                continue
+            if ageing_on and rung + 1 < len(SOLVER_LADDER):
+                # the exponential cones' point is only as accurate as the solve: try the next rung
+                rung += 1
                 continue
             raise OptimalControlError(
                 f"linear thermal model: the gap {gap:.3g} exceeds gap_tol={gap_tol:g} although the "
