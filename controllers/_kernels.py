@@ -502,7 +502,8 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
       by at most ``2 × sign_tol × (the largest group current)``, or by a cost ``2 |pi_j s| ≤
       cost_tol`` (with no price on the heat, e.g. ``Q1 = 0`` and no ageing, the sign is free).
 
-    Returns ``(passes, converged)``: converged when a pass changes nothing. A group held at zero
+    Returns ``(passes, converged, du0)``: converged when a pass changes nothing; ``du0`` is how
+    much the first input moved in the last pass (inf after one pass). A group held at zero
     is released at most 4 times per call (then it stays at zero: a feasible, consistent plan
     whose heat is exact) and a sign flipped at most 4 times: this ends cycles.
     """
@@ -520,10 +521,14 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
                     for c in range(5):
                         Kh[j, c] = Gg[p, c] / hg[p]
                     Kh[j, 5] = 0.0
+    u0_prev = np.nan
+    du0 = np.inf
     while it < max_it:
         it += 1
         _heat_rows(plan_abs, e_lin, b_lin, Gg, hg, a4m1, sig, E, b)
         _mpc_pass(A0, B0, Qc, qc, R, Q1, E, b, Pf, pf, z0, umax, act, Kh, Ps, vs, Ks, fs, U, Z, g, pi, wd)
+        du0 = abs(U[0] - u0_prev)
+        u0_prev = U[0]
         changed = False
         stuck_bound = False
         for j in range(h):
@@ -589,4 +594,4 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
         if not changed:
             converged = not bad
             break
-    return it, converged
+    return it, converged, du0

@@ -70,7 +70,9 @@ Solvers (``solver=``):
   ``"abs"`` plan each node group's current has a fixed sign or is held at zero (the kink of
   ``|i|``, kept where the subgradient condition holds). The same problem as the QP above wherever
   the heat price is positive. A step whose active set does not settle is solved by OSQP
-  (``stats()`` and :meth:`MPCController.step_times` count them).
+  (``stats()`` and :meth:`MPCController.step_times` count them), unless its last plan is nearly
+  consistent: its first input steady in the last pass and the heat it misstates cheap
+  (:data:`UNSETTLED_TOL`, :data:`UNSETTLED_DU`).
 - ``"osqp"``: the QP above by OSQP (ADMM with a cached sparse LDLᵀ factorisation of the KKT
   matrix; the matrices are the same at every step, the linear cost term and the initial-state
   bounds updated in place, the previous solution shifted by one stage as the warm start).
@@ -125,6 +127,16 @@ SIGN_TOL = 1e-4
 #: stage's heat price; ``cost_scale`` the QP's, :class:`MPCController`); without it the active
 #: set cycles where the heat has (almost) no price, e.g. ``Q1 = 0`` with little or no ageing.
 SIGN_COST_TOL = 1e-7
+#: Riccati solver, abs plan: a step whose active set does not settle within :data:`MAX_PASSES` is
+#: still solved by its last plan when that plan is within the bounds and misstates the heat by a
+#: cost of at most ``UNSETTLED_TOL × cost_scale`` (the cycles are mostly between near-equal plans
+#: where the current stays near zero, e.g. holding a position); only the others go to OSQP.
+#: Measured on 4 held-out abs episodes at ``Q1 = 1e8`` (with :data:`UNSETTLED_DU`): OSQP steps
+#: 298 → 154 of 12,000 (most of the rest in the last H steps), ``J`` changed by at most 6e-7.
+UNSETTLED_TOL = 1e-5
+#: ... and when its first input moved by at most ``UNSETTLED_DU × action_limit`` in the last pass
+#: (the cycle is in later stages: the input applied now is the same either way).
+UNSETTLED_DU = 1e-6
 #: Riccati solver: passes (one Riccati recursion each, ~20 µs at H = 50) before a step is handed
 #: to OSQP. On the held-out abs episodes at Q1 = 1e8 ~97 % of the steps settle within 3 passes.
 MAX_PASSES = 12
@@ -640,19 +652,33 @@ class MPCController:
         rest = (self._R, self._Q1, self.plan_abs, self._e_lin, self._b_lin, self._Gg, self._hg, self._a4m1)
         work = (SIGN_TOL, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, wd)
         if self.Q_life > 0.0:
-            it, conv = self._plan_with_ageing(row, k, h, kind, z, args, qc, rest, Pf, pf, a, sg, work)
+            it, conv, du0 = self._plan_with_ageing(row, k, h, kind, z, args, qc, rest, Pf, pf, a, sg, work)
         else:
-            it, conv = _kernels.mpc_plan(*args, qc, *rest, Pf, pf, z, self.u_max, a, sg, MAX_PASSES, *work,
-                                         SIGN_COST_TOL * self.cost_scale)
+            it, conv, du0 = _kernels.mpc_plan(*args, qc, *rest, Pf, pf, z, self.u_max, a, sg, MAX_PASSES, *work,
+                                              SIGN_COST_TOL * self.cost_scale)
         row.act, row.sig = a, sg
         row.plan = U.copy()
         row.dplan = Z[:, 5].copy()
+        if not conv and self.plan_abs and du0 <= UNSETTLED_DU * self.u_max:
+            conv = self._nearly_settled(U, Z, sg, pi)
         return float(min(max(U[0], -self.u_max), self.u_max)), int(it), bool(conv)
+
+    def _nearly_settled(self, U: np.ndarray, Z: np.ndarray, sig: np.ndarray, pi: np.ndarray) -> bool:
+        """An unsettled abs plan whose first input did not move in its last pass (by more than
+        :data:`UNSETTLED_DU` × ``action_limit``) is applied when its inputs are within the bounds and the heat it
+        misstates, ``Σ 2|π_j s_{j,p}|`` over the node groups whose current ``s`` has the other sign
+        than planned, costs at most :data:`UNSETTLED_TOL` × the QP's cost scale."""
+        if np.any(np.abs(U) > self.u_max * (1.0 + 1e-9)):
+            return False
+        h = U.size
+        s = Z[:h, :5] @ self._Gg.T + U[:, None] * self._hg[None, :]
+        wrong = (sig != 0.0) & (s * sig < 0.0)
+        return float(np.sum(np.abs(pi[:, None] * s)[wrong])) * 2.0 <= UNSETTLED_TOL * self.cost_scale
 
     def _plan_with_ageing(self, row: _Row, k: int, h: int, kind: str, z: np.ndarray, args: tuple, qc: np.ndarray,
                           rest: tuple,
                           Pf: np.ndarray, pf: np.ndarray, a: np.ndarray, sg: np.ndarray, work: tuple
-                          ) -> tuple[int, bool]:
+                          ) -> tuple[int, bool, float]:
         """:func:`controllers._kernels.mpc_plan` with the ageing expanded around the last plan's
         temperatures (:meth:`_ageing_terms`), expanded again around the new plan's while the plan's
         temperatures move by more than :data:`AGEING_TOL` ``/ c`` from the expansion point (a
@@ -660,7 +686,7 @@ class MPCController:
         dhat = self._ageing_point(row, h, z)
         wd, Z = work[-1], work[6]
         Pfa, pfa, qa = Pf.copy(), pf.copy(), np.empty_like(qc)
-        passes, conv = 0, False
+        passes, conv, du0 = 0, False, np.inf
         for _ in range(AGEING_EXPANSIONS):
             w, lin, wh, lh, pv = self._ageing_terms(k, h, dhat, kind)
             wd[:] = w
@@ -669,14 +695,14 @@ class MPCController:
             Pfa[5, 5] = Pf[5, 5] + wh
             pfa[:] = pf if pv is None else pf + pv
             pfa[5] -= 0.5 * lh
-            it, conv = _kernels.mpc_plan(*args, qa, *rest, Pfa, pfa, z, self.u_max, a, sg, MAX_PASSES, *work,
-                                         SIGN_COST_TOL * self.cost_scale)
+            it, conv, du0 = _kernels.mpc_plan(*args, qa, *rest, Pfa, pfa, z, self.u_max, a, sg, MAX_PASSES, *work,
+                                              SIGN_COST_TOL * self.cost_scale)
             passes += it
             moved = self._age_c * float(np.max(np.abs(Z[1:, 5] - dhat[1:])))
             dhat = Z[:, 5].copy()
             if not conv or moved <= AGEING_TOL:
                 break
-        return passes, conv
+        return passes, conv, du0
 
     def _adopt_plan(self, row: _Row, st: _Structure, x: np.ndarray) -> None:
         """Bound activity and group signs of an OSQP plan, as the Riccati solver's next first guess."""

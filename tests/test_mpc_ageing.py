@@ -174,14 +174,15 @@ def test_abs_mpc_with_ageing_ages_less_and_costs_less_than_without():
 
 
 def test_zero_q_life_closed_loop_as_before():
-    """``Q_life = 0``: the closed-loop cost of both solvers' paths is the one the controller had
-    before the ageing term existed (recorded with that code: same episodes, same arithmetic)."""
+    """``Q_life = 0``: the closed-loop cost is the one the controller had before the ageing term
+    existed (recorded with that code, same episodes): to the bit on the linear model; on the abs
+    model to 1e-6 (an unsettled step is now solved by its nearly consistent plan, not OSQP)."""
     before = {"abs": 72056.62516400749, "linear": 70485.13355255082}
     for tm, J_before in before.items():
         kw = dict(thermal_model=tm, episode_steps=400, reference="random_steps", initial_state="random",
                   terminal_cost=True, Q1=1e9)
         J, _, _ = env_rollout(kw, 3, horizon=40)
-        assert J == pytest.approx(J_before, rel=1e-10)
+        assert J == pytest.approx(J_before, rel=1e-6 if tm == "abs" else 1e-12)
 
 
 HELDOUT_SINE = dict(episode_steps=3000, initial_state="random", terminal_cost=True, reference="sine",
