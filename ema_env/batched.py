@@ -206,7 +206,7 @@ class BatchedEMA:
         """Advance the ``active`` sub-environments (all by default) by one sample.
 
         ``a``: parsed normalised actions, shape (n,). Inactive rows keep their state and get
-        zero utility. Returns arrays of shape (n,) (``state``: (n, 6), a column-major copy): ``reward``,
+        zero utility. Returns arrays of shape (n,) (``state``: (n, 6), a copy): ``reward``,
         ``terminated``, ``truncated``, ``utility``, its terms (with ``ageing_cost``), ``delta_d``,
         ``ageing`` (``Δa_k``), ``reference``,
         ``u``, ``action_clipped``, ``step``, ``terminal_cost`` with its terms
@@ -230,7 +230,7 @@ class BatchedEMA:
         fout = np.empty((_kernels.N_FLOAT_OUT, n))
         bout = np.empty((_kernels.N_BOOL_OUT, n), dtype=np.bool_)
         code = np.empty(n, dtype=np.int8)
-        state = np.empty((n, 6), order="F")
+        state = np.empty((n, 6))  # (row-major, as the compiled rollouts pass it: one specialisation of step_rows)
         any_code, any_last = _kernels.step_rows(a, act, self._w, self._w_next, self.k, self._refs_t, self._q1,
                                                 self._pn, self._proc_k, *self._plant, state, fout, bout, code)
         self._w, self._w_next = self._w_next, self._w
