@@ -201,3 +201,31 @@ def test_abs_plan_settles_without_a_price_on_the_heat(q_life):
     assert ctl.stats()["osqp_fallback_steps"] == 0
     J = simulate_inputs(cfg, U, r, z0)[0]
     assert opt.lower_bound * (1 - 1e-9) <= J <= 1.001 * opt.upper_bound
+
+
+def test_nearly_settled_steps_are_not_handed_to_osqp(monkeypatch):
+    """A held-out abs episode (``heldout_random_steps_00``): the steps whose active set cycles only
+    in later stages with a cheap heat misstatement are solved by their last plan; OSQP then solves
+    under 1 % of the steps (85 before), and the closed loop is that of the controller handing every
+    unsettled step to OSQP to 1e-6."""
+    import controllers.mpc as mpc
+
+    env = gym.make("EMADegradation-v0", thermal_model="abs", episode_steps=3000, initial_state="random",
+                   terminal_cost=True, reference="random_steps", observation_dtype=np.float64)
+    env.reset(seed=900000)
+    cfg = env.unwrapped.config
+    r, z0 = env.unwrapped.reference_trajectory[:, 0], env.unwrapped.state
+    out = {}
+    for tol in (mpc.UNSETTLED_TOL, 0.0):
+        monkeypatch.setattr(mpc, "UNSETTLED_TOL", tol)
+        ctl = MPCController(cfg)
+        ctl.reset(r)
+        z = z0.copy()
+        U = np.empty(cfg.episode_steps)
+        for k in range(cfg.episode_steps):
+            U[k] = ctl.control(k, z)
+            z = cfg.model.step(z, U[k])
+        out[tol] = simulate_inputs(cfg, U, r, z0)[0], ctl.stats()["osqp_fallback_steps"]
+    (J, fb), (J_osqp, fb_osqp) = out.values()
+    assert fb < 0.01 * cfg.episode_steps < fb_osqp
+    assert J == pytest.approx(J_osqp, rel=1e-6)
