@@ -25,13 +25,13 @@ like ``N²`` (Clarabel stalls on it at ``N = 30000``). Constraints in Clarabel's
 
 Insulation ageing (:func:`add_ageing`, only when the ageing enters the problem: ``Q_life > 0`` or
 a life budget; otherwise the QP above is assembled and solved unchanged). New variables
-``τ_0 … τ_{N−1}`` after ``t̃``, epigraphs of ``e^{c d_{k+1}}`` (``c = ln 2 / h``), each an
-exponential cone of Clarabel, ``(ξ, η, ζ) ∈ K_exp ⇔ η e^{ξ/η} ≤ ζ, η > 0``, through the affine map
-``σ = b − A w``:
+``τ_0 … τ_{N−1}`` after ``t̃``, epigraphs of ``e^{c (d_{k+1} − ρ_k)}`` (``c = ln 2 / h``; ``ρ_k`` a
+shift near the solution's temperature, so that ``τ_k ≈ 1``), each an exponential cone of
+Clarabel, ``(ξ, η, ζ) ∈ K_exp ⇔ η e^{ξ/η} ≤ ζ, η > 0``, through the affine map ``σ = b − A w``:
 
-    (c d̃_{k+1}/s, 1, τ_k) ∈ K_exp              (3 rows per k: −c/s on d̃_{k+1}; b = 1; −1 on τ_k)
-    objective += Σ_k ω dt (τ_k − 1) / scale     (ω = Q_life, or 0 in the budget form)
-    budget:   (1/N) Σ_k τ_k ≤ 1 + B/(N dt)      (one row: Σ_k Δa_k ≤ B; a NonnegativeCone)
+    (c (d̃_{k+1}/s − ρ_k), 1, τ_k) ∈ K_exp     (3 rows per k: −c/s on d̃_{k+1}, b = −c ρ_k; b = 1; −1 on τ_k)
+    objective += Σ_k ω dt (e^{c ρ_k} τ_k − 1) / scale     (ω = Q_life, or 0 in the budget form)
+    budget:   (1/N) Σ_k e^{c ρ_k} τ_k ≤ 1 + B/(N dt)      (one row: Σ_k Δa_k ≤ B; a NonnegativeCone)
 
 The rows come after the QP's (zero cone, nonnegative cone, [budget row], exponential cones), so
 the solver's multipliers of the QP's rows keep their places for :func:`certify`.

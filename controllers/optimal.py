@@ -60,8 +60,11 @@ that the solver sees a well-scaled problem.
 Insulation ageing (``config.weights.Q_life > 0``). The stage utility gains ``Q_life Δa_k``,
 ``Δa_k = dt (e^{c d_{k+1}} − 1)``, ``c = ln 2 / h`` (``h = life_halving``; docs/model.md §2), a
 convex function of ``d_{k+1}``, so the problem stays convex. Its epigraphs are exponential cones
-(:func:`controllers._qp.add_ageing`): ``τ_k ≥ e^{c d_{k+1}}`` as ``(c d_{k+1}, 1, τ_k) ∈ K_exp``
-(``y e^{x/y} ≤ z``) and the objective gains ``Q_life dt Σ_k (τ_k − 1)``. On ``"abs"`` the relaxation
+(:func:`controllers._qp.add_ageing`): ``τ_k ≥ e^{c (d_{k+1} − ρ_k)}`` as
+``(c (d_{k+1} − ρ_k), 1, τ_k) ∈ K_exp`` (``y e^{x/y} ≤ z``) and the objective gains
+``Q_life dt Σ_k (e^{c ρ_k} τ_k − 1)``; the shift ``ρ_k`` (the exact LQT's plan simulated on the model
+for the first solve, then the last solve's temperatures) keeps ``τ_k ≈ 1``, without which Clarabel
+stalled on refined ``"abs"`` budget problems. On ``"abs"`` the relaxation
 is still a lower bound of the model (a true trajectory with ``t = Σ iw|i|`` and ``τ_k = e^{c d_{k+1}}``
 is feasible at its own cost); the higher the heat's price, the more the plan is worth a current
 that changes sign inside a group, and the more groups the refinement needs. Lower bound: the tangent of the term at the solver's temperatures ``d̂``,
@@ -79,7 +82,7 @@ Without the term (``Q_life = 0``, no budget) the QP above is assembled and solve
 Budget form (``life_budget=B``). ``min J₀(u)`` — the cost without the ageing term (tracking,
 input, ``Q1``, ``Φ_N`` as configured; the config's ``Q_life`` is not used) — subject to
 ``Σ_k Δa_k ≤ B`` (s at ambient): the cones without their objective term and one row
-``(1/N) Σ_k τ_k ≤ 1 + B/(N dt)``. Lower bound by Lagrangian duality: for every ``μ ≥ 0``,
+``(1/N) Σ_k e^{c ρ_k} τ_k ≤ 1 + B/(N dt)``. Lower bound by Lagrangian duality: for every ``μ ≥ 0``,
 ``min_{A(u) ≤ B} J₀ ≥ min_u [J₀ + μ A(u)] − μ B``; with ``μ`` the solver's multiplier of the budget
 row, the inner minimum is the ``Q_life = μ`` problem, bounded by the same tangent certificate.
 Upper bound: ``J₀`` of the simulated plan **if it meets the budget in simulation**. On ``"abs"`` the
