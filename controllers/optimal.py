@@ -521,6 +521,7 @@ def solve_optimal(
     if not math.isfinite(scale) or scale <= 1e-12:
         scale = 1.0
 
+    presplit: dict[str, Any] = {}  # statistics of the abs pre-split, recorded with the first solve
     quad = None
     grouping = None
     n_nodes = 0
@@ -558,7 +559,6 @@ def solve_optimal(
         d_ref = (_qp.fast_states(model, Ul, z0v) if abs_model else Zl)[1:, 5].copy()
 
     history: list[dict[str, Any]] = []
-    presplit: dict[str, Any] = {}
     P_uniform = None if panels is None else int(panels)
     result = None
     for it in range(int(max_solves)):

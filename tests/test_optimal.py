@@ -351,3 +351,14 @@ def test_solver_failure_and_unreachable_gap_raise_optimal_control_error():
     with pytest.raises(OptimalControlError, match="gap") as err:
         solve_optimal(cfg, r, z0, panels=1, gap_tol=1e-12, max_solves=1)
     assert err.value.result is not None and err.value.result.gap > 1e-12
+
+
+def test_abs_history_records_the_presplit():
+    """The adaptive grouping's pre-split from the exact LQT's plan is recorded with the first solve
+    (its statistics used to be dropped before they reached ``history``)."""
+    from train.evaluation.optimum import episode_start
+
+    cfg = make_config(thermal_model="abs", terminal_cost=True, episode_steps=600)
+    r, z0 = episode_start(cfg, 3)
+    first = solve_optimal(cfg, r, z0).history[0]
+    assert first["presplit_groups"] >= 0 and first["presplit_time"] > 0.0
