@@ -318,3 +318,13 @@ def test_a_bad_count_is_a_usage_error(flag, value, accepted, run_cli):
     code, out, err = run_cli("optima", "check", flag, value)
     assert code == 2 and out == ""
     assert err == f"ema-degradation optima check: error: argument {flag}: expected {accepted}, got {value!r}\n"
+
+
+def test_a_negative_certified_optimum_is_accepted():
+    """With the ageing term on the linear model ``J*`` can be negative (cooling below ambient ages
+    less than ambient); such bounds are certified when consistent, as any others."""
+    lb, ub = -120.0, -119.99
+    gap = (ub - lb) / abs(lb)
+    assert om.is_certified(lb, ub, gap, DEFAULT_GAP)
+    assert not om.is_certified(lb, ub, gap / 10, DEFAULT_GAP)  # a gap that does not match the bounds
+    assert not om.is_certified(ub, lb, gap, DEFAULT_GAP)  # lower above upper

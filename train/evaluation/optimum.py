@@ -193,7 +193,9 @@ def cache_key(config: EnvConfig, reference: np.ndarray, z0: np.ndarray, gap_tol:
 
 
 def is_certified(lower: Any, upper: Any, gap: Any, gap_tol: float) -> bool:
-    """Whether bounds read from a file are a certified optimum: finite, ``0 ≤ lower ≤ upper``
+    """Whether bounds read from a file are a certified optimum: finite, ``lower ≤ upper`` (either may be
+    negative: with the ageing term on the linear model a current that cools the winding below
+    ambient has negative ageing; ``J*`` of the paper's cost is ``≥ 0`` by its construction)
     and ``gap ≥ 0`` up to round-off (``1e-9`` relative: on the linear model both bounds are the
     same number to solver accuracy, either may be the larger), ``gap`` within ``gap_tol`` and
     consistent with the bounds."""
@@ -201,7 +203,7 @@ def is_certified(lower: Any, upper: Any, gap: Any, gap_tol: float) -> bool:
         lb, ub, g = float(lower), float(upper), float(gap)
     except (TypeError, ValueError):
         return False
-    if not all(math.isfinite(v) for v in (lb, ub, g)) or lb < 0 or g < -1e-9 or g > gap_tol:
+    if not all(math.isfinite(v) for v in (lb, ub, g)) or g < -1e-9 or g > gap_tol:
         return False
     if lb > ub + 1e-9 * max(1.0, abs(ub)):
         return False
