@@ -20,11 +20,13 @@ the reason; the others still run.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import as_completed
+from concurrent.futures import Future, as_completed, wait
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -38,10 +40,10 @@ from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
 from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
 from .rollout import CHUNK_BYTES, Episode, runs_compiled, simulate
-from .scenarios import Scenario
+from .scenarios import Scenario, cap_horizon
 
 __all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
-           "plan_units", "run_unit", "trace_stride", "evaluate"]
+           "plan_units", "run_unit", "trace_stride", "WARM_UP_STEPS", "warm_up", "evaluate"]
 
 #: Weight kwargs: they change the cost, not the dynamics (a trajectory of a weight-blind policy
 #: can be re-costed under other weights instead of re-simulated).
@@ -326,11 +328,13 @@ def _unit_cost(unit: Unit, args: tuple) -> float:
 
 
 def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs, policies: Sequence[PolicyEntry],
-               keep: set[str], executor: Any, bar: Any, points: int | None = None) -> list[UnitResult]:
+               keep: set[str], executor: Any, bar: Any, points: int | None = None,
+               after: Sequence[Future] = ()) -> list[UnitResult]:
     """Every unit's result, in the order of ``units``: in this process (``executor`` None), else
     on the executor, the costliest first; an executor whose ``agents_here`` is true leaves the
     agents' units to this process, which runs them meanwhile (its agents are loaded: a worker
-    would first import torch and load them again). ``points``: :func:`run_unit`'s."""
+    would first import torch and load them again). ``points``: :func:`run_unit`'s. ``after``:
+    jobs on the executor (:func:`warm_up`) that end before the units are given to it."""
     if executor is None:
         return [run_unit(*_unit_args(u, scenarios, run, policies, keep, portable=False), progress=bar.update,
                          points=points) for u in units]
@@ -338,20 +342,86 @@ def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs
     away = [j for j in range(len(units)) if j not in here]
     args = {j: _unit_args(units[j], scenarios, run, policies, keep, portable=True) for j in away}
     order = sorted(away, key=lambda j: -_unit_cost(units[j], args[j]))
-    jobs = {executor.submit(run_unit, *args[j], None, points): j for j in order}
+    jobs: dict[Future, int] = {}
+    failed: list[BaseException] = []
+
+    def submit() -> None:
+        wait(after)  # (a warm-up that failed only compiled less)
+        try:
+            for j in order:
+                jobs[executor.submit(run_unit, *args[j], None, points)] = j
+        except BaseException as exc:  # noqa: BLE001 - raised again by the caller's thread
+            failed.append(exc)
+
+    submitter = threading.Thread(target=submit, name="submit-units", daemon=True)
+    submitter.start()  # the units go to the workers once they are warm; this process runs its own meanwhile
     results: list[UnitResult | None] = [None] * len(units)
     try:
         for j in here:
             results[j] = run_unit(*_unit_args(units[j], scenarios, run, policies, keep, portable=False),
                                   progress=bar.update, points=points)
+        submitter.join()
+        if failed:
+            raise failed[0]
         for job in as_completed(jobs):
             j = jobs[job]
             results[j] = job.result()
             bar.update(_unit_steps(units[j], args[j]))
     finally:
+        submitter.join()
         for job in jobs:
             job.cancel()
     return results  # type: ignore[return-value]
+
+
+#: Steps of the short episode the workers warm up on (:func:`warm_up`).
+WARM_UP_STEPS = 200
+
+
+def warm_up(part: int, scenario: Scenario, env_overrides: dict[str, Any], entries: Sequence[PolicyEntry]) -> None:
+    """Compile the kernels of the model-based policies ``entries`` in a worker (or load them from
+    numba's disk cache), one of two complementary parts, on a short copy of ``scenario``
+    (:data:`WARM_UP_STEPS`): part 0 runs the analytic policies but the paper's in the compiled
+    loop, part 1 designs the paper's and steps the MPC. Two workers that start with the two parts
+    compile each kernel once, where each would compile all of them for its first unit (a fresh
+    clone has no cache); with a cache, each loads what the other compiled. Nothing is returned or
+    written but numba's cache."""
+    config = scenario_configs(cap_horizon([scenario], WARM_UP_STEPS), env_overrides)[0]
+    analytic = [p for p in entries if p.kind == "analytic"]
+    paper = [p for p in analytic if p.spec is not None and p.spec[0] == "paper"]
+    scen, configs = [scenario], [config]
+
+    def ignore(*args: Any) -> None:
+        return None
+
+    if part == 0:
+        rest = [p for p in analytic if p not in paper]
+        if len(rest) > 1:  # (one row is another specialisation of the compiled loop than the suite's)
+            _run_model_based(scen, configs, [0], rest, ignore, [{}], None)
+        return
+    ref = episode_start(config, scenario.seed)[0]
+    for pol in design_policies(paper, config)[0]:
+        with contextlib.suppress(RuntimeError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError):
+            pol.design(ref)
+    mpc = [p for p in entries if p.kind == "mpc"]
+    if mpc:
+        _run_model_based(scen, configs, [0], mpc, ignore, [{}], None)
+
+
+def _warm_ups(executor: Any, units: Sequence[Unit], scenarios: Sequence[Scenario], env_overrides: dict[str, Any],
+              policies: Sequence[PolicyEntry]) -> list[Future]:
+    """The two parts of :func:`warm_up` on a :class:`~train.evaluation.parallel.LocalPool` of two
+    or more workers that will run two or more units of model-based policies (none otherwise: a
+    Ray cluster's workers do not share a disk cache)."""
+    from .parallel import LocalPool
+
+    model_based = [p for p in policies if p.kind in ("analytic", "mpc")]
+    if not isinstance(executor, LocalPool) or executor.workers < 2 or not model_based:
+        return []
+    if sum(1 for u in units if u.agent is None) < 2:
+        return []
+    first = scenarios[units[0].members[0]]
+    return [executor.submit(warm_up, part, first, dict(env_overrides), model_based) for part in (0, 1)]
 
 
 def evaluate(
@@ -417,6 +487,7 @@ def evaluate(
             if cfg.model.thermal_model == "abs" and not _process_noise(cfg):
                 optima[i] = pool.submit(cfg, *episode_start(cfg, sc.seed))
     units = plan_units(scenarios, policies, env_overrides)
+    warm = _warm_ups(executor, units, scenarios, env_overrides, policies) if not optima else []
     groups = {g for u in units for g in u.groups}
     total = sum(sc_configs[g[0]].episode_steps for g in groups) * (1 if model_based else 0)
     total += sum(c.episode_steps for c in sc_configs) * len(agents)
@@ -429,7 +500,7 @@ def evaluate(
     try:
         with clock("rollouts"):
             results = _run_units(units, scenarios, run, policies, set(keep_trajectories), executor, bar,
-                                 trajectory_points)
+                                 trajectory_points, after=warm)
         for unit, res in zip(units, results):  # merged in the order of the units
             for j, i in enumerate(unit.members):
                 metrics[i].update(res.metrics[j])
