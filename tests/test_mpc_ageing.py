@@ -116,8 +116,8 @@ def test_linear_closed_loop_equals_the_optimum_with_ageing(q_life):
     """A 30-step window with the ``"tail"`` terminal (the ageing after the horizon priced by the
     linear model's value function) costs the whole episode's optimum, and so does the full
     horizon; at ``Q_life = 1e9`` the optimum "cools" the winding below ambient (negative ageing,
-    ``J < 0``), which a controller that ignored the term could not find (it costs ~1.17 J* at 1e8,
-    far more at 1e9)."""
+    ``J < 0``), which a controller that ignored the term could not find (the same MPC planning
+    without it costs 1.020 × J* at 1e7 and J = +7.2e6 against J* = −1.3e7 at 1e9)."""
     kw = {**LINEAR, "Q_life": q_life}
     cfg, r, z0 = _episode(kw, 1)
     u = linear_optimum_with_ageing(cfg, r, z0)
