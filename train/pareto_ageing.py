@@ -46,6 +46,7 @@ reference for 3000 s, N = 300 000) and ``heldout`` (the 20 held-out episodes of
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import replace
@@ -75,10 +76,11 @@ __all__ = ["DEFAULT_Q_LIFE_GRIDS", "DEFAULT_Q1_GRID", "GROUPS", "MPC_MAX_STEPS",
 #: The grid of ``Q_life`` (1/s) of each group, one value per decade, from where the ageing starts to
 #: move the optimum to where it dominates (the front's "ageing ignored" end is its ``Q_life = 0``
 #: point): the ratio of the two objectives sets where the weight matters. Fig. 3 (3000 s at about
-#: 10 K: tracking and input ≈ 3.1e5 against ≈ 970 s at ambient): 1e1 … 1e4; the held-out episodes
-#: (30 s under 1 K: ≈ 1.5e4 … 2e4 against ≈ 0.6 s): 1e3 … 1e7.
+#: 10 K: tracking and input ≈ 3.1e5 against ≈ 750 … 970 s at ambient): 1e1 … 1e3 (each of its
+#: certified optima, N = 300 000, takes minutes); the held-out episodes (30 s under 1 K: ≈ 1.5e4 …
+#: 2e4 against ≈ 0.6 s): 1e3 … 1e7.
 DEFAULT_Q_LIFE_GRIDS: dict[str, tuple[float, ...]] = {
-    "fig3": tuple(10.0**e for e in range(1, 5)),
+    "fig3": tuple(10.0**e for e in range(1, 4)),
     "heldout": tuple(10.0**e for e in range(3, 8)),
 }
 #: The scenario groups, in order.
@@ -289,7 +291,8 @@ def ageing_points(run: AgeingRun, *, optimum_pool: OptimumPool | None = None, pr
                          progress=progress, executor=executor, phases=phases)
         ageing = (evaluate(run.ageing, run.ageing_policies, optimum=False, configs=run.ageing_configs,
                            progress=progress, executor=executor, phases=phases) if run.ageing_policies else {"rows": []})
-        optima = {name: pool.result(key) for name, key in keys.items()}
+        with phases("optima") if phases is not None else contextlib.nullcontext():
+            optima = {name: pool.result(key) for name, key in keys.items()}
     finally:
         if optimum_pool is None:
             pool.close()
@@ -434,8 +437,8 @@ def _style(series: str, policy: str) -> dict[str, Any]:
         return dict(color="k", lw=2.5, marker="o", ms=5, zorder=5)
     if series == CLASSICAL:
         return dict(color=colours[3], marker="*", ms=12, ls="none", zorder=6)
-    if series == MPC_SERIES:
-        return dict(color=colours[2], lw=1.2, marker="x", ls="--")
+    if series == MPC_SERIES:  # drawn over the front: on the linear model it is on it
+        return dict(color=colours[2], lw=1.2, marker="x", ls="--", zorder=7)
     return dict(color=colours[0] if policy == "exact" else colours[1], lw=1.2, marker=".", ls="-")
 
 
@@ -444,11 +447,32 @@ def _label(series: str, policy: str) -> str:
             MPC_SERIES: f"{policy} over Q_life"}.get(series, f"{policy} over Q1 (the proxy)")
 
 
+def _limits(ax: Any, pts: list[dict[str, Any]]) -> None:
+    """The axes around the front: x up to twice its last point's tracking, y over the points
+    inside; a note names the points beyond the right edge (the proxy at large ``Q1``)."""
+    front = [p["tracking_input"] for p in pts if p["series"] == OPTIMUM]
+    if not front:
+        return
+    lo, hi = min(p["tracking_input"] for p in pts), 2.0 * max(front)
+    inside = [p for p in pts if p["tracking_input"] <= hi]
+    ys = [p["ageing"] for p in inside]
+    pad = 0.06 * (max(ys) - min(ys) or abs(max(ys)) or 1.0)
+    ax.set_xlim(lo / 1.15, hi)
+    ax.set_ylim(min(ys) - pad, max(ys) + pad)
+    beyond = [p for p in pts if p["tracking_input"] > hi]
+    if beyond:
+        names = ", ".join(f"{n} at Q1 ≥ {q1_label(min(p['value'] for p in beyond if p['policy'] == n))}"
+                          for n in dict.fromkeys(p["policy"] for p in beyond))
+        ax.text(0.98, 0.02, f"beyond the right edge: {names}", transform=ax.transAxes, ha="right", va="bottom",
+                fontsize=7)
+
+
 def plot_ageing(path: str | Path, points: Sequence[dict[str, Any]], title: str) -> Path:
     """One panel per group: tracking and input cost (log) against the extra ageing (s at ambient;
     right axis: hours of rated life per 1000 h of operation), the optimum's front with its
     ``Q_life`` values, the proxy's curves with a dotted drop from each exact-LQT point to the front
-    at the same tracking, the MPC and the classical tracker. Written as a PNG, atomically."""
+    at the same tracking, the MPC and the classical tracker; the axes are those of the front
+    (:func:`_limits`). Written as a PNG, atomically."""
     groups = list(dict.fromkeys(p["group"] for p in points))
     fig = Figure(figsize=(7.5 * len(groups), 5.8))
     axes = np.atleast_1d(fig.subplots(1, len(groups)))
@@ -466,6 +490,7 @@ def plot_ageing(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
             if e["group"] == g and e["policy"] == "exact" and e["front_ageing"] is not None:
                 ax.plot([e["tracking_input"]] * 2, [e["ageing"], e["front_ageing"]], color="0.5", ls=":", lw=1)
         ax.set_xscale("log")
+        _limits(ax, pts)
         ax.set_xlabel("tracking + input cost  J_tracking + J_input")
         ax.set_ylabel("extra insulation ageing  Σ Δa  (s at ambient)")
         dur = next((p["duration_s"] for p in pts if p.get("duration_s")), None)
