@@ -39,7 +39,7 @@ from ema_env.config import EnvConfig, make_config
 from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
 from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
-from .rollout import CHUNK_BYTES, Episode, runs_compiled, simulate
+from .rollout import CHUNK_BYTES, Episode, _seeded_core, runs_compiled, simulate
 from .scenarios import Scenario, cap_horizon
 
 __all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
@@ -399,7 +399,7 @@ def warm_up(part: int, scenario: Scenario, env_overrides: dict[str, Any], entrie
         if len(rest) > 1:  # (one row is another specialisation of the compiled loop than the suite's)
             _run_model_based(scen, configs, [0], rest, ignore, [{}], None)
         return
-    ref = episode_start(config, scenario.seed)[0]
+    ref = _seeded_core(config, [scenario.seed])[1][0]  # (read-only, as the rollouts' references: the same types)
     for pol in design_policies(paper, config)[0]:
         with contextlib.suppress(RuntimeError, FloatingPointError, ZeroDivisionError, np.linalg.LinAlgError):
             pol.design(ref)
