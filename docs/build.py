@@ -169,6 +169,53 @@ def pareto_ratio(folder: str) -> Callable[[Path], str]:
     return block
 
 
+def _ageing_excess(rec: dict[str, Any], group: str, policy: str, q1: float) -> dict[str, Any] | None:
+    return next((e for e in rec["excess"] if e["group"] == group and e["policy"] == policy and e["Q1"] == q1), None)
+
+
+def _times(v: Any) -> str:
+    return "–" if v is None else f"{fmt(v)} ×"
+
+
+def pareto_ageing(folder: str) -> Callable[[Path], str]:
+    def block(root: Path) -> str:
+        rec = read_json(root, f"{folder}/pareto_ageing.json")
+        groups = list(rec["groups"])
+        header = ["Q1", *(f"{g}: {c}" for g in groups for c in ("exact LQT's ageing ÷ the front's",
+                                                                 "extra h of rated life / 1000 h"))]
+        rows = []
+        for q in rec["q1_grid"]:
+            cells = []
+            for g in groups:
+                e = _ageing_excess(rec, g, "exact", q)
+                cells += ["–", "–"] if e is None else [_times(e["excess_ratio"]), fmt(e["excess_hours_per_1000h"])]
+            rows.append([_q1(q), *cells])
+        return f"`{rec['command']}`\n\n" + table(header, rows)
+    block.__doc__ = f"the proxy's excess ageing per Q1 and group, from {RESULTS / folder / 'pareto_ageing.json'}."
+    return block
+
+
+#: The headline's proxy point: the exact LQT at the paper's Q1 = 1e8 on Fig. 3.
+AGEING_HEADLINE = ("fig3", "exact", 1e8)
+
+
+def pareto_ageing_headline(root: Path) -> str:
+    """The headline sentence of the proxy's excess ageing (both thermal models)."""
+    group, policy, q1 = AGEING_HEADLINE
+    cells = []
+    for model in ("abs", "linear"):
+        e = _ageing_excess(read_json(root, f"pareto_ageing_{model}/pareto_ageing.json"), group, policy, q1)
+        if e is None or e["excess_ratio"] is None:
+            raise BlockError(f"pareto_ageing_{model}: no excess of the {policy} at Q1 = {_q1(q1)} on {group}")
+        cells.append((model, e))
+    (_, a), (_, lin) = cells
+    return (f"At equal tracking, the exact LQT tuned by the paper's proxy (Q1 = {_q1(q1)}) ages the winding "
+            f"insulation {fmt(a['excess_ratio'])} × as much as the ageing-optimal controller on Fig. 3's 3000-s hold "
+            f"(`abs` model; {fmt(lin['excess_ratio'])} × on the linear one): {fmt(a['life_hours_per_1000h'])} "
+            f"instead of {fmt(a['front_life_hours_per_1000h'])} hours of rated life per 1000 h of operation "
+            f"(class F, 40 °C, 20 000 h).\n")
+
+
 # ----------------------------------------------------------------------------------- reports
 
 #: The reports over seeds of the shipped algorithms (``ema-degradation report``), in reading order.
@@ -463,6 +510,9 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "fig3-claims": fig3_claims,
     "pareto-linear": pareto_ratio("pareto_linear"),
     "pareto-abs": pareto_ratio("pareto_abs"),
+    "pareto-ageing-linear": pareto_ageing("pareto_ageing_linear"),
+    "pareto-ageing-abs": pareto_ageing("pareto_ageing_abs"),
+    "pareto-ageing-headline": pareto_ageing_headline,
     "seeds-heldout": seeds_heldout,
     "seeds-scenarios": seeds_scenarios,
     "training-cost": training_cost,
