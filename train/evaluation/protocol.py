@@ -40,7 +40,7 @@ from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
 from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
 from .rollout import CHUNK_BYTES, Episode, _seeded_core, runs_compiled, simulate
-from .scenarios import Scenario, cap_horizon
+from .scenarios import Scenario
 
 __all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
            "plan_units", "run_unit", "trace_stride", "WARM_UP_STEPS", "warm_up", "evaluate"]
@@ -386,7 +386,9 @@ def warm_up(part: int, scenario: Scenario, env_overrides: dict[str, Any], entrie
     compile each kernel once, where each would compile all of them for its first unit (a fresh
     clone has no cache); with a cache, each loads what the other compiled. Nothing is returned or
     written but numba's cache."""
-    config = scenario_configs(cap_horizon([scenario], WARM_UP_STEPS), env_overrides)[0]
+    kwargs = {**scenario.env_kwargs, **env_overrides}  # (capped after the overrides: they may set the steps)
+    kwargs["episode_steps"] = min(int(kwargs.get("episode_steps", WARM_UP_STEPS)), WARM_UP_STEPS)
+    config = make_config(**kwargs)
     analytic = [p for p in entries if p.kind == "analytic"]
     paper = [p for p in analytic if p.spec is not None and p.spec[0] == "paper"]
     scen, configs = [scenario], [config]
