@@ -17,8 +17,16 @@ from cli_checks import assert_user_error, cli
 
 from ema_env.config import make_config
 from train.evaluation.metrics import episode_metrics
+from train.evaluation.optimum import Optimum, OptimumPool
 from train.evaluation.rollout import Episode
-from train.pareto_ageing import episode_ageing, life_hours, proxy_excess
+from train.pareto_ageing import (
+    ageing_groups,
+    ageing_points,
+    episode_ageing,
+    life_hours,
+    plan_run,
+    proxy_excess,
+)
 
 SMALL = ["--groups", "heldout", "--episodes", "1", "--q1", "1e2", "1e8", "--q-life", "1e2", "1e5",
          "--no-cache", "--no-progress", "--workers", "1"]
@@ -129,6 +137,41 @@ def test_ageing_of_a_run_without_the_term_is_the_envs_sum():
     assert sum(info_ageing) > 0
     assert episode_ageing(m, config) == pytest.approx(sum(info_ageing), rel=1e-9)
     assert episode_ageing({"ageing": 1.25}, config) == 1.25
+
+
+class _FailingPool:
+    """A real pool's optima, except the ``fail``-th submitted: the solver failed (no plan)."""
+
+    def __init__(self, fail: int) -> None:
+        self.pool, self.fail, self.keys = OptimumPool(workers=0), fail, []
+
+    def submit(self, config, reference, z0):
+        self.keys.append(self.pool.submit(config, reference, z0))
+        return len(self.keys) - 1
+
+    def result(self, i):
+        if i == self.fail:
+            return Optimum(None, None, None, "certified QP", 0.0, "solver failed")
+        return self.pool.result(self.keys[i])
+
+
+def test_an_episode_without_an_optimum_is_left_out_of_every_series():
+    """An optimum the solver cannot compute (no plan) at one Q_life removes its episode from every
+    series of the group, so that the points are means over the same episodes: the same points as
+    a run of the other episode alone."""
+    held = ageing_groups(["heldout"], heldout=2)
+    run = plan_run(held, (1e8,), (1e3,), {"episode_steps": 100})
+    assert [sc.name for sc in run.ageing] == ["heldout_random_steps_00@q_life=1e3", "heldout_random_steps_01@q_life=1e3"]
+    pool = _FailingPool(1)
+    pts = ageing_points(run, optimum_pool=pool)
+    assert {tuple(p["excluded"]) for p in pts} == {("heldout_random_steps_01",)}
+    assert all(p["episodes"] == 1 for p in pts if p["tracking_input"] is not None)
+    front = next(p for p in pts if p["series"] == "optimum" and p["value"] == 1e3)
+    assert front["not_certified"] == [{"scenario": "heldout_random_steps_01@q_life=1e3", "reason": "solver failed"}]
+    alone = ageing_points(plan_run({"heldout": held["heldout"][:1]}, (1e8,), (1e3,), {"episode_steps": 100}),
+                          optimum_pool=OptimumPool(workers=0))
+    key = lambda p: (p["series"], p["policy"], p["value"])  # noqa: E731
+    assert {key(p): p["ageing"] for p in pts} == {key(p): p["ageing"] for p in alone}
 
 
 # ------------------------------------------------------------------ the command line

@@ -39,6 +39,11 @@ computed with it is a lower bound of the true excess; the supporting lines bound
 below (``front_ageing_lower``). The excess is also given as hours of rated life per 1000 h of
 operation (``excess_hours_per_1000h``).
 
+An episode whose optimum could not be computed at some ``Q_life`` (no plan: the solver failed) is
+left out of every series of its group (``excluded``), so that every point of a group is a mean
+over the same episodes; an optimum that only missed the gap tolerance keeps its plan (on the front)
+and is listed in ``not_certified``.
+
 Scenario groups (:func:`ageing_groups`): ``fig3`` (the paper's Fig. 3 episode: a constant 1-rad
 reference for 3000 s, N = 300 000) and ``heldout`` (the 20 held-out episodes of
 :mod:`train.evaluation.scenarios`).
@@ -308,10 +313,16 @@ def ageing_points(run: AgeingRun, *, optimum_pool: OptimumPool | None = None, pr
     return points
 
 
+def _episode(name: str) -> str:
+    """The episode of a scenario name (``heldout_sine_00@q_life=1e3`` → ``heldout_sine_00``)."""
+    return name.split("@")[0]
+
+
 def _rows_of(rows: list[dict[str, Any]], run: AgeingRun, group: str, policy: str, value: float,
-             q1_zero: bool = False) -> list[dict[str, Any]]:
+             q1_zero: bool = False, excluded: frozenset[str] = frozenset()) -> list[dict[str, Any]]:
     return [r for r in rows if r["policy"] == policy and run.group_of[r["scenario"]] == group
-            and run.weight_of[r["scenario"]] == value and (not q1_zero or r["scenario"].endswith("@q1=0"))]
+            and run.weight_of[r["scenario"]] == value and (not q1_zero or r["scenario"].endswith("@q1=0"))
+            and _episode(r["scenario"]) not in excluded]
 
 
 def _unavailable(rows: list[dict[str, Any]]) -> list[dict[str, str]]:
@@ -321,42 +332,42 @@ def _unavailable(rows: list[dict[str, Any]]) -> list[dict[str, str]]:
 
 def _group_points(run: AgeingRun, group: str, proxy_rows: list[dict[str, Any]], ageing_rows: list[dict[str, Any]],
                   optima: dict[str, Optimum], configs: dict[str, EnvConfig]) -> list[dict[str, Any]]:
-    """The points of one group (module docstring), in the order of :data:`SERIES`."""
+    """The points of one group (module docstring), in the order of :data:`SERIES`. An episode
+    whose optimum has no plan at some ``Q_life`` (the solver failed) is left out of every series
+    of the group (``excluded``), so that all points are means over the same episodes."""
+    ageing = [sc for sc in run.ageing if run.group_of[sc.name] == group]
+    missing = {sc.name: {"scenario": sc.name, "reason": optima[sc.name].reason or "no plan"} for sc in ageing
+               if optima[sc.name].reason or optima[sc.name].plan is None}
+    excluded = frozenset(_episode(sc.name) for sc in ageing if optima[sc.name].plan is None)
+    common = {"group": group, "excluded": sorted(excluded)}
     points = []
-    anchor = _rows_of(proxy_rows, run, group, "exact", 0.0, q1_zero=True)
+    anchor = _rows_of(proxy_rows, run, group, "exact", 0.0, q1_zero=True, excluded=excluded)
     ok = [r for r in anchor if r.get("J") is not None and not r.get("saturated_fraction") and not r.get("ended_early")]
     if ok and len(ok) == len(anchor):  # the exact LQT at Q1 = 0 is the optimum of Q_life = 0
         rows = [{**r, "J_star": r["J"], "J_ratio": 1.0, "J_star_gap": 0.0} for r in ok]
-        points.append({"group": group, "series": OPTIMUM, "policy": OPTIMUM, "weight": "Q_life", "value": 0.0,
+        points.append({**common, "series": OPTIMUM, "policy": OPTIMUM, "weight": "Q_life", "value": 0.0,
                        **_summary(rows, configs), "not_certified": [], "source": "exact LQT at Q1 = 0"})
     for q in run.q_life_grids[group]:
-        plans, missing, planless = [], [], False
-        for sc in run.ageing:
-            if run.group_of[sc.name] != group or run.weight_of[sc.name] != q:
-                continue
-            star = optima[sc.name]
-            if star.plan is not None:
-                plans.append({**star.plan, "scenario": sc.name, "J_star": star.J_star, "J_star_gap": star.gap,
-                              "J_ratio": ratio(star.upper_bound, star.J_star)})
-            planless = planless or star.plan is None
-            if star.reason or star.plan is None:
-                missing.append({"scenario": sc.name, "reason": star.reason or "no plan"})
-        # a mean over some of the episodes is no point of the group's front: none where one has no plan
-        pt = _summary([] if planless else plans, configs)
-        points.append({"group": group, "series": OPTIMUM, "policy": OPTIMUM, "weight": "Q_life", "value": q, **pt,
-                       "not_certified": missing, "source": "certified optimum"})
+        mine = [sc for sc in ageing if run.weight_of[sc.name] == q]
+        plans = [{**optima[sc.name].plan, "scenario": sc.name, "J_star": optima[sc.name].J_star,
+                  "J_star_gap": optima[sc.name].gap,
+                  "J_ratio": ratio(optima[sc.name].upper_bound, optima[sc.name].J_star)}
+                 for sc in mine if _episode(sc.name) not in excluded]
+        points.append({**common, "series": OPTIMUM, "policy": OPTIMUM, "weight": "Q_life", "value": q,
+                       **_summary(plans, configs), "not_certified": [missing[sc.name] for sc in mine if sc.name in missing],
+                       "source": "certified optimum"})
     for name in PROXY_POLICIES:
         for q in run.q1_grid:
-            rows = _rows_of(proxy_rows, run, group, name, q)
-            points.append({"group": group, "series": PROXY, "policy": name, "weight": "Q1", "value": q,
+            rows = _rows_of(proxy_rows, run, group, name, q, excluded=excluded)
+            points.append({**common, "series": PROXY, "policy": name, "weight": "Q1", "value": q,
                            **_summary(rows, configs), "unavailable": _unavailable(rows)})
     for p in run.ageing_policies:
         for q in run.q_life_grids[group]:
-            rows = _rows_of(ageing_rows, run, group, p.name, q)
-            points.append({"group": group, "series": MPC_SERIES, "policy": p.name, "weight": "Q_life", "value": q,
+            rows = _rows_of(ageing_rows, run, group, p.name, q, excluded=excluded)
+            points.append({**common, "series": MPC_SERIES, "policy": p.name, "weight": "Q_life", "value": q,
                            **_summary(rows, configs), "unavailable": _unavailable(rows)})
-    rows = _rows_of(proxy_rows, run, group, "classical", 0.0, q1_zero=True)
-    points.append({"group": group, "series": CLASSICAL, "policy": "classical", "weight": "Q1", "value": 0.0,
+    rows = _rows_of(proxy_rows, run, group, "classical", 0.0, q1_zero=True, excluded=excluded)
+    points.append({**common, "series": CLASSICAL, "policy": "classical", "weight": "Q1", "value": 0.0,
                    **_summary(rows, configs), "unavailable": _unavailable(rows)})
     return points
 

@@ -270,8 +270,11 @@ def _run_ageing(args: argparse.Namespace) -> int:
     _print_ageing(points)
     for p in points:
         for miss in p.get("not_certified", []):
-            print(f"pareto: no certified optimum for {miss['scenario']} ({miss['reason']}): the front's point at "
-                  f"Q_life = {p['value']:g} is left out")
+            print(f"pareto: no certified optimum for {miss['scenario']} ({miss['reason']})")
+    for g in dict.fromkeys(p["group"] for p in points):
+        excluded = next(p["excluded"] for p in points if p["group"] == g)
+        if excluded:
+            print(f"pareto: {g}: {', '.join(excluded)} left out of every series (an optimum without a plan)")
     print("wrote " + ", ".join(str(final / p.name) for p in paths))
     print_peak_memory("pareto")
     where = f"Ray at {args.address}, {workers} CPUs" if args.address else f"{workers} worker{'s' if workers > 1 else ''}"
