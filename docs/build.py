@@ -195,24 +195,21 @@ def pareto_ageing(folder: str) -> Callable[[Path], str]:
     return block
 
 
-#: The headline's proxy point: the exact LQT at the paper's Q1 = 1e8 on Fig. 3.
-AGEING_HEADLINE = ("fig3", "exact", 1e8)
+#: The headline's proxy point: the exact LQT at the paper's Q1 = 1e8 on the held-out episodes, on ``abs``.
+AGEING_HEADLINE = ("heldout", "exact", 1e8)
 
 
 def pareto_ageing_headline(root: Path) -> str:
-    """The headline sentence of the proxy's excess ageing (both thermal models)."""
+    """The headline sentence of the proxy's excess ageing (``abs``)."""
     group, policy, q1 = AGEING_HEADLINE
-    cells = []
-    for model in ("abs", "linear"):
-        e = _ageing_excess(read_json(root, f"pareto_ageing_{model}/pareto_ageing.json"), group, policy, q1)
-        if e is None or e["excess_ratio"] is None:
-            raise BlockError(f"pareto_ageing_{model}: no excess of the {policy} at Q1 = {_q1(q1)} on {group}")
-        cells.append((model, e))
-    (_, a), (_, lin) = cells
-    return (f"At equal tracking, the exact LQT tuned by the paper's proxy (Q1 = {_q1(q1)}) ages the winding "
-            f"insulation {fmt(a['excess_ratio'])} × as much as the ageing-optimal controller on Fig. 3's 3000-s hold "
-            f"(`abs` model; {fmt(lin['excess_ratio'])} × on the linear one): {fmt(a['life_hours_per_1000h'])} "
-            f"instead of {fmt(a['front_life_hours_per_1000h'])} hours of rated life per 1000 h of operation "
+    rec = read_json(root, "pareto_ageing_abs/pareto_ageing.json")
+    e = _ageing_excess(rec, group, policy, q1)
+    if e is None or e["excess_ratio"] is None:
+        raise BlockError(f"pareto_ageing_abs: no excess of the {policy} at Q1 = {_q1(q1)} on {group}")
+    return (f"At equal tracking, the exact LQT tuned by the paper's proxy (`Q1 = {_q1(q1)}`) ages the winding "
+            f"insulation {fmt(e['excess_ratio'])} × as much as the ageing-optimal controller on the held-out "
+            f"episodes (`abs` model): {fmt(e['life_hours_per_1000h'])} instead of "
+            f"{fmt(e['front_life_hours_per_1000h'])} hours of rated life per 1000 h of operation "
             f"(class F, 40 °C, 20 000 h).\n")
 
 
