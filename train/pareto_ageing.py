@@ -513,7 +513,7 @@ def plot_ageing(path: str | Path, points: Sequence[dict[str, Any]], title: str) 
         ax.set_title(f"{g} ({n} episode{'s' if n != 1 else ''}, {dur:g} s each; lower left is better)" if dur else g)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc="best")
-    fig.suptitle(title)
+    fig.suptitle(title, fontsize=12 if len(groups) > 1 else 9)  # one panel: the title's two lines fit its width
     fig.tight_layout()
     path = Path(path)
     atomic_save(path, lambda p: fig.savefig(p, dpi=100, format="png"), suffix=".png")
