@@ -39,9 +39,11 @@ def test_every_marker_names_a_generator():
 
 
 def _copy(tmp_path: Path) -> Path:
+    """The README and the committed outputs its blocks read, in ``tmp_path``."""
     shutil.copy(ROOT / "README.md", tmp_path / "README.md")
-    (tmp_path / "docs" / "results" / "compare_linear").mkdir(parents=True)
-    shutil.copy(ROOT / "docs/results/compare_linear/summary.csv", tmp_path / "docs/results/compare_linear/summary.csv")
+    for rel in ("docs/results/compare_linear/summary.csv", "docs/results/pareto_ageing_abs/pareto_ageing.json"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(ROOT / rel, tmp_path / rel)
     return tmp_path
 
 
