@@ -40,7 +40,7 @@ from .evaluation.protocol import RunConfigs, evaluate
 from .evaluation.scenarios import Scenario, q1_name
 from .io import atomic_save, atomic_write_text, write_json
 
-__all__ = ["DEFAULT_Q1_GRID", "OPTIMUM", "q1_label", "pareto_scenarios", "pareto_points", "plot_pareto", "write_points"]
+__all__ = ["DEFAULT_Q1_GRID", "OPTIMUM", "q1_label", "weight_labels", "pareto_scenarios", "pareto_points", "plot_pareto", "write_points"]
 
 DEFAULT_Q1_GRID = tuple(10.0**e for e in range(2, 11))
 #: The name of the optimum's points.
@@ -66,15 +66,25 @@ def pareto_scenarios(episodes: Sequence[Scenario], q1_grid: Sequence[float]) -> 
     Raises:
         UsageError: naming ``--q1``, if a value is given twice or two values would share a name.
     """
+    return [replace(ep, name=f"{ep.name}@q1={label}", group=f"q1={label}",
+                    env_kwargs={**ep.env_kwargs, "Q1": q}) for label, q in weight_labels(q1_grid).items()
+            for ep in episodes]
+
+
+def weight_labels(grid: Sequence[float], flag: str = "--q1") -> dict[str, float]:
+    """The grid's values by their names in scenario names (:func:`q1_label`), in order.
+
+    Raises:
+        UsageError: naming ``flag``, if a value is given twice or two values would share a name.
+    """
     labels: dict[str, float] = {}
-    for q in q1_grid:
+    for q in grid:
         label = q1_label(q)
         if label in labels:
             same = "is given twice" if labels[label] == float(q) else f"and {labels[label]!r} share the name {label!r}"
-            raise UsageError(f"--q1: {float(q)!r} {same}; give distinct values")
+            raise UsageError(f"{flag}: {float(q)!r} {same}; give distinct values")
         labels[label] = float(q)
-    return [replace(ep, name=f"{ep.name}@q1={label}", group=f"q1={label}",
-                    env_kwargs={**ep.env_kwargs, "Q1": q}) for label, q in labels.items() for ep in episodes]
+    return labels
 
 
 def _point(rows: list[dict[str, Any]], q1: float) -> dict[str, Any]:

@@ -65,14 +65,13 @@ from matplotlib.figure import Figure
 from ema_env.config import EnvConfig
 from ema_env.insulation import InsulationModel
 
-from .errors import UsageError
-from .evaluation.metrics import ratio
+from .evaluation.metrics import DEFAULT_INSULATION, insulation_for, ratio
 from .evaluation.optimum import Optimum, OptimumPool, episode_start
 from .evaluation.policies import limit_mpc, make_policies
 from .evaluation.protocol import RunConfigs, check_inputs, evaluate
 from .evaluation.scenarios import Scenario, heldout_scenarios, paper_scenarios
 from .io import atomic_save, atomic_write_text, write_json
-from .pareto import DEFAULT_Q1_GRID, q1_label
+from .pareto import DEFAULT_Q1_GRID, q1_label, weight_labels
 
 __all__ = ["DEFAULT_Q_LIFE_GRIDS", "DEFAULT_Q1_GRID", "GROUPS", "MPC_MAX_STEPS", "OPTIMUM", "PROXY", "SERIES",
            "AgeingRun", "ageing_groups", "fig3_episode", "q_life_scenarios", "plan_run", "episode_ageing",
@@ -97,8 +96,6 @@ SERIES = (OPTIMUM, PROXY, MPC_SERIES, CLASSICAL)
 PROXY_POLICIES = ("exact", "paper")
 #: The MPC runs on episodes of at most this many steps (Fig. 3's 300 000 would be one solve per step).
 MPC_MAX_STEPS = 30_000
-#: The insulation of the hours-of-rated-life axis (class F, 40 °C ambient, 20 000 h).
-INSULATION = InsulationModel()
 _HOURS_OF_OPERATION = 1000.0
 _FIELDS = ("tracking_input", "ageing", "life_hours", "life_hours_per_1000h", "duration_s", "J", "J_star",
            "J_ratio", "J_star_gap", "rmse", "peak_temperature", "episodes")
@@ -134,13 +131,7 @@ def ageing_groups(groups: Sequence[str] = GROUPS, heldout: int | None = None) ->
 def _weighted(episodes: Sequence[Scenario], grid: Sequence[float], key: str, flag: str, group: str,
               other: dict[str, float]) -> list[Scenario]:
     """Every episode at every value of ``key`` (``other``: the other weights, fixed)."""
-    labels: dict[str, float] = {}
-    for q in grid:
-        label = q1_label(q)
-        if label in labels:
-            same = "is given twice" if labels[label] == float(q) else f"and {labels[label]!r} share the name {label!r}"
-            raise UsageError(f"{flag}: {float(q)!r} {same}; give distinct values")
-        labels[label] = float(q)
+    labels = weight_labels(grid, flag)
     return [replace(ep, name=f"{ep.name}@{key.lower()}={label}", group=f"{group}:{key.lower()}={label}",
                     env_kwargs={**ep.env_kwargs, **other, key: q}) for label, q in labels.items() for ep in episodes]
 
@@ -208,11 +199,6 @@ def plan_run(groups: dict[str, list[Scenario]], q1_grid: Sequence[float] = DEFAU
                      mpc)
 
 
-def _insulation(config: EnvConfig) -> InsulationModel:
-    h = config.weights.life_halving
-    return INSULATION if h == INSULATION.halving else replace(INSULATION, halving=h)
-
-
 def episode_ageing(metrics: dict[str, Any], config: EnvConfig) -> float | None:
     """``Σ Δa_k`` (s at ambient) of an episode from its metrics
     (:func:`train.evaluation.metrics.episode_metrics` under ``config``): its ``ageing`` where the
@@ -223,10 +209,10 @@ def episode_ageing(metrics: dict[str, Any], config: EnvConfig) -> float | None:
         return float(metrics["ageing"])
     if metrics.get("life_consumed") is None:
         return None
-    return float(metrics["life_consumed"]) / float(_insulation(config).fraction_of_ambient_seconds(1.0))
+    return float(metrics["life_consumed"]) / float(insulation_for(config).fraction_of_ambient_seconds(1.0))
 
 
-def life_hours(ageing_s: float, insulation: InsulationModel = INSULATION) -> float:
+def life_hours(ageing_s: float, insulation: InsulationModel = DEFAULT_INSULATION) -> float:
     """Seconds at ambient as hours of rated life (the fraction of the rated life, times it)."""
     return float(insulation.fraction_of_ambient_seconds(ageing_s)) * insulation.reference_life_h
 
@@ -252,7 +238,7 @@ def _summary(rows: list[dict[str, Any]], configs: dict[str, EnvConfig]) -> dict[
         a = episode_ageing(r, cfg)
         seconds = float(r.get("steps") or cfg.episode_steps) * cfg.model.dt
         ageing.append(a)
-        hours.append(life_hours(a, _insulation(cfg)))
+        hours.append(life_hours(a, insulation_for(cfg)))
         per1000.append(hours[-1] * _HOURS_OF_OPERATION * 3600.0 / seconds)
         duration.append(seconds)
 

@@ -43,6 +43,13 @@ SUMMARY_METRICS = ("J_ratio", "J_ratio_exact", "J", "J_star_gap", "rmse", "peak_
                    "input_energy", "life_consumed", "saturated_fraction", "ended_early")
 
 
+def insulation_for(config: EnvConfig) -> InsulationModel:
+    """:data:`DEFAULT_INSULATION` with the configuration's ``life_halving``: the insulation its
+    ``life_consumed`` and ageing are measured with."""
+    h = config.weights.life_halving
+    return DEFAULT_INSULATION if h == DEFAULT_INSULATION.halving else replace(DEFAULT_INSULATION, halving=h)
+
+
 def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel | None = None) -> dict[str, float]:
     """The metrics of the module docstring for one episode run under ``config``. ``insulation``:
     default :data:`DEFAULT_INSULATION` with the configuration's ``life_halving``. With
@@ -55,8 +62,7 @@ def episode_metrics(ep: Episode, config: EnvConfig, insulation: InsulationModel 
     m = config.model
     T = ep.steps
     if insulation is None:
-        h = config.weights.life_halving
-        insulation = DEFAULT_INSULATION if h == DEFAULT_INSULATION.halving else replace(DEFAULT_INSULATION, halving=h)
+        insulation = insulation_for(config)
     J_tr = float(ep.tracking.sum()) + ep.terminal_tracking
     J_in = float(ep.input.sum())
     J_de = float(ep.degradation.sum()) + ep.terminal_degradation
