@@ -6,8 +6,9 @@ insulation ageing, the ageing-optimal front over ``Q_life`` beside the paper's p
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +93,56 @@ def register(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def _workers(args: argparse.Namespace) -> int:
+    """The workers of the run: ``--workers`` on this machine, or (``--address``) the Ray cluster's,
+    whose address must parse and answer before any work.
+
+    Raises:
+        UsageError: ``--workers`` with ``--address``, or an address no Ray head answers at.
+    """
+    if args.address is not None:
+        if args.workers is not None:
+            raise UsageError("--workers sizes the worker processes of this machine; with --address the grid runs as "
+                             "Ray tasks on the cluster's CPUs: give one of them")
+        check_ray_request(args.address, None)  # the address parses and a Ray head answers, before any work
+    return resolve_workers(args.workers)
+
+
+def _heldout(args: argparse.Namespace) -> list[Any]:
+    """The held-out episodes of the run: ``--quick``'s five, or the first ``--episodes`` (all 20).
+
+    Raises:
+        UsageError: ``--quick`` with ``--episodes``, or ``--episodes`` out of range.
+    """
+    held = heldout_scenarios()
+    if args.quick:
+        if args.episodes is not None:
+            raise UsageError("--quick sets the episodes; it cannot be combined with --episodes")
+        return [held[0], held[1], held[10], held[11], held[15]]
+    n = len(held) if args.episodes is None else args.episodes
+    if not 1 <= n <= len(held):
+        raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
+    return held[:n]
+
+
+def _grid(given: Any, default: tuple[float, ...], quick: bool) -> tuple[float, ...]:
+    """A grid of weights, sorted: the values given, else the default (every second value with ``--quick``)."""
+    return tuple(sorted(given if given else (default[::2] if quick else default)))
+
+
+@contextlib.contextmanager
+def _ray_session(args: argparse.Namespace) -> Iterator[None]:
+    """Connected to the Ray cluster of ``--address`` (if given) while the grid runs; shut down after."""
+    started = start_ray(args.address, None, threads=1) if args.address is not None else False
+    try:
+        yield
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+
+
 def run(args: argparse.Namespace) -> int:
     if args.objective == "ageing":
         return _run_ageing(args)
@@ -101,26 +152,10 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = "results/pareto"
     t0 = time.perf_counter()
-    if args.address is not None:
-        if args.workers is not None:
-            raise UsageError("--workers sizes the worker processes of this machine; with --address the grid runs as "
-                             "Ray tasks on the cluster's CPUs: give one of them")
-        check_ray_request(args.address, None)  # the address parses and a Ray head answers, before any work
-    workers = resolve_workers(args.workers)
+    workers = _workers(args)
     phases = Phases()
-    held = heldout_scenarios()
-    if args.quick:
-        if args.episodes is not None:
-            raise UsageError("--quick sets the episodes; it cannot be combined with --episodes")
-        episodes = [held[0], held[1], held[10], held[11], held[15]]
-        grid = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID[::2]
-    else:
-        n = len(held) if args.episodes is None else args.episodes
-        if not 1 <= n <= len(held):
-            raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
-        episodes = held[:n]
-        grid = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID
-    grid = tuple(sorted(grid))
+    episodes = _heldout(args)
+    grid = _grid(args.q1, DEFAULT_Q1_GRID, args.quick)
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
     if "Q1" in overrides:
         raise UsageError("--env-kwargs: Q1 is what the grid varies; give it with --q1")
@@ -132,15 +167,9 @@ def run(args: argparse.Namespace) -> int:
     with user_input("--env-kwargs"), phases("configs"):
         configs = check_inputs(pareto_scenarios(episodes, grid), policies, overrides)
     out = Path(args.out)
-    started = start_ray(args.address, None, threads=1) if args.address is not None else False
-    try:
+    with _ray_session(args):
         final, paths, points, workers = _run(args, episodes, policies, grid, overrides, configs, out, workers, phases,
                                              t0)
-    finally:
-        if started:
-            import ray
-
-            ray.shutdown()
     _print(points)
     for p in points:
         for miss in p.get("not_certified", []):
@@ -214,26 +243,12 @@ def _ageing_inputs(args: argparse.Namespace) -> tuple[dict[str, list[Any]], tupl
         if value is not None:
             raise UsageError(f"{flag} does not apply to --objective ageing: its series are fixed (the optimum and the "
                              "MPC over Q_life, the exact LQT and the paper's recursion over Q1, the classical tracker)")
-    held = heldout_scenarios()
-    if args.quick:
-        if args.episodes is not None:
-            raise UsageError("--quick sets the episodes; it cannot be combined with --episodes")
-        episodes = [held[0], held[1], held[10], held[11], held[15]]
-        q1 = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID[::2]
-        q_life = {g: tuple(args.q_life) if args.q_life else grid[::2] for g, grid in DEFAULT_Q_LIFE_GRIDS.items()}
-        names = args.groups or ["heldout"]
-    else:
-        n = len(held) if args.episodes is None else args.episodes
-        if not 1 <= n <= len(held):
-            raise UsageError(f"--episodes must be in [1, {len(held)}], got {n}")
-        episodes = held[:n]
-        q1 = tuple(args.q1) if args.q1 else DEFAULT_Q1_GRID
-        q_life = {g: tuple(args.q_life) if args.q_life else grid for g, grid in DEFAULT_Q_LIFE_GRIDS.items()}
-        names = args.groups or list(AGEING_GROUPS)
-    q1 = tuple(sorted(q1))
+    episodes = _heldout(args)
+    q1 = _grid(args.q1, DEFAULT_Q1_GRID, args.quick)
+    names = args.groups or (["heldout"] if args.quick else list(AGEING_GROUPS))
     pareto_scenarios(episodes[:1], q1)  # two values under one name: refused naming --q1
     groups = {g: [fig3_episode()] if g == "fig3" else episodes for g in AGEING_GROUPS if g in names}
-    grids = {g: tuple(sorted(q_life[g])) for g in groups}
+    grids = {g: _grid(args.q_life, DEFAULT_Q_LIFE_GRIDS[g], args.quick) for g in groups}
     for grid in grids.values():
         q_life_scenarios(episodes[:1], grid)  # … naming --q-life
     return groups, q1, grids
@@ -244,12 +259,7 @@ def _run_ageing(args: argparse.Namespace) -> int:
     from ..pareto_ageing import plan_run
 
     t0 = time.perf_counter()
-    if args.address is not None:
-        if args.workers is not None:
-            raise UsageError("--workers sizes the worker processes of this machine; with --address the grid runs as "
-                             "Ray tasks on the cluster's CPUs: give one of them")
-        check_ray_request(args.address, None)
-    workers = resolve_workers(args.workers)
+    workers = _workers(args)
     phases = Phases()
     groups, q1, q_life = _ageing_inputs(args)
     overrides = parse_key_values(args.env_kwargs, "--env-kwargs")
@@ -259,14 +269,8 @@ def _run_ageing(args: argparse.Namespace) -> int:
     with user_input("--env-kwargs"), phases("configs"):
         run = plan_run(groups, q1, q_life, overrides)
     args.out = args.out or "results/pareto_ageing"
-    started = start_ray(args.address, None, threads=1) if args.address is not None else False
-    try:
+    with _ray_session(args):
         final, paths, points, workers = _ageing_files(args, run, workers, phases, t0)
-    finally:
-        if started:
-            import ray
-
-            ray.shutdown()
     _print_ageing(points)
     for p in points:
         for miss in p.get("not_certified", []):
