@@ -366,12 +366,7 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
     W = Kw.shape[1]
     timed_gain = K.shape[1] > 1
     timed_f = f.shape[1] > 1
-    active = np.ones(m, dtype=np.bool_)
-    a = np.zeros(m)
-    state = np.empty((m, 6))
-    fout = np.empty((N_FLOAT_OUT, m))
-    bout = np.empty((N_BOOL_OUT, m), dtype=np.bool_)
-    code = np.empty(m, dtype=np.int8)
+    active, a, state, fout, bout, code = _scratch(m)
     left = _start_rows(w, k, N, active, Z, phi, steps, codes)
     cur, other = w, nxt
     t = 0
@@ -427,12 +422,7 @@ def linear_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, 
     N = int(par[P_N])
     D = Wo.shape[1]
     norm = mean.size > 0
-    active = np.ones(m, dtype=np.bool_)
-    a = np.zeros(m)
-    state = np.empty((m, 6))
-    fout = np.empty((N_FLOAT_OUT, m))
-    bout = np.empty((N_BOOL_OUT, m), dtype=np.bool_)
-    code = np.empty(m, dtype=np.int8)
+    active, a, state, fout, bout, code = _scratch(m)
     left = _start_rows(w, k, N, active, Z, phi, steps, codes)
     cur, other = w, nxt
     t = 0
@@ -464,6 +454,14 @@ def linear_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, 
         t += 1
     _final_into(w, cur, t)
     return t
+
+
+@nb.njit(cache=True)
+def _scratch(m):  # pragma: no cover - compiled
+    """The per-sample buffers of a rollout kernel over ``m`` rows: ``active`` (all), the actions and
+    :func:`step_rows`' outputs (``state``, ``fout``, ``bout``, ``code``)."""
+    return (np.ones(m, dtype=np.bool_), np.zeros(m), np.empty((m, 6)), np.empty((N_FLOAT_OUT, m)),
+            np.empty((N_BOOL_OUT, m), dtype=np.bool_), np.empty(m, dtype=np.int8))
 
 
 @nb.njit(cache=True)
