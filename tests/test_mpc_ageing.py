@@ -111,11 +111,11 @@ LINEAR = dict(thermal_model="linear", episode_steps=200, reference="random_steps
               terminal_cost=True, Q1=1e8)
 
 
-@pytest.mark.parametrize("q_life", [1e7, 1e9])
+@pytest.mark.parametrize("q_life", [0.0, 1e7, 1e9])
 def test_linear_closed_loop_equals_the_optimum_with_ageing(q_life):
     """A 30-step window with the ``"tail"`` terminal (the ageing after the horizon priced by the
     linear model's value function) costs the whole episode's optimum, and so does the full
-    horizon; at ``Q_life = 1e9`` the optimum "cools" the winding below ambient (negative ageing,
+    horizon (at ``Q_life = 0`` too: the paper's cost, where the expansion is off); at ``Q_life = 1e9`` the optimum "cools" the winding below ambient (negative ageing,
     ``J < 0``), which a controller that ignored the term could not find (the same MPC planning
     without it costs 1.020 × J* at 1e7 and J = +7.2e6 against J* = −1.3e7 at 1e9)."""
     kw = {**LINEAR, "Q_life": q_life}
@@ -173,23 +173,11 @@ def test_abs_mpc_with_ageing_ages_less_and_costs_less_than_without():
     assert J_age < J_blind
 
 
-def test_zero_q_life_closed_loop_as_before():
-    """``Q_life = 0``: the closed-loop cost is the one the controller had before the ageing term
-    existed (recorded with that code, same episodes): to the bit on the linear model; on the abs
-    model to 1e-6 (an unsettled step is now solved by its nearly consistent plan, not OSQP)."""
-    before = {"abs": 72056.62516400749, "linear": 70485.13355255082}
-    for tm, J_before in before.items():
-        kw = dict(thermal_model=tm, episode_steps=400, reference="random_steps", initial_state="random",
-                  terminal_cost=True, Q1=1e9)
-        J, _, _ = env_rollout(kw, 3, horizon=40)
-        assert J == pytest.approx(J_before, rel=1e-6 if tm == "abs" else 1e-12)
-
-
 HELDOUT_SINE = dict(episode_steps=3000, initial_state="random", terminal_cost=True, reference="sine",
                     reference_kwargs={"amplitude": 0.611, "period": 16.1645}, thermal_model="abs")
 
 
-@pytest.mark.parametrize("q1, q_life, tol", [(1e8, 1e4, 1.01), (0.0, 10.0, 1.002), (0.0, 1e3, 1.002)])
+@pytest.mark.parametrize("q1, q_life, tol", [(1e8, 0.0, 1.01), (1e8, 1e4, 1.01), (0.0, 10.0, 1.002), (0.0, 1e3, 1.002)])
 def test_abs_mpc_with_ageing_near_the_certified_optimum(q1, q_life, tol):
     """A held-out sine episode of the abs model (seed and kwargs of ``heldout_sine_00``): the MPC's
     closed-loop cost with the ageing term (env rollout) is above the certified lower bound and
