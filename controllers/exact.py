@@ -51,7 +51,9 @@ __all__ = [
 
 
 def _contig(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float64)
+    """A writable C-contiguous float64 copy: the one array type the kernels are compiled for (a
+    read-only array is another type to numba, hence another compilation)."""
+    return np.array(a, dtype=np.float64, order="C")
 
 
 def riccati_gains(lq: AugmentedLQ, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -625,6 +625,7 @@ class MPCController:
     def _control_row_riccati(self, row: _Row, k: int, h: int, kind: str, rr: np.ndarray, z: np.ndarray
                              ) -> tuple[float, int, bool]:
         """The horizon QP by :func:`controllers._kernels.mpc_plan`: ``(u_0, passes, converged)``."""
+        z = np.array(z, dtype=np.float64)  # (writable: the kernels' one array type, as _tail_values passes it)
         Ps, vs, Ks, fs, U, Z, g, E, b, qc, Kh, pi, wd = self._workspace(h)
         np.multiply(rr[:h, None], self._qc_unit[None, :], out=qc)
         if kind == "tail":

@@ -51,7 +51,14 @@ class PaperBlocks:
 
 
 def _c(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float64)
+    """A writable C-contiguous float64 copy: the one array type the kernels are compiled for (a
+    read-only array is another type to numba, hence another compilation)."""
+    return np.array(a, dtype=np.float64, order="C")
+
+
+def _blocks(pb: PaperBlocks) -> tuple[np.ndarray, ...]:
+    """``A1 … A4, B1, Qx, Q1, R`` of ``pb`` as the kernels take them (:func:`_c`)."""
+    return tuple(_c(x) for x in (pb.A1, pb.A2, pb.A3, pb.A4, pb.B1, pb.Qx, pb.Q1, pb.R))
 
 
 def paper_blocks(model: EMAModel, weights: CostWeights) -> PaperBlocks:
@@ -92,7 +99,7 @@ def paper_design(model: EMAModel, weights: CostWeights, reference: np.ndarray) -
     Kx = np.empty((N, m, n))
     Kd = np.empty((N, m, l))
     ff = np.empty((N, m))
-    _kernels.paper_recursion(pb.A1, pb.A2, pb.A3, pb.A4, pb.B1, pb.Qx, pb.Q1, pb.R, pb.S_N, pb.P_N,
+    _kernels.paper_recursion(*_blocks(pb), _c(pb.S_N), _c(pb.P_N),
                              q, v_N, Kx, Kd, ff)
     return LQDesign(K=np.concatenate([Kx, Kd], axis=2), f=ff, meta={"method": "paper", "horizon": "finite"})
 
@@ -115,10 +122,10 @@ def paper_steady_state(
     Kd = np.empty((chunk, m, l))
     ff = np.empty((chunk, m))
     S, P = pb.S_N, pb.P_N
+    blocks = _blocks(pb)
     done = 0
     while done < max_steps:
-        S_new, P_new, _ = _kernels.paper_recursion(pb.A1, pb.A2, pb.A3, pb.A4, pb.B1, pb.Qx, pb.Q1, pb.R,
-                                                   _c(S), _c(P), q, zero_v, Kx, Kd, ff)
+        S_new, P_new, _ = _kernels.paper_recursion(*blocks, _c(S), _c(P), q, zero_v, Kx, Kd, ff)
         done += chunk
         dS = np.linalg.norm(S_new - S) / max(np.linalg.norm(S_new), 1e-300)
         dP = np.linalg.norm(P_new - P) / max(np.linalg.norm(P_new), 1e-300)
@@ -145,6 +152,6 @@ def paper_steady_state_design(model: EMAModel, weights: CostWeights, reference: 
     Kv = np.linalg.solve(pb.R + pb.B1.T @ S @ pb.B1, pb.B1.T)
     f = np.empty((q.shape[0], pb.B1.shape[1]))
     rho = np.zeros(q.shape[0])
-    _kernels.feedforward(pb.A1, pb.B1, _c(Keff[None]), _c(Kv[None]), q, rho, v_N, 0.0, f)
+    _kernels.feedforward(_c(pb.A1), _c(pb.B1), _c(Keff[None]), _c(Kv[None]), q, rho, v_N, 0.0, f)
     K = np.concatenate([Kx, Kd], axis=1)[None]
     return LQDesign(K=_c(K), f=f, meta={"method": "paper", "horizon": "infinite"})
