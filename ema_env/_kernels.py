@@ -76,21 +76,21 @@ def plant_arrays(config: Any) -> tuple:
 
 @nb.njit(cache=True, fastmath={"contract"})
 def _plant_rows(w, uin, row, ABT, nxt):  # pragma: no cover - compiled
-    """``nxt[:, :6] = [w[:, :6], uin[row]] · ABT``: per entry a multiply-add chain from zero over the 7
-    inputs in order, vectorised over the rows (columns of the column-major buffers)."""
-    n = w.shape[0]
+    """``nxt[:6, :] = [w[:6, :], uin[row]] · ABT``: per entry a multiply-add chain from zero over the 7
+    inputs in order, vectorised over the rows (the buffers' columns)."""
+    n = w.shape[1]
     for j in range(6):
         c0, c1, c2, c3, c4, c5, c6 = ABT[0, j], ABT[1, j], ABT[2, j], ABT[3, j], ABT[4, j], ABT[5, j], ABT[6, j]
         for i in range(n):
             s = 0.0
-            s += w[i, 0] * c0
-            s += w[i, 1] * c1
-            s += w[i, 2] * c2
-            s += w[i, 3] * c3
-            s += w[i, 4] * c4
-            s += w[i, 5] * c5
+            s += w[0, i] * c0
+            s += w[1, i] * c1
+            s += w[2, i] * c2
+            s += w[3, i] * c3
+            s += w[4, i] * c4
+            s += w[5, i] * c5
             s += uin[row, i] * c6
-            nxt[i, j] = s
+            nxt[j, i] = s
 
 
 @nb.njit(cache=True, fastmath={"contract"})
@@ -111,7 +111,7 @@ def _abs_heat(w, i, u, IX, IW):  # pragma: no cover - compiled
     """``Σ_j |i_m(s_j)| IW[j]`` of row ``i`` in four interleaved partial sums ``(s_0 + s_2) + (s_1 + s_3)``."""
     S = IW.size
     a0 = a1 = a2 = a3 = 0.0
-    x0, x1, x2, x3, x4 = w[i, 0], w[i, 1], w[i, 2], w[i, 3], w[i, 4]
+    x0, x1, x2, x3, x4 = w[0, i], w[1, i], w[2, i], w[3, i], w[4, i]
     j = 0
     while j + 4 <= S:
         a0 += abs(_node_current(x0, x1, x2, x3, x4, u, IX, j)) * IW[j]
@@ -128,7 +128,7 @@ def _abs_heat(w, i, u, IX, IW):  # pragma: no cover - compiled
 @nb.njit(cache=True, fastmath={"contract"})
 def _plant_row(w, i, uin, row, ABT, nxt):  # pragma: no cover - compiled
     """Row ``i`` of :func:`_plant_rows` (the same chains, the six of the row interleaved)."""
-    x0, x1, x2, x3, x4, x5, u = w[i, 0], w[i, 1], w[i, 2], w[i, 3], w[i, 4], w[i, 5], uin[row, i]
+    x0, x1, x2, x3, x4, x5, u = w[0, i], w[1, i], w[2, i], w[3, i], w[4, i], w[5, i], uin[row, i]
     for j in range(6):
         s = 0.0
         s += x0 * ABT[0, j]
@@ -138,20 +138,20 @@ def _plant_row(w, i, uin, row, ABT, nxt):  # pragma: no cover - compiled
         s += x4 * ABT[4, j]
         s += x5 * ABT[5, j]
         s += u * ABT[6, j]
-        nxt[i, j] = s
+        nxt[j, i] = s
 
 
 @nb.njit(cache=True)
 def _quadratic(W, z, i, track, out_index, r):  # pragma: no cover - compiled
-    """The tracking term of row ``i`` of ``z``: ``(W e) e`` with ``e = z[i, out_index] − r``, or
+    """The tracking term of row ``i`` of ``z``: ``(W e) e`` with ``e = z[out_index, i] − r``, or
     ``xᵀ W x`` (regulator)."""
     if track:
-        e = z[i, out_index] - r
+        e = z[out_index, i] - r
         return W[0, 0] * e * e
     s = 0.0
     for p in range(5):
         for q in range(5):
-            s += z[i, p] * W[p, q] * z[i, q]
+            s += z[p, i] * W[p, q] * z[q, i]
     return s
 
 
@@ -161,21 +161,21 @@ def termination_code(z, i, bound, d_fail):  # pragma: no cover - compiled
     or 3 (non-finite state), the codes of :data:`ema_env.batched.REASONS`."""
     out = False
     for j in range(6):
-        if not abs(z[i, j]) <= bound[j]:  # (NaN too)
+        if not abs(z[j, i]) <= bound[j]:  # (NaN too)
             out = True
     if not out:
         return 0
     for j in range(6):
-        if not np.isfinite(z[i, j]):
+        if not np.isfinite(z[j, i]):
             return 3
-    return 2 if z[i, 5] > d_fail else 1
+    return 2 if z[5, i] > d_fail else 1
 
 
 @nb.njit(cache=True, fastmath={"contract"})
 def _terminal_dd(z, i, E):  # pragma: no cover - compiled
     s = 0.0
     for j in range(6):
-        s += z[i, j] * E[j]
+        s += z[j, i] * E[j]
     return s
 
 
@@ -222,7 +222,9 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
         a: normalised actions (n,), clipped here to [-1, 1] and scaled by the action limit.
         active: (n,) booleans, or an empty array for all rows. Inactive rows keep their state and
             window, do not advance ``k`` and get zero utility.
-        w, nxt: the current and next buffers ``[z, r_k … r_{k+H}(, log10 Q1)]`` (n, width).
+        w, nxt: the current and next buffers, column ``i`` row ``i``'s ``[z, r_k … r_{k+H}(, log10 Q1)]``
+            (width, n), C-contiguous: the transpose of the batch's column-major (n, width) buffer (one
+            array type to numba for any n, 1 included).
         k: (n,) steps, advanced in place. refs_t: references (N + 1 + H, n). q1, p_n: the rows'
             ``Q1`` and ``P̄_N``. proc_t: process noise (N, 2, n), or an empty array.
         par … bound: :func:`plant_arrays`.
@@ -235,7 +237,7 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
     # (Array arguments are passed to helpers only where the work is large or rare: a call with
     # arrays costs reference counts, which a small batch would feel.)
     n = a.size
-    width = w.shape[1]
+    width = w.shape[0]
     H1 = int(par[P_H1])
     N = int(par[P_N])
     limit, r_w, a4 = par[P_LIMIT], par[P_R], par[P_A4]
@@ -250,23 +252,23 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
             u, clipped = _clip_input(a[i], limit)
             fout[F_U, i] = u
             bout[B_CLIPPED, i] = clipped
-            fout[F_REFERENCE, i] = w[i, 6]
+            fout[F_REFERENCE, i] = w[6, i]
             fout[F_INPUT_APPLIED, i] = u + proc_t[min(k[i], N - 1), 0, i] if noisy else u
         _plant_rows(w, fout, F_INPUT_APPLIED, ABT, nxt)
         if heat:  # "abs": d from the quadrature (the plant part is exact as above, A2 = 0)
             for i in range(n):
-                nxt[i, 5] = a4 * w[i, 5] + _abs_heat(w, i, fout[F_INPUT_APPLIED, i], IX, IW)
+                nxt[5, i] = a4 * w[5, i] + _abs_heat(w, i, fout[F_INPUT_APPLIED, i], IX, IW)
         if noisy:  # the winding's disturbance w_d,k
             for i in range(n):
-                nxt[i, 5] += proc_t[min(k[i], N - 1), 1, i]
+                nxt[5, i] += proc_t[min(k[i], N - 1), 1, i]
         for i in range(n):
             if track:
-                e = w[i, out_index] - w[i, 6]
+                e = w[out_index, i] - w[6, i]
                 err = q00 * e * e
             else:
-                err = _quadratic(Q, w, i, False, out_index, 0.0)
-            dd = nxt[i, 5] - w[i, 5]
-            age = dt * math.expm1(age_c * nxt[i, 5])
+                err = _quadratic(Q, w, i, track, out_index, 0.0)  # (track is false here)
+            dd = nxt[5, i] - w[5, i]
+            age = dt * math.expm1(age_c * nxt[5, i])
             inp, deg, U = _utility(err, fout[F_U, i], dd, r_w, q1[i], age, q_life)
             fout[F_AGEING, i], fout[F_AGEING_COST, i] = age, q_life * age
             fout[F_TRACKING, i], fout[F_INPUT, i], fout[F_DEGRADATION, i] = err, inp, deg
@@ -276,20 +278,20 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
             u, clipped = _clip_input(a[i], limit)
             fout[F_U, i] = u
             bout[B_CLIPPED, i] = clipped
-            fout[F_REFERENCE, i] = w[i, 6]
+            fout[F_REFERENCE, i] = w[6, i]
             fout[F_INPUT_APPLIED, i] = u + proc_t[min(k[i], N - 1), 0, i] if noisy else u
             _plant_row(w, i, fout, F_INPUT_APPLIED, ABT, nxt)
             if heat:
-                nxt[i, 5] = a4 * w[i, 5] + _abs_heat(w, i, fout[F_INPUT_APPLIED, i], IX, IW)
+                nxt[5, i] = a4 * w[5, i] + _abs_heat(w, i, fout[F_INPUT_APPLIED, i], IX, IW)
             if noisy:
-                nxt[i, 5] += proc_t[min(k[i], N - 1), 1, i]
+                nxt[5, i] += proc_t[min(k[i], N - 1), 1, i]
             if track:
-                e = w[i, out_index] - w[i, 6]
+                e = w[out_index, i] - w[6, i]
                 err = q00 * e * e
             else:
-                err = _quadratic(Q, w, i, False, out_index, 0.0)
-            dd = nxt[i, 5] - w[i, 5]
-            age = dt * math.expm1(age_c * nxt[i, 5])
+                err = _quadratic(Q, w, i, track, out_index, 0.0)  # (track is false here)
+            dd = nxt[5, i] - w[5, i]
+            age = dt * math.expm1(age_c * nxt[5, i])
             inp, deg, U = _utility(err, u, dd, r_w, q1[i], age, q_life)
             fout[F_AGEING, i], fout[F_AGEING_COST, i] = age, q_life * age
             fout[F_TRACKING, i], fout[F_INPUT, i], fout[F_DEGRADATION, i] = err, inp, deg
@@ -307,21 +309,21 @@ def step_rows(a, active, w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q
                 fout[F_AGEING, i] = fout[F_AGEING_COST, i] = 0.0
                 fout[F_REWARD, i] = -0.0
                 for c in range(width):
-                    nxt[i, c] = w[i, c]
+                    nxt[c, i] = w[c, i]
     for i in range(n):  # the step counter and the next reference window
         if all_rows or active[i]:
             k[i] += 1
             for c in range(H1):
-                nxt[i, 6 + c] = refs_t[k[i] + c, i]
+                nxt[6 + c, i] = refs_t[k[i] + c, i]
     for c in range(6 + H1, width):  # (log10 Q1 of the episode)
         for i in range(n):
-            nxt[i, c] = w[i, c]
+            nxt[c, i] = w[c, i]
     for i in range(n):  # the envelope test, vectorised over the rows; the reason below where outside
         code[i] = 0
     for j in range(6):
         bj = bound[j]
         for i in range(n):
-            v = nxt[i, j]
+            v = nxt[j, i]
             state[i, j] = v
             if not abs(v) <= bj:  # (NaN too)
                 code[i] = 1
@@ -360,7 +362,7 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
     row took; ``codes`` (m,) its termination code (0: not terminated). The final buffer is left
     in ``w``. ``round32``: round each action to float32 (as an SB3-style ``predict`` returns it).
     """
-    m = w.shape[0]
+    m = w.shape[1]
     N = int(par[P_N])
     limit = par[P_LIMIT]
     W = Kw.shape[1]
@@ -379,12 +381,12 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
             kg = k[j] if timed_gain else 0
             s = 0.0
             for c in range(6):
-                s += K[g, kg, c] * cur[j, c]
+                s += K[g, kg, c] * cur[c, j]
             uj = f[j, k[j] if timed_f else 0] - s
             if W > 0:
                 s = 0.0
                 for c in range(W):
-                    s += Kw[g, c] * cur[j, 6 + c]
+                    s += Kw[g, c] * cur[6 + c, j]
                 uj = uj - s
             aj = uj / limit
             if round32:
@@ -399,28 +401,43 @@ def affine_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N,
     return t
 
 
-#: ``post`` codes of :func:`linear_policy_rollout`: the network's output as it is, clipped to the
+#: ``post`` codes of :func:`network_policy_rollout`: the network's output as it is, clipped to the
 #: action bounds, or squashed by ``tanh``.
 POST_NONE, POST_CLIP, POST_TANH = 0, 1, 2
+#: Activation codes of a layer of :func:`network_policy_rollout`: none, ``max(y, 0)``, ``tanh``.
+ACT_NONE, ACT_RELU, ACT_TANH = 0, 1, 2
+#: Columns of the ``layers`` table of :func:`network_policy_rollout`.
+L_IN, L_OUT, L_W, L_B, L_ACT = 0, 1, 2, 3, 4
 
 
 @nb.njit(cache=True)
-def linear_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N, E, bound,
-                          Wo, bo, gain_rows, mean, std, clip_obs, round32, post, low, high, T,
-                          Z, U, terms, phi, steps, codes):  # pragma: no cover - compiled
+def network_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, Q, S_N, E, bound,
+                           net, layers, set_size, gain_rows, mean, std, clip_obs, round32, post, low, high, T,
+                           Z, U, terms, phi, steps, codes):  # pragma: no cover - compiled
     """Up to ``T`` samples of the ``m`` rows of the buffers ``w``/``nxt`` (as :func:`affine_rollout`),
-    row ``j`` acting by a linear policy on its observation ``o = w[j]`` (``[z, r_k … r_{k+H}(, log10 Q1)]``):
+    row ``j`` acting by a feed-forward network on its observation ``o = w[:, j]``
+    (``[z, r_k … r_{k+H}(, log10 Q1)]``, its first ``D = layers[0, L_IN]`` entries):
 
         x_c = float32(o_c) (if ``round32``),  x_c = clip((x_c − mean_c) / std_c, ±clip_obs) (if ``mean``),
-        a_j = post(bo[g] + Σ_c Wo[g, c] x_c),   g = gain_rows[j],
+        h⁰ = x,   hˡ⁺¹_o = act_l(Σ_c W_l[o, c] hˡ_c + b_l[o])   (a multiply-add chain from zero, then the bias),
+        a_j = post(h^L_0),
 
     ``post``: :data:`POST_NONE`, :data:`POST_CLIP` (to ``[low, high]``) or :data:`POST_TANH`; the
-    env then clips ``a`` to [-1, 1]. ``mean``/``std`` empty: no normalisation. Outputs as
+    env then clips ``a`` to [-1, 1]. ``mean``/``std`` empty: no normalisation. Layer ``l`` is row
+    ``l`` of ``layers``: its widths ``L_IN``, ``L_OUT``, the offsets of ``W_l`` (row-major, out × in)
+    and ``b_l`` in ``net``, and its activation (:data:`ACT_NONE`, :data:`ACT_RELU`,
+    :data:`ACT_TANH`); row ``j`` reads the weight set ``g = gain_rows[j]``, at ``g · set_size`` in
+    ``net`` (a linear policy with gains per row: one layer, one set per row). Outputs as
     :func:`affine_rollout`.
     """
-    m = w.shape[0]
+    m = w.shape[1]
     N = int(par[P_N])
-    D = Wo.shape[1]
+    L = layers.shape[0]
+    D = layers[0, L_IN]
+    widest = D
+    for ell in range(L):
+        widest = max(widest, layers[ell, L_OUT])
+    h = np.empty((2, widest))
     norm = mean.size > 0
     active, a, state, fout, bout, code = _scratch(m)
     left = _start_rows(w, k, N, active, Z, phi, steps, codes)
@@ -431,17 +448,32 @@ def linear_policy_rollout(w, nxt, k, refs_t, q1, p_n, proc_t, par, ABT, IX, IW, 
             if not active[j]:
                 a[j] = 0.0
                 continue
-            g = gain_rows[j]
-            s = 0.0
+            base = gain_rows[j] * set_size
             for c in range(D):
-                x = cur[j, c]
+                x = cur[c, j]
                 if round32:
                     x = np.float64(np.float32(x))
                 if norm:
                     x = (x - mean[c]) / std[c]
                     x = -clip_obs if x < -clip_obs else (clip_obs if x > clip_obs else x)
-                s += Wo[g, c] * x
-            y = s + bo[g]
+                h[0, c] = x
+            src = 0
+            for ell in range(L):
+                n_in, n_out = layers[ell, L_IN], layers[ell, L_OUT]
+                wo, bo, act = base + layers[ell, L_W], base + layers[ell, L_B], layers[ell, L_ACT]
+                for o in range(n_out):
+                    s = 0.0
+                    row = wo + o * n_in
+                    for c in range(n_in):
+                        s += net[row + c] * h[src, c]
+                    y = s + net[bo + o]
+                    if act == ACT_RELU:
+                        y = 0.0 if y < 0.0 else y  # (NaN stays NaN, as with np.maximum)
+                    elif act == ACT_TANH:
+                        y = np.tanh(y)
+                    h[1 - src, o] = y
+                src = 1 - src
+            y = h[src, 0]
             if post == POST_TANH:
                 y = np.tanh(y)
             elif post == POST_CLIP:
@@ -468,22 +500,22 @@ def _scratch(m):  # pragma: no cover - compiled
 def _final_into(w, cur, t):  # pragma: no cover - compiled
     """The final buffer ``cur`` into ``w`` after ``t`` samples (after an odd count they differ)."""
     if t % 2 == 1:
-        for j in range(w.shape[0]):
-            for c in range(w.shape[1]):
-                w[j, c] = cur[j, c]
+        for j in range(w.shape[1]):
+            for c in range(w.shape[0]):
+                w[c, j] = cur[c, j]
 
 
 @nb.njit(cache=True)
 def _start_rows(w, k, N, active, Z, phi, steps, codes):  # pragma: no cover - compiled
     """The outputs' initial entries; rows already at ``N`` inactive. Returns the rows left to run."""
     left = 0
-    for j in range(w.shape[0]):
+    for j in range(w.shape[1]):
         steps[j] = 0
         codes[j] = 0
         phi[0, j] = 0.0
         phi[1, j] = 0.0
         for c in range(6):
-            Z[0, j, c] = w[j, c]
+            Z[0, j, c] = w[c, j]
         if k[j] >= N:
             active[j] = False
         else:

@@ -12,6 +12,7 @@ step.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,7 +24,7 @@ from .config import EnvConfig, episode_bytes
 from .sensors import SENSOR_NAMES
 from .validate import integer, memory
 
-__all__ = ["AffineRollout", "BatchedEMA", "check_num_envs", "parse_batch_actions", "run_affine", "run_linear_policy"]
+__all__ = ["AffineRollout", "BatchedEMA", "check_num_envs", "parse_batch_actions", "run_affine", "run_linear_policy", "run_network_policy"]
 
 REASONS = np.array(["", "envelope", "winding_failure", "non_finite_state"], dtype=object)
 _ALL = np.zeros(0, dtype=np.bool_)  # the kernels' "every row is active"
@@ -231,7 +232,7 @@ class BatchedEMA:
         bout = np.empty((_kernels.N_BOOL_OUT, n), dtype=np.bool_)
         code = np.empty(n, dtype=np.int8)
         state = np.empty((n, 6))  # (row-major, as the compiled rollouts pass it: one specialisation of step_rows)
-        any_code, any_last = _kernels.step_rows(a, act, self._w, self._w_next, self.k, self._refs_t, self._q1,
+        any_code, any_last = _kernels.step_rows(a, act, self._w.T, self._w_next.T, self.k, self._refs_t, self._q1,
                                                 self._pn, self._proc_k, *self._plant, state, fout, bout, code)
         self._w, self._w_next = self._w_next, self._w
         terminated, truncated = bout[_kernels.B_TERMINATED], bout[_kernels.B_TRUNCATED]
@@ -415,7 +416,7 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
     pn = core._pn[idx].copy()
     proc = core._proc_k if core._proc_t is None or every else np.ascontiguousarray(core._proc_t[:, :, idx])
     out = _rollout_outputs(T, m)
-    t = _kernels.affine_rollout(w, nxt, k, refs_t, q1, pn, proc, *core._plant, K, g, f, Kw, T,
+    t = _kernels.affine_rollout(w.T, nxt.T, k, refs_t, q1, pn, proc, *core._plant, K, g, f, Kw, T,
                                 dtype == np.float32, *out)
     core._w[idx] = w
     core.k[idx] = k
@@ -425,24 +426,31 @@ def run_affine(core: BatchedEMA, K: Any, f: Any, Kw: Any = None, *, rows: Any = 
 
 
 POSTS = {"none": _kernels.POST_NONE, "clip": _kernels.POST_CLIP, "tanh": _kernels.POST_TANH}
+#: The activations of a layer of :func:`run_network_policy`.
+ACTIVATIONS = {"none": _kernels.ACT_NONE, "relu": _kernels.ACT_RELU, "tanh": _kernels.ACT_TANH}
 
 
-def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None, mean: Any = None, std: Any = None,
-                      clip_obs: float = np.inf, post: str = "none", low: float = -1.0, high: float = 1.0,
-                      round_obs: bool = True, steps: int | None = None) -> AffineRollout:
-    """Run every row of ``core`` for whole episodes under a linear policy on its observation, in one
-    compiled loop of the env's step (:func:`ema_env._kernels.linear_policy_rollout`): a trained
-    linear agent (ARS, LSPI) as its numpy actor acts,
+def run_network_policy(core: BatchedEMA, layers: Sequence[tuple[Any, Any, str]], *, gain_rows: Any = None,
+                       mean: Any = None, std: Any = None, clip_obs: float = np.inf, post: str = "none",
+                       low: float = -1.0, high: float = 1.0, round_obs: bool = True,
+                       steps: int | None = None) -> AffineRollout:
+    """Run every row of ``core`` for whole episodes under a feed-forward network on its observation,
+    in one compiled loop of the env's step (:func:`ema_env._kernels.network_policy_rollout`): a
+    trained agent's deterministic actor (SB3's MLP actors, ARS, LSPI) as its numpy copy acts,
 
-        x = clip((float32(o) − mean) / std, ±clip_obs),   a_j = post(b[g] + W[g]·x),   g = gain_rows[j],
+        x = clip((float32(o) − mean) / std, ±clip_obs),   hˡ⁺¹ = act_l(W_l hˡ + b_l),   a_j = post(h^L),
 
     ``o = [z, r_k … r_{k+H}(, log10 Q1)]`` the row's observation (the state buffer's row), then
-    clipped to [-1, 1] by the env.
+    clipped to [-1, 1] by the env. Each entry of ``W_l hˡ`` is summed from zero in the order of
+    its columns, then ``b_l`` is added.
 
     Args:
         core: a batched simulator whose rows are running (reset); ``observation="state"``.
-        W: (G, D) weights on the observation, D its width. b: (G,) biases.
-        gain_rows: (n,) the row of ``W``/``b`` each row uses (default: ``arange(n)``).
+        layers: ``(W, b, activation)`` per layer: ``W`` (G, out, in) or (out, in), ``b`` (G, out) or
+            (out,), ``activation`` one of :data:`ACTIVATIONS`; the first layer's ``in`` is the
+            observation's width D, each layer's ``in`` the previous one's ``out``, the last ``out`` 1.
+            G weight sets (the same G for every layer; 1 when not given).
+        gain_rows: (n,) the weight set each row uses (default: ``arange(n)``; with G = 1, all 0).
         mean, std: (D,) the observation normalisation (default: none); ``clip_obs`` its clip.
         post: "none", "clip" (to ``[low, high]``) or "tanh".
         round_obs: round the observation to float32 first (what SB3 feeds its networks).
@@ -453,36 +461,99 @@ def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None
 
     Raises:
         ValueError: shapes that disagree (naming the argument and the shape it needs), rows
-            without a running episode, an unknown ``post``, or ``observation="output"``.
+            without a running episode, an unknown ``post`` or activation, or ``observation="output"``.
     """
     if core.config.observation == "output":
-        raise ValueError("run_linear_policy: the policy reads the state buffer; observation='output' is not supported")
+        raise ValueError("run_network_policy: the policy reads the state buffer; observation='output' is not supported")
     if post not in POSTS:
         raise ValueError(f"post must be one of {sorted(POSTS)}, got {post!r}")
     _check_running(core, np.arange(core.n))
     n, D = core.n, core._w.shape[1]
-    W = np.ascontiguousarray(W, dtype=np.float64)
-    if W.ndim != 2 or W.shape[1] != D or W.shape[0] == 0:
-        raise ValueError(f"W must have shape (G, {D}) (the observation's width), got {W.shape}")
-    G = W.shape[0]
-    b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1)
-    if b.shape != (G,):
-        raise ValueError(f"b must have shape ({G},), got {b.shape}")
-    g = _gain_rows(gain_rows, n, G)
+    net, table, G = _network_table(layers, D)
+    g = np.zeros(n, dtype=np.int64) if gain_rows is None and G == 1 else _gain_rows(gain_rows, n, G)
     if (mean is None) != (std is None):
         raise ValueError("mean and std go together (the observation normalisation), got one of them")
-    mean = np.zeros(0) if mean is None else np.ascontiguousarray(mean, dtype=np.float64).reshape(-1)
-    std = np.zeros(0) if std is None else np.ascontiguousarray(std, dtype=np.float64).reshape(-1)
+    mean = np.zeros(0) if mean is None else np.array(mean, dtype=np.float64).reshape(-1)
+    std = np.zeros(0) if std is None else np.array(std, dtype=np.float64).reshape(-1)
     if mean.size and (mean.shape != (D,) or std.shape != (D,)):
         raise ValueError(f"mean and std must have shape ({D},), got {mean.shape} and {std.shape}")
     T = _samples(core, core.k, steps)
     out = _rollout_outputs(T, n)
     w = np.asfortranarray(core._w)
     nxt = np.zeros_like(w, order="F")
-    t = _kernels.linear_policy_rollout(w, nxt, core.k, core._refs_t, core._q1, core._pn, core._proc_k, *core._plant,
-                                       W, b, g, mean, std, float(clip_obs), bool(round_obs), POSTS[post],
-                                       float(low), float(high), T, *out)
+    t = _kernels.network_policy_rollout(w.T, nxt.T, core.k, core._refs_t, core._q1, core._pn, core._proc_k, *core._plant,
+                                        net, table, net.size // G, g, mean, std, float(clip_obs), bool(round_obs),
+                                        POSTS[post], float(low), float(high), T, *out)
     core._w = w
     core.done |= (out[-1] > 0) | (core.k >= core.N)  # (out[-1]: the termination codes)
     core._in_step = None
     return _rollout_result(out, t, float(core.weights.Q_life))
+
+
+def _network_table(layers: Sequence[tuple[Any, Any, str]], D: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(net, layers table, G)`` of :func:`ema_env._kernels.network_policy_rollout` for ``layers``
+    (:func:`run_network_policy`): each weight set's ``W_l`` (row-major) and ``b_l``, layer after
+    layer, the sets one after the other."""
+    if len(layers) == 0:
+        raise ValueError("layers: a network needs at least one (W, b, activation) layer")
+    Ws, bs, table, G = [], [], [], None
+    width = D
+    for ell, layer in enumerate(layers):
+        if len(layer) != 3:
+            raise ValueError(f"layers[{ell}] must be (W, b, activation), got {len(layer)} items")
+        W, b, act = layer
+        if act not in ACTIVATIONS:
+            raise ValueError(f"layers[{ell}]: activation must be one of {sorted(ACTIVATIONS)}, got {act!r}")
+        W = np.asarray(W, dtype=np.float64)
+        W = W[None] if W.ndim == 2 else W
+        if W.ndim != 3 or W.shape[2] != width or W.shape[0] == 0 or W.shape[1] == 0:
+            raise ValueError(f"layers[{ell}]: W must have shape (G, out, {width}) or (out, {width}), got {W.shape}")
+        G = W.shape[0] if G is None else G
+        if W.shape[0] != G:
+            raise ValueError(f"layers[{ell}]: W has {W.shape[0]} weight sets, layer 0 has {G}")
+        b = np.asarray(b, dtype=np.float64)
+        b = np.broadcast_to(b, (G, W.shape[1])) if b.ndim == 1 else b
+        if b.shape != (G, W.shape[1]):
+            raise ValueError(f"layers[{ell}]: b must have shape ({G}, {W.shape[1]}) or ({W.shape[1]},), got {b.shape}")
+        table.append((width, W.shape[1], ACTIVATIONS[act]))
+        Ws.append(W.reshape(G, -1))
+        bs.append(b)
+        width = W.shape[1]
+    if width != 1:
+        raise ValueError(f"layers: the last layer must have one output (the action), got {width}")
+    parts, offsets, at = [], [], 0
+    for W, b in zip(Ws, bs):
+        offsets.append((at, at + W.shape[1]))
+        at += W.shape[1] + b.shape[1]
+        parts += [W, b]
+    net = np.ascontiguousarray(np.concatenate(parts, axis=1)).reshape(-1)
+    rows = [(i, o, w0, b0, act) for (i, o, act), (w0, b0) in zip(table, offsets)]
+    return net, np.array(rows, dtype=np.int64), int(G)
+
+
+def run_linear_policy(core: BatchedEMA, W: Any, b: Any, *, gain_rows: Any = None, mean: Any = None, std: Any = None,
+                      clip_obs: float = np.inf, post: str = "none", low: float = -1.0, high: float = 1.0,
+                      round_obs: bool = True, steps: int | None = None) -> AffineRollout:
+    """:func:`run_network_policy` with one layer: a linear policy on the observation,
+
+        x = clip((float32(o) − mean) / std, ±clip_obs),   a_j = post(b[g] + W[g]·x),   g = gain_rows[j].
+
+    Args:
+        W: (G, D) weights on the observation, D its width. b: (G,) biases.
+        The others: :func:`run_network_policy`'s.
+
+    Raises:
+        ValueError: as :func:`run_network_policy`.
+    """
+    D = core._w.shape[1]
+    W = np.asarray(W, dtype=np.float64)
+    if W.ndim != 2 or W.shape[1] != D or W.shape[0] == 0:
+        raise ValueError(f"W must have shape (G, {D}) (the observation's width), got {W.shape}")
+    G = W.shape[0]
+    b = np.asarray(b, dtype=np.float64).reshape(-1)
+    if b.shape != (G,):
+        raise ValueError(f"b must have shape ({G},), got {b.shape}")
+    if gain_rows is None:
+        gain_rows = np.arange(core.n)
+    return run_network_policy(core, [(W[:, None, :], b[:, None], "none")], gain_rows=gain_rows, mean=mean, std=std,
+                              clip_obs=clip_obs, post=post, low=low, high=high, round_obs=round_obs, steps=steps)

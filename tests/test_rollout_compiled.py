@@ -177,7 +177,7 @@ def test_trained_linear_agents_compiled_equal_their_numpy_actor(name):
     agent = load_agent(PRETRAINED / name)
     cfg = agent_config(agent, {"Q1": 1e5, "episode_steps": 2000, "terminal_cost": True}, None, {})
     rows = agent.rows(cfg, 2)
-    assert rows.compilable_linear
+    assert rows.compilable_network
     fast = simulate(cfg, [4, 5], [rows])
     slow = simulate(cfg, [4, 5], [agent.rows(cfg, 2)], compiled=False)
     for a, b in zip(fast, slow):
@@ -185,19 +185,19 @@ def test_trained_linear_agents_compiled_equal_their_numpy_actor(name):
         assert a.steps == 2000
 
 
-@pytest.mark.parametrize("name", ["ars", "sac"])
-def test_python_rows_of_agents_equal_the_env_stepped_by_their_sb3_model(name):
-    """ARS (a normalised observation) and an MLP actor are not compiled: ``simulate`` steps them in
-    Python with the numpy copy of their weights. Their episodes equal ``gym.make`` stepped one step
-    at a time by the agent's ``predict`` (SB3's torch model): J to 1e-6, the states to 1e-5 of their
-    scale (float32 network arithmetic in another order)."""
+@pytest.mark.parametrize("name", ["ars", "sac", "td3", "ppo"])
+def test_network_agents_compiled_equal_the_env_stepped_by_their_sb3_model(name):
+    """ARS (a normalised observation) and the MLP actors of SAC, TD3 and PPO run in the compiled
+    loop (:func:`ema_env.batched.run_network_policy`). Their episodes equal ``gym.make`` stepped
+    one step at a time by the agent's ``predict`` (SB3's torch model): J to 1e-6, the states to
+    1e-5 of their scale (float32 network arithmetic in another order)."""
     from train.evaluation.protocol import agent_config
     from train.rl.agents import load_agent
 
     agent = load_agent(PRETRAINED / name)
     cfg = agent_config(agent, {"Q1": 1e5, "episode_steps": 2000, "terminal_cost": True}, None, {})
     rows = agent.rows(cfg, 2)
-    assert not rows.compilable_linear
+    assert rows.compilable_network
     for ep, seed in zip(simulate(cfg, [4, 5], [rows]), [4, 5]):
         env = gym.make("EMADegradation-v0", **cfg.kwargs)
         obs, _ = env.reset(seed=seed)
@@ -213,3 +213,77 @@ def test_python_rows_of_agents_equal_the_env_stepped_by_their_sb3_model(name):
         assert ep.steps == len(Z) - 1 == 2000
         assert abs(ep.J - J) <= 1e-6 * abs(J)
         assert np.abs(ep.Z - Z).max() <= 1e-5 * np.abs(Z).max()
+
+
+@pytest.mark.parametrize("name", ["sac", "ppo"])
+def test_compiled_network_episode_replays_through_the_numpy_actor_and_the_env(name):
+    """Each action of a compiled MLP episode is the numpy actor's (SB3's layers copied to numpy, its
+    products by BLAS) on the observation of the recorded state, to 1e-12; and the env, reset with the same seed and
+    stepped by those inputs, gives the recorded states (to 1e-12 of their scale: ``u / limit ·
+    limit`` rounds) and J (to 1e-12)."""
+    from train.evaluation.protocol import agent_config
+    from train.rl.agents import load_agent
+    from train.rl.fast_actor import numpy_actor
+
+    agent = load_agent(PRETRAINED / name)
+    cfg = agent_config(agent, {"Q1": 1e5, "episode_steps": 600, "terminal_cost": True,
+                               "observation_dtype": np.float64}, None, {})
+    rows = agent.rows(cfg, 1)
+    assert rows.compilable_network
+    ep = simulate(cfg, [7], [rows])[0]
+    act = numpy_actor(agent)
+    env = gym.make("EMADegradation-v0", **cfg.kwargs)
+    obs, _ = env.reset(seed=7)
+    limit = cfg.action_limit
+    J, scale = 0.0, np.abs(ep.Z).max()
+    for k in range(ep.steps):
+        np.testing.assert_allclose(env.unwrapped.state, ep.Z[k], rtol=0, atol=1e-12 * scale)
+        o = np.array(obs, dtype=np.float64)
+        o[:6] = ep.Z[k]  # the recorded state (the env's differs by the rounding of u / limit · limit)
+        a = float(np.clip(act(o[None])[0, 0], -1.0, 1.0))
+        assert ep.U[k] == pytest.approx(a * limit, rel=1e-12, abs=1e-12 * limit)
+        obs, reward, terminated, truncated, info = env.step(np.array([ep.U[k] / limit]))
+        J -= reward
+    np.testing.assert_allclose(env.unwrapped.state, ep.Z[-1], rtol=0, atol=1e-12 * scale)
+    assert J == pytest.approx(ep.J, rel=1e-12)
+
+
+def test_run_network_policy_equals_numpy_layers_and_refuses_bad_layers():
+    """A hand-made two-layer network (tanh, then relu and a clip) in the compiled loop against the same
+    network in numpy stepping :class:`ema_env.batched.BatchedEMA` one sample at a time (states to
+    1e-12), two weight sets on three rows; bad layers are refused by name."""
+    from ema_env.batched import BatchedEMA, run_network_policy
+
+    cfg = make_config(episode_steps=400, Q1=1e5, terminal_cost=True)
+    rng = np.random.default_rng(3)
+    fast, slow = BatchedEMA(cfg, 3), BatchedEMA(cfg, 3)
+    for core in (fast, slow):
+        for i in range(3):
+            core.seed(i, 20 + i)
+            core.reset_env(i)
+    D = fast.observe().shape[1]
+    W1, b1 = rng.normal(size=(2, 8, D)) * 0.3, rng.normal(size=(2, 8)) * 0.1
+    W2, b2 = rng.normal(size=(2, 1, 8)), rng.normal(size=(2, 1)) * 0.1
+    sets = np.array([1, 0, 1])
+    mean, std = rng.normal(size=D) * 0.01, 0.5 + rng.uniform(size=D)
+    out = run_network_policy(fast, [(W1, b1, "tanh"), (W2, b2, "relu")], gain_rows=sets, mean=mean, std=std,
+                             clip_obs=5.0, post="clip", low=-0.5, high=0.7)
+    Z = [slow.z.copy()]
+    for _ in range(cfg.episode_steps):
+        x = np.clip((slow.observe64().astype(np.float32).astype(np.float64) - mean) / std, -5.0, 5.0)
+        h = np.tanh(np.einsum("nod,nd->no", W1[sets], x) + b1[sets])
+        y = np.maximum(np.einsum("nod,nd->no", W2[sets], h) + b2[sets], 0.0)[:, 0]
+        slow.step(np.clip(y, -0.5, 0.7))
+        Z.append(slow.z.copy())
+    Z = np.array(Z)
+    np.testing.assert_allclose(out.Z, Z, rtol=0, atol=1e-12 * np.abs(Z).max())
+    for layers, match in [([(W1, b1, "sigmoid"), (W2, b2, "none")], "activation"),
+                          ([(W1[:, :, :-1], b1, "tanh"), (W2, b2, "none")], r"layers\[0\]: W"),
+                          ([(W1, b1, "tanh")], "one output"),
+                          ([(W1, b1[:1], "tanh"), (W2, b2, "none")], r"layers\[0\]: b"),
+                          ([], "at least one")]:
+        core = BatchedEMA(cfg, 3)
+        for i in range(3):
+            core.reset_env(i)
+        with pytest.raises(ValueError, match=match):
+            run_network_policy(core, layers, gain_rows=sets)

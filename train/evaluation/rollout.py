@@ -21,7 +21,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ema_env.batched import AffineRollout, BatchedEMA, run_affine, run_linear_policy
+from ema_env.batched import AffineRollout, BatchedEMA, run_affine, run_network_policy
 from ema_env.config import EnvConfig
 from ema_env.cost import stage_utility, terminal_cost
 
@@ -42,10 +42,10 @@ class RowController(Protocol):
     #: ``affine_law()`` gives it after :meth:`start` as ``(K (rows, N, 6), f (rows, N), Kw (rows, W))``
     #: (:class:`controllers.law.FeedbackLaw`) and the engine runs its rows in the compiled loop.
     #: compilable: bool
-    #: Optional: whether the controller is a linear map of its observation (a trained linear agent);
-    #: then ``linear_policy(obs)`` gives the keyword arguments of
-    #: :func:`ema_env.batched.run_linear_policy` for rows whose first observations are ``obs``.
-    #: compilable_linear: bool
+    #: Optional: whether the controller is a feed-forward network of its observation (a trained
+    #: agent's actor); then ``network_policy(obs)`` gives the keyword arguments of
+    #: :func:`ema_env.batched.run_network_policy` for rows whose first observations are ``obs``.
+    #: compilable_network: bool
 
     def start(self, references: Sequence[np.ndarray]) -> None:
         """Episodes begin; ``references[i]`` is ``r_0 … r_N`` of row ``i``."""
@@ -154,9 +154,9 @@ def _use_compiled(compiled: bool | None) -> bool:
 
 def _compilable(c: RowController) -> bool:
     """Whether the compiled loop can run ``c``'s rows: an affine law on the state
-    (``compilable``: ``affine_law()``) or a linear map of the observation (``compilable_linear``:
-    ``linear_policy(obs)``, a trained linear agent)."""
-    return bool(getattr(c, "compilable", False) or getattr(c, "compilable_linear", False))
+    (``compilable``: ``affine_law()``) or a network of the observation (``compilable_network``:
+    ``network_policy(obs)``, a trained agent's actor)."""
+    return bool(getattr(c, "compilable", False) or getattr(c, "compilable_network", False))
 
 
 def runs_compiled(controller: RowController, compiled: bool | None = None) -> bool:
@@ -269,9 +269,9 @@ def simulate(
 def _compiled_chunks(c: RowController, core: BatchedEMA) -> Iterator[tuple[int, AffineRollout]]:
     """The compiled rollout of ``c``'s rows on ``core``: ``(first row, its chunk's rollout)``, the
     rows of an affine law in chunks of :func:`_chunk_rows` (each row's episode is the same in any
-    chunk: the rows are independent), a linear policy's rows at once."""
+    chunk: the rows are independent), a network policy's rows at once."""
     if not getattr(c, "compilable", False):
-        yield 0, run_linear_policy(core, **c.linear_policy(core.observe()))
+        yield 0, run_network_policy(core, **c.network_policy(core.observe()))
         return
     K, f, Kw = c.affine_law()
     full = bool(getattr(c, "full_information", False))

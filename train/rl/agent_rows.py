@@ -27,7 +27,7 @@ from ema_env.config import EnvConfig
 
 from .residual import BaseController, residual_action
 
-__all__ = ["AgentRows", "LinearActor", "linear_actor", "push_frame"]
+__all__ = ["AgentRows", "LinearActor", "NetworkActor", "linear_actor", "network_actor", "push_frame"]
 
 
 def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -126,6 +126,77 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
     return actor
 
 
+@dataclass(frozen=True)
+class NetworkActor:
+    """A deterministic actor that is a feed-forward network of the (normalised) observation, as
+    the numpy actor computes it: ``x = clip((float32(o) − mean) / std, ±clip_obs)`` (no
+    normalisation when ``mean`` is None), ``hˡ⁺¹ = act_l(W_l hˡ + b_l)`` over ``layers``
+    (``(W (out, in), b (out,), activation)``, activation "none", "relu" or "tanh"), and
+    ``a = post(h^L)`` with ``post`` "none" or "clip" (to ``[low, high]``): SB3's SAC, TD3 and PPO
+    actors, ARS and LSPI (one layer). The layers of :func:`ema_env.batched.run_network_policy`."""
+
+    layers: tuple[tuple[np.ndarray, np.ndarray, str], ...]
+    mean: np.ndarray | None
+    std: np.ndarray | None
+    clip_obs: float
+    post: str
+    low: float
+    high: float
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (n,) of observations (n, D) (numpy's products: the compiled loop's to rounding)."""
+        x = np.asarray(obs, dtype=np.float32).astype(np.float64)
+        if self.mean is not None:
+            x = np.clip((x - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+        for W, b, act in self.layers:
+            x = x @ W.T + b
+            if act == "relu":
+                x = np.maximum(x, 0.0)
+            elif act == "tanh":
+                x = np.tanh(x)
+        y = x[:, 0]
+        return np.clip(y, self.low, self.high) if self.post == "clip" else y
+
+
+def network_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], check_samples: int = 256,
+                  tol: float = 1e-12, seed: int = 1) -> NetworkActor | None:
+    """The agent's actor as a :class:`NetworkActor` if it is one (a composition of ``Linear``,
+    ``ReLU`` and ``Tanh`` with one action, no frame stack, no residual base; not a ``Q1`` schedule:
+    :func:`linear_actor`), checked against ``reference`` (the numpy actor the rollout engine would
+    otherwise call) on random observations to ``tol``; else None."""
+    if agent.frame_stack != 1 or agent.residual is not None or int(np.prod(agent.action_space.shape)) != 1:
+        return None
+    from .fast_actor import actor_layers, normalizer_stats, probe_observations
+    from .gain_schedule import ScheduledLinearPolicy
+
+    if isinstance(agent.model.policy, ScheduledLinearPolicy):
+        return None
+    found = actor_layers(agent.model)
+    if found is None:
+        return None
+    kinds, post = found
+    layers: list[list[Any]] = []
+    for kind, params in kinds:
+        if kind == "linear":
+            Wt, bias = params
+            layers.append([np.ascontiguousarray(Wt.T), np.asarray(bias, dtype=np.float64), "none"])
+        elif not layers or layers[-1][2] != "none":  # an activation not after a linear layer
+            return None
+        else:
+            layers[-1][2] = kind
+    if not layers or layers[-1][0].shape[0] != 1:
+        return None
+    mean, std, clip_obs = normalizer_stats(agent)
+    actor = NetworkActor(tuple((W, b, act) for W, b, act in layers), mean, std, clip_obs, post,
+                         float(agent.action_space.low[0]), float(agent.action_space.high[0]))
+    probe = probe_observations(agent, mean, std, None, check_samples, seed)
+    want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
+    got = actor(probe)
+    if want.shape != got.shape or not np.allclose(got, want, rtol=tol, atol=tol):
+        return None
+    return actor
+
+
 class AgentRows:
     """A trained agent on ``rows`` rows of ``config`` (module docstring).
 
@@ -164,18 +235,22 @@ class AgentRows:
 
     @cached_property
     def linear(self) -> LinearActor | None:
-        """The actor as one linear map of the observation (else None): the rollout engine then runs
-        the rows in its compiled loop (:meth:`linear_policy`). Found on first use (``predict`` never
-        needs it)."""
+        """The actor as one linear map of the observation (ARS, LSPI, LSPI scheduled on ``Q1``), else
+        None. Found on first use (``predict`` never needs it)."""
         return linear_actor(self._agent, self._act)
 
+    @cached_property
+    def network(self) -> LinearActor | NetworkActor | None:
+        """The actor as :func:`ema_env.batched.run_network_policy` runs it: :attr:`linear`, else a
+        :class:`NetworkActor` (SAC, TD3, PPO), else None (a frame stack, a residual base)."""
+        return self.linear if self.linear is not None else network_actor(self._agent, self._act)
+
     @property
-    def compilable_linear(self) -> bool:
-        """The rows run in the compiled loop: a linear actor on the state, not normalised. Not with a
-        normalised observation: the compiled dot product sums in another order than numpy's, and
-        after the normalisation (large weights on small-variance entries) the difference moves
-        float32 roundings of the observation: ~1e-10 in J instead of ~1e-14."""
-        return self._observes_state and self.linear is not None and self.linear.mean is None
+    def compilable_network(self) -> bool:
+        """The rows run in the compiled loop (:meth:`network_policy`): the actor is a network of the
+        state observation. Its products sum in another order than numpy's: the actions agree to
+        ~1e-15, and where that moves a float32 rounding of the observation, J to ~1e-10."""
+        return self._observes_state and self.network is not None
 
     def start(self, references: Sequence[np.ndarray] = (), rows: np.ndarray | None = None) -> None:
         """Episodes start in ``rows`` (default: all): their frame stacks start from zeros."""
@@ -201,19 +276,25 @@ class AgentRows:
             a = residual_action(a_base[:, None], self._residual.scale, np.asarray(a, dtype=np.float64))
         return a
 
-    def linear_policy(self, obs: np.ndarray) -> dict[str, Any]:
-        """Keyword arguments of :func:`ema_env.batched.run_linear_policy` for rows whose first
-        observations are ``obs`` (rows, D) (with a ``Q1`` schedule the gains follow each row's ``Q1``).
+    def network_policy(self, obs: np.ndarray) -> dict[str, Any]:
+        """Keyword arguments of :func:`ema_env.batched.run_network_policy` for rows whose first
+        observations are ``obs`` (rows, D) (a linear actor: one layer, with a ``Q1`` schedule gains
+        per row that follow each row's ``Q1``).
 
         Raises:
-            RuntimeError: the actor is not linear (``compilable_linear`` is false).
+            RuntimeError: the actor is not a network the loop runs (``compilable_network`` is false).
         """
-        if self.linear is None:
-            raise RuntimeError("linear_policy: this agent's actor is not a linear map of its observation")
-        lin = self.linear
-        W, b = lin.gains(obs)
-        return {"W": W, "b": b, "mean": lin.mean, "std": lin.std, "clip_obs": lin.clip_obs, "post": lin.post,
-                "low": lin.low, "high": lin.high, "round_obs": True}
+        net = self.network
+        if net is None:
+            raise RuntimeError("network_policy: this agent's actor is not a feed-forward network of its observation")
+        if isinstance(net, LinearActor):
+            W, b = net.gains(obs)
+            layers: Any = [(W[:, None, :], b[:, None], "none")]
+            rows: Any = np.arange(obs.shape[0])
+        else:
+            layers, rows = net.layers, None
+        return {"layers": layers, "gain_rows": rows, "mean": net.mean, "std": net.std, "clip_obs": net.clip_obs,
+                "post": net.post, "low": net.low, "high": net.high, "round_obs": True}
 
     def act(self, k: int, obs64: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """The rollout engine's call: normalised actions (rows,)."""
