@@ -268,3 +268,26 @@ def test_a_killed_command_leaves_no_optimum_solver_behind(tmp_path):
     while any(Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z" for p in solvers):
         assert time.monotonic() < deadline, f"solver processes {solvers} outlived the command"
         time.sleep(0.1)
+
+
+def test_warm_ups_compile_in_parts_on_a_local_pool_only():
+    """The warm-up parts: all three on a local pool of two workers for a run with agents (they end
+    without error: numba's cache filled or read), none in this process or on one worker; an
+    unknown part is refused by name."""
+    from train.evaluation import make_policies, select_scenarios
+    from train.evaluation.parallel import LocalPool
+    from train.evaluation.protocol import WARM_UP_PARTS, start_warm_ups, warm_up
+
+    scen = select_scenarios("quick", ["heldout_sine_00", "heldout_square_00"], 100)
+    pols = make_policies(["exact", "paper", "classical"], [])
+    assert start_warm_ups(None, scen, pols, networks=True) == {}
+    with LocalPool(1) as one:
+        assert start_warm_ups(one, scen, pols, networks=True) == {}
+    with LocalPool(2) as pool:
+        warm = start_warm_ups(pool, scen, pols, networks=True)
+        assert tuple(warm) == WARM_UP_PARTS
+        for future in warm.values():
+            assert future.result(timeout=600) is None
+        assert tuple(start_warm_ups(pool, scen, pols, networks=False)) == ("designs", "rollouts")
+    with pytest.raises(ValueError, match="part must be one of"):
+        warm_up("everything", scen[0], {}, pols)

@@ -66,6 +66,7 @@ def compare(
     configs: RunConfigs | None = None,
     executor: Any | None = None,
     phases: Phases | None = None,
+    warm_ups: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[Path]]:
     """Evaluate ``policies`` on ``scenarios``, write the results and plots into ``out_dir``;
     returns the evaluation result and the files written. ``configs``: the run's configurations
@@ -89,7 +90,7 @@ def compare(
     # the plotted episodes come back thinned to the plot's points (a worker ships no whole trajectory)
     result = evaluate(scenarios, policies, env_overrides=env_overrides, keep_trajectories=keep, progress=progress,
                       optimum=optimum, optimum_pool=optimum_pool, configs=run, executor=executor, phases=clock,
-                      trajectory_points=MAX_POINTS)
+                      trajectory_points=MAX_POINTS, warm_ups=warm_ups)
     out = Path(out_dir)
     with clock("writing"):
         paths = write_results(out, result, record)

@@ -14,7 +14,7 @@ from ..errors import UsageError, user_input
 from ..evaluation import make_policies, print_tables, select_scenarios, summarise
 from ..evaluation.parallel import Phases
 from ..evaluation.policies import POLICY_NAMES, limit_mpc
-from ..evaluation.protocol import check_inputs, scenario_configs
+from ..evaluation.protocol import check_inputs, scenario_configs, start_warm_ups
 from ..io import StagedDir, write_json
 from ..provenance import command_line, portable_path, project_version
 from ..rl.agents import PRETRAINED_DIR, find_agents
@@ -73,33 +73,38 @@ def run(args: argparse.Namespace) -> int:
         if not agents:
             print(f"no trained agents found in {agent_dir} (train one: ema-degradation train --algo sac); "
                   "comparing the analytic policies only")
-    with user_input("--agents"), phases("agents_loaded"):
+    with user_input("--agents"):
         agents, other = split_by_thermal_model(agents, thermal, observation)
-        policies = make_policies(args.policy or list(POLICY_NAMES), load_agents(agents))
-    if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
-        limit_mpc(policies, QUICK_MPC_STEPS if args.quick else DEFAULT_MPC_STEPS)
+    names = args.policy or list(POLICY_NAMES)
     for name, task in other:
         print(f"skipping agent {name}: trained with {task}, this comparison runs thermal_model:{thermal} "
               f"observation:{observation} (compare it with --env-kwargs {task})")
-    with user_input("--env-kwargs"), phases("configs"):
-        run_configs = check_inputs(scen, policies, overrides, configs)
     out = Path(args.out)
-    record = {
-        "command": command_line(), "version": project_version(),
-        "suite": suite_name,
-        "scenarios": [s.as_dict() for s in scen],
-        "policies": [p.name for p in policies],
-        "agents": [portable_path(a, out) for a in agents],
-        "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"},
-        "env_overrides": overrides,
-    }
     inputs = [*agents, *([agent_dir] if args.agents is not None else [])]
     with StagedDir(args.out, "--out", command="compare", inputs=inputs) as stage:
         with run_pools(workers, args.no_cache) as (executor, pool):
+            # the workers compile the kernels while this process loads the agents (torch: seconds)
+            warm = start_warm_ups(executor, scen, make_policies(names, []), overrides, networks=bool(agents),
+                                  optimum=not args.no_optimum, configs=configs)
+            with user_input("--agents"), phases("agents_loaded"):
+                policies = make_policies(names, load_agents(agents))
+            if not args.policy:  # by default the MPC (one QP per step, ~0.7 ms) runs on the shorter episodes
+                limit_mpc(policies, QUICK_MPC_STEPS if args.quick else DEFAULT_MPC_STEPS)
+            with user_input("--env-kwargs"), phases("configs"):
+                run_configs = check_inputs(scen, policies, overrides, configs)
+            record = {
+                "command": command_line(), "version": project_version(),
+                "suite": suite_name,
+                "scenarios": [s.as_dict() for s in scen],
+                "policies": [p.name for p in policies],
+                "agents": [portable_path(a, out) for a in agents],
+                "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"},
+                "env_overrides": overrides,
+            }
             result, paths = compare(scen, policies, stage.path, record, env_overrides=overrides,
                                     plots=not args.no_plots, progress=not args.no_progress,
                                     optimum=not args.no_optimum, optimum_pool=pool, configs=run_configs,
-                                    executor=executor, phases=phases)
+                                    executor=executor, phases=phases, warm_ups=warm)
         # again, now that the workers have ended (their peak memory), with the whole command's time
         write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases))
         final = stage.commit()

@@ -40,6 +40,7 @@ from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
 from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
 from .rollout import CHUNK_BYTES, Episode, _seeded_core, runs_compiled, simulate
+from ema_env.batched import run_network_policy
 from .scenarios import Scenario
 
 __all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
@@ -329,12 +330,14 @@ def _unit_cost(unit: Unit, args: tuple) -> float:
 
 def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs, policies: Sequence[PolicyEntry],
                keep: set[str], executor: Any, bar: Any, points: int | None = None,
-               after: Sequence[Future] = ()) -> list[UnitResult]:
+               after: Sequence[Future] = (), here_after: Future | None = None) -> list[UnitResult]:
     """Every unit's result, in the order of ``units``: in this process (``executor`` None), else
     on the executor, the costliest first; an executor whose ``agents_here`` is true leaves the
     agents' units to this process, which runs them meanwhile (its agents are loaded: a worker
     would first import torch and load them again). ``points``: :func:`run_unit`'s. ``after``:
-    jobs on the executor (:func:`warm_up`) that end before the units are given to it."""
+    jobs on the executor (:func:`warm_up`) that end before the units are given to it;
+    ``here_after``: the one that ends before this process runs its own (the ``"step"`` part: the
+    kernels its agents' rows run, compiled once for the machine rather than here too)."""
     if executor is None:
         return [run_unit(*_unit_args(u, scenarios, run, policies, keep, portable=False), progress=bar.update,
                          points=points) for u in units]
@@ -357,6 +360,8 @@ def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs
     submitter.start()  # the units go to the workers once they are warm; this process runs its own meanwhile
     results: list[UnitResult | None] = [None] * len(units)
     try:
+        if here and here_after is not None:
+            wait([here_after])  # (a warm-up that failed only compiled less)
         for j in here:
             results[j] = run_unit(*_unit_args(units[j], scenarios, run, policies, keep, portable=False),
                                   progress=bar.update, points=points)
@@ -376,16 +381,30 @@ def _run_units(units: list[Unit], scenarios: Sequence[Scenario], run: RunConfigs
 
 #: Steps of the short episode the workers warm up on (:func:`warm_up`).
 WARM_UP_STEPS = 200
+#: The parts of :func:`warm_up`, in the order they are given to the workers.
+WARM_UP_PARTS = ("step", "designs", "rollouts")
 
 
-def warm_up(part: int, scenario: Scenario, env_overrides: dict[str, Any], entries: Sequence[PolicyEntry]) -> None:
-    """Compile the kernels of the model-based policies ``entries`` in a worker (or load them from
-    numba's disk cache), one of two complementary parts, on a short copy of ``scenario``
-    (:data:`WARM_UP_STEPS`): part 0 runs the analytic policies but the paper's in the compiled
-    loop, part 1 designs the paper's and steps the MPC. Two workers that start with the two parts
-    compile each kernel once, where each would compile all of them for its first unit (a fresh
-    clone has no cache); with a cache, each loads what the other compiled. Nothing is returned or
-    written but numba's cache."""
+def warm_up(part: str, scenario: Scenario, env_overrides: dict[str, Any], entries: Sequence[PolicyEntry],
+            networks: bool = False) -> None:
+    """Compile kernels in a worker (or load them from numba's disk cache), one of the complementary
+    :data:`WARM_UP_PARTS`, on a short copy of ``scenario`` (:data:`WARM_UP_STEPS`):
+
+    - ``"step"``: the env's step (:func:`ema_env._kernels.step_rows`, which every rollout calls)
+      and, with ``networks``, the loop of the trained agents' actors
+      (:func:`ema_env.batched.run_network_policy`);
+    - ``"designs"``: the paper's recursion (its policies designed) and the MPC's solver (stepped);
+    - ``"rollouts"``: the other analytic policies of ``entries`` designed and run in the compiled loop.
+
+    Workers that start with different parts compile each kernel once, where each would compile
+    all of them for its first unit (a fresh clone has no cache); with a cache, each loads what the
+    others compiled. Nothing is returned or written but numba's cache.
+
+    Raises:
+        ValueError: an unknown ``part``.
+    """
+    if part not in WARM_UP_PARTS:
+        raise ValueError(f"part must be one of {WARM_UP_PARTS}, got {part!r}")
     kwargs = {**scenario.env_kwargs, **env_overrides}  # (capped after the overrides: they may set the steps)
     kwargs["episode_steps"] = min(int(kwargs.get("episode_steps", WARM_UP_STEPS)), WARM_UP_STEPS)
     config = make_config(**kwargs)
@@ -396,7 +415,14 @@ def warm_up(part: int, scenario: Scenario, env_overrides: dict[str, Any], entrie
     def ignore(*args: Any) -> None:
         return None
 
-    if part == 0:
+    if part == "step":
+        core = _seeded_core(config, [scenario.seed])[0]
+        core.step(np.zeros(1))
+        if networks and config.observation == "state":  # (a one-layer network: the loop's one specialisation)
+            width = core.observe().shape[1]
+            run_network_policy(core, [(np.zeros((1, width)), np.zeros(1), "none")], steps=1)
+        return
+    if part == "rollouts":
         rest = [p for p in analytic if p not in paper]
         if len(rest) > 1:  # (one row is another specialisation of the compiled loop than the suite's)
             _run_model_based(scen, configs, [0], rest, ignore, [{}], None)
@@ -410,20 +436,36 @@ def warm_up(part: int, scenario: Scenario, env_overrides: dict[str, Any], entrie
         _run_model_based(scen, configs, [0], mpc, ignore, [{}], None)
 
 
-def _warm_ups(executor: Any, units: Sequence[Unit], scenarios: Sequence[Scenario], env_overrides: dict[str, Any],
-              policies: Sequence[PolicyEntry]) -> list[Future]:
-    """The two parts of :func:`warm_up` on a :class:`~train.evaluation.parallel.LocalPool` of two
-    or more workers that will run two or more units of model-based policies (none otherwise: a
-    Ray cluster's workers do not share a disk cache)."""
+def _solves_optima(configs: Sequence[EnvConfig], optimum: bool) -> bool:
+    """Whether :func:`evaluate` starts certified optima at once (``"abs"`` without process noise)."""
+    return optimum and any(c.model.thermal_model == "abs" and not _process_noise(c) for c in configs)
+
+
+def start_warm_ups(executor: Any, scenarios: Sequence[Scenario], policies: Sequence[PolicyEntry],
+                   env_overrides: dict[str, Any] | None = None, networks: bool = False,
+                   optimum: bool = True, configs: Sequence[EnvConfig] | None = None) -> dict[str, Future]:
+    """:func:`warm_up`'s parts, in the order of :data:`WARM_UP_PARTS`, on a
+    :class:`~train.evaluation.parallel.LocalPool` of two or more workers (none otherwise: a Ray
+    cluster's workers do not share a disk cache), for a run of ``policies`` (the model-based ones
+    are warmed up) on ``scenarios``; ``networks``: the run has trained agents, whose actors this
+    process runs in the compiled loop. None while certified optima are solved at the run's start
+    (``optimum`` on ``"abs"``: they come first on the workers). Call it before the agents load: the
+    workers compile meanwhile. ``configs``: the scenarios' (:func:`scenario_configs`, built here
+    by default). Returns the futures by part; give them to :func:`evaluate` (``warm_ups``)."""
     from .parallel import LocalPool
 
+    overrides = dict(env_overrides or {})
     model_based = [p for p in policies if p.kind in ("analytic", "mpc")]
-    if not isinstance(executor, LocalPool) or executor.workers < 2 or not model_based:
-        return []
-    if sum(1 for u in units if u.agent is None) < 2:
-        return []
-    first = scenarios[units[0].members[0]]
-    return [executor.submit(warm_up, part, first, dict(env_overrides), model_based) for part in (0, 1)]
+    if not isinstance(executor, LocalPool) or executor.workers < 2 or not (model_based or networks):
+        return {}
+    if _solves_optima(scenario_configs(scenarios, overrides) if configs is None else configs, optimum):
+        return {}
+    units = plan_units(scenarios, model_based, overrides)
+    first = scenarios[units[0].members[0]] if units else scenarios[0]
+    parts = ["step"] if networks else []
+    if sum(1 for u in units if u.agent is None) >= 2:
+        parts += ["designs", "rollouts"]
+    return {part: executor.submit(warm_up, part, first, overrides, model_based, networks) for part in parts}
 
 
 def evaluate(
@@ -439,6 +481,7 @@ def evaluate(
     executor: Any | None = None,
     phases: Any | None = None,
     trajectory_points: int | None = None,
+    warm_ups: dict[str, Future] | None = None,
 ) -> dict[str, Any]:
     """Run every policy on every scenario; returns ``{"rows": [...], "trajectories": {...},
     "optima": {scenario: Optimum}}``.
@@ -458,7 +501,8 @@ def evaluate(
     default). ``phases``: a :class:`~train.evaluation.parallel.Phases` that collects the wall
     time of ``rollouts``, ``optima`` (waiting for them) and ``rows`` here, and the rollouts' seconds by family
     (``rollouts_analytic``, ``rollouts_mpc``, ``rollouts_agents``: in the workers, with an
-    executor) in ``phases.work``.
+    executor) in ``phases.work``. ``warm_ups``: the futures of :func:`start_warm_ups` (started
+    before the agents loaded; default: started here).
 
     Raises:
         ValueError, TypeError: a scenario or agent configuration that is not valid (naming it);
@@ -484,12 +528,16 @@ def evaluate(
     own_pool = optimum and optimum_pool is None
     # J*: the certified optima of "abs" start solving at once, beside the simulations
     optima: dict[int, Any] = {}
-    if optimum:
+    if _solves_optima(sc_configs, optimum):
         for i, (sc, cfg) in enumerate(zip(scenarios, sc_configs)):
             if cfg.model.thermal_model == "abs" and not _process_noise(cfg):
                 optima[i] = pool.submit(cfg, *episode_start(cfg, sc.seed))
     units = plan_units(scenarios, policies, env_overrides)
-    warm = _warm_ups(executor, units, scenarios, env_overrides, policies) if not optima else []
+    if warm_ups is None:
+        warm = start_warm_ups(executor, scenarios, policies, env_overrides, networks=bool(agents), optimum=optimum,
+                              configs=sc_configs)
+    else:
+        warm = dict(warm_ups)
     groups = {g for u in units for g in u.groups}
     total = sum(sc_configs[g[0]].episode_steps for g in groups) * (1 if model_based else 0)
     total += sum(c.episode_steps for c in sc_configs) * len(agents)
@@ -502,7 +550,7 @@ def evaluate(
     try:
         with clock("rollouts"):
             results = _run_units(units, scenarios, run, policies, set(keep_trajectories), executor, bar,
-                                 trajectory_points, after=warm)
+                                 trajectory_points, after=list(warm.values()), here_after=warm.get("step"))
         for unit, res in zip(units, results):  # merged in the order of the units
             for j, i in enumerate(unit.members):
                 metrics[i].update(res.metrics[j])
