@@ -154,7 +154,7 @@ def test_optimum_solved_on_another_disk_is_cached_here(tmp_path):
 
 def test_bench_compare_reports_its_phases(tmp_path, capsys):
     path = tmp_path / "bench.json"
-    out = _run(["bench", "compare", "--quick", "--horizon", "50", "--json", str(path)], capsys)
+    out = _run(["bench", "compare", "--quick", "--horizon", "50", "--workers", "1", "--json", str(path)], capsys)
     assert "phase rollouts" in out
     rep = json.loads(path.read_text())["compare"]
     phases = rep["phases_s"]
@@ -166,6 +166,7 @@ def test_bench_compare_reports_its_phases(tmp_path, capsys):
     fam = sum(rep["rollouts_by_family_s"].values())
     assert fam <= phases["rollouts"] + 1e-6 and fam > 0.5 * phases["rollouts"]
     np.testing.assert_allclose(sum(phases.values()), rep["wall_s"], rtol=1e-9)
+    assert set(rep["again"]["phases_s"]) == set(phases)  # the second run, with the kernels compiled
     zero = rep["zero_policy"]
     assert "agents_loaded" not in zero["phases_s"] or zero["phases_s"]["agents_loaded"] < phases["agents_loaded"]
     assert rep["ratios"]["wall_over_zero_policy"] == pytest.approx(rep["wall_s"] / zero["wall_s"])

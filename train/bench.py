@@ -30,11 +30,11 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
   16-row env) against sb3-contrib's ``ARS`` (candidates one after the other on one env), the
   same candidates and episodes; goal ≥ 5×, and the same returns (float32).
 - ``bench compare``: the main job's wall time by phase (imports, configurations, agents loaded,
-  rollouts by policy family, optima, plots, writing) in a fresh process with an empty optimum
-  cache, against the same scenarios stepped with the zero policy alone (the env's own floor), and
-  its peak memory (:mod:`train.bench_compare`; ``--quick``: ``compare --quick``, goal ≤ 20 s;
-  full: goals ≤ 90 s and ≤ 1.5 GB; ``--horizon N`` caps the episodes, ``--workers N`` is
-  compare's, default 1).
+  rollouts by policy family, optima, plots, writing) in a fresh process with empty optimum and
+  numba caches (a fresh clone's first run), again with the kernels compiled, against the same
+  scenarios stepped with the zero policy alone (the env's own floor), and its peak memory
+  (:mod:`train.bench_compare`; ``--quick``: ``compare --quick``, goal ≤ 20 s; full: goals ≤ 90 s
+  and ≤ 1.5 GB; ``--horizon N`` caps the episodes, ``--workers N`` is compare's, default every core).
 - ``bench all``: every benchmark (``sweep`` and ``compare`` too).
 """
 
@@ -516,7 +516,8 @@ def bench_ars(quick: bool = False) -> dict[str, Any]:
             "goals": {"rows_vs_sequential": 5.0}}
 
 
-def run_benchmarks(which: str, quick: bool = False, horizon: int | None = None, workers: int = 1) -> dict[str, Any]:
+def run_benchmarks(which: str, quick: bool = False, horizon: int | None = None,
+                   workers: int | None = None) -> dict[str, Any]:
     """Run the benchmark(s) ``which`` (:data:`BENCHMARKS`), printing each report; returns them all
     with the machine they ran on (``horizon``, ``workers``: of ``bench compare``)."""
     report: dict[str, Any] = {

@@ -25,7 +25,8 @@ def register(sub: Any) -> None:
     p.add_argument("--horizon", type=positive_int, metavar="N",
                    help="bench compare: cap every episode at N steps (smoke runs; the goals are not judged)")
     p.add_argument("--workers", type=positive_int, metavar="N",
-                   help="bench compare: compare's --workers (default 1: the phases add up to the wall time)")
+                   help="bench compare: compare's --workers (default, as compare's: every core; 1: the rollouts' "
+                        "families add up to the rollout phase)")
     p.set_defaults(func=run)
 
 
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         check_output_file(args.json, "--json")
     report = {"command": command_line(), "version": project_version(), **run_benchmarks(args.which, quick=args.quick, horizon=args.horizon,
-                                                          workers=args.workers or 1)}
+                                                          workers=args.workers)}
     if args.json is not None:
         write_json(args.json, report, indent=2)
         print(f"\nwrote {args.json}")
