@@ -213,6 +213,51 @@ def pareto_ageing_headline(root: Path) -> str:
             f"(class F, 40 °C, 20 000 h).\n")
 
 
+def mpc_ageing(root: Path) -> str:
+    """The MPC planning with the ageing term against the certified optimum with it, per model, group
+    and ``Q_life`` (means over the episodes both ran), from the committed ageing fronts."""
+    rows, commands = [], []
+    for folder, model in (("pareto_ageing_linear", "linear"), ("pareto_ageing_abs", "abs")):
+        rec = read_json(root, f"{folder}/pareto_ageing.json")
+        commands.append(f"`{rec['command']}`")
+        pts = rec["points"]
+        for g in rec["groups"]:
+            for q in rec["q_life_grid"].get(g, []):
+                opt = [p for p in pts if p["group"] == g and p["series"] == "optimum" and p["value"] == q]
+                mpc = [p for p in pts if p["group"] == g and p["series"] == "mpc" and p["value"] == q]
+                if not opt or not mpc or mpc[0]["J_ratio"] is None or opt[0]["ageing"] is None:
+                    continue  # (the MPC does not run on Fig. 3's 300 000 steps)
+                o, m = opt[0], mpc[0]
+                rows.append([model, g, f"{q:.0e}".replace("e+0", "e"), fmt(m["J_ratio"]),
+                             fmt(m["ageing"] / o["ageing"]) if o["ageing"] else "–",
+                             fmt(m["tracking_input"] / o["tracking_input"]), str(m["episodes"])])
+    if not rows:
+        raise BlockError("no MPC series in the committed ageing fronts")
+    return (" and ".join(commands) + "\n\n"
+            + table(["model", "group", "Q_life", "MPC J / J*", "MPC ageing ÷ the optimum's",
+                     "MPC tracking and input ÷ the optimum's", "episodes solved"], rows))
+
+
+def bench_ageing_cases(root: Path) -> str:
+    """The certified optimum with the ageing term and its budget form per case, from
+    docs/results/bench/ageing.json."""
+    rec, r = read_bench(root, "ageing")
+    rows = []
+    for c in r["cases"]:
+        if c["error"] is not None:
+            rows.append([c["thermal_model"], fmt(c["d0"]), c["problem"], "failed", "–", "–", "–", "–"])
+            continue
+        mu = "–" if c["life_multiplier"] is None else fmt(c["life_multiplier"])
+        groups = str(c["n_groups"]) if c["n_groups"] else "–"
+        rows.append([c["thermal_model"], fmt(c["d0"]), c["problem"], fmt(c["cpu_seconds"]), fmt(c["gap"]),
+                     str(c["solves"]), groups, mu])
+    ep = r["episode"]
+    head = (f"N = {ep['episode_steps']}, `terminal_cost={ep['terminal_cost']}`, `Q1 = {_q1(ep['Q1'])}`, the "
+            f"`{ep['reference']}` reference, seed {ep['seed']}; CPU seconds of the solving process.\n\n")
+    return _bench_header(rec) + head + table(["model", "d_0 (K)", "problem", "CPU (s)", "gap", "solves", "groups",
+                                              "μ"], rows)
+
+
 # ----------------------------------------------------------------------------------- reports
 
 #: The reports over seeds of the shipped algorithms (``ema-degradation report``), in reading order.
@@ -315,6 +360,9 @@ BENCH_MEASURES = {
     "design_seconds": "design time (s)",
     "gain_rel_diff": "largest relative difference of gains and feed-forward",
     "heldout_seconds_max": "slowest held-out optimum (s)",
+    "cpu_seconds_max_in_cost": "slowest optimum with the ageing in the cost (CPU s)",
+    "cpu_seconds_max_budget": "slowest budget form (CPU s)",
+    "cases_failed": "cases that ended in an error",
     "heldout_peak_GB": "peak memory of the held-out process (GB)",
     "gap_max": "largest relative gap",
     "fig2_seconds_max": "slowest Fig. 2 optimum (s)",
@@ -519,6 +567,9 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "bench-lqt": bench_lqt,
     "bench-optimal-cases": bench_optimal_cases,
     "bench-optimal-goals": bench_goals("optimal"),
+    "bench-ageing": bench_ageing_cases,
+    "bench-ageing-goals": bench_goals("ageing"),
+    "mpc-ageing": mpc_ageing,
     "bench-mpc": bench_mpc,
     "bench-mpc-goals": bench_goals("mpc"),
     "bench-mpc-horizon": bench_mpc_horizon,

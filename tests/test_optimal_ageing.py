@@ -287,3 +287,22 @@ def test_q_life_zero_is_the_solver_before(tmp_path, thermal_model):
     assert new.upper_bound == ref.upper_bound
     assert np.array_equal(new.u, ref.u)
     assert new.life_budget is None and new.life_multiplier is None
+
+
+def test_bench_ageing_budgets_are_met_and_priced():
+    """``bench ageing --quick`` (the cold winding, both models): every case certified to 1e-3; each
+    budget form's plan meets its budget (its ageing at most ``B``) with a positive multiplier, and
+    its budget is the stated fraction of the ageing of the plan without the term."""
+    from train.bench_ageing import BUDGET_FRACTIONS, bench_ageing
+
+    rep = bench_ageing(quick=True)
+    rows = rep["cases"]
+    assert len(rows) == 2 * 5 and all(r["error"] is None for r in rows)
+    for model in ("linear", "abs"):
+        mine = [r for r in rows if r["thermal_model"] == model]
+        free = next(r for r in mine if r["life_budget"] is None and r["Q_life"] == 0.0)["ageing"]
+        budgets = [r for r in mine if r["life_budget"] is not None]
+        assert [r["life_budget"] for r in budgets] == pytest.approx([f * free for f in BUDGET_FRACTIONS], rel=1e-12)
+        for r in budgets:
+            assert r["ageing"] <= r["life_budget"] and r["life_multiplier"] > 0
+    assert all(r["gap"] <= 1e-3 for r in rows)

@@ -17,6 +17,8 @@ same run on the same machine (absolute rates on shared 2-core machines drift; ra
   < 2 GB), the paper's Fig. 2 (N = 30000; < 60 s) and Fig. 3 (N = 300000; < 10 min and < 12 GB),
   each paper case in a fresh process (its peak RSS); and the exact LQT's and the paper recursion's
   cost over the optimum on the same episodes.
+- ``bench ageing``: the certified optimum with the insulation ageing in the cost and its budget
+  form, both thermal models, in CPU seconds (:mod:`train.bench_ageing`; goals ≤ 10 s, gap ≤ 1e-3).
 - ``bench mpc``: the receding-horizon MPC (:class:`controllers.MPCController`, defaults: the
   Riccati active-set solver) on the held-out episodes of the ``abs`` model at ``Q1 = 1e8``: step
   time (median, 99th percentile; goals ≤ 0.1 ms and ≤ 1 ms) and ``J / J*`` (goals: mean ≤ 1.002,
@@ -253,7 +255,7 @@ def print_report(title: str, res: dict[str, Any]) -> None:
         print(f"  ratio {key:30s} {ratio:10.4g}   {verdict}")
 
 
-BENCHMARKS = ("env", "lqt", "optimal", "mpc", "ars", "sweep", "compare", "all")
+BENCHMARKS = ("env", "lqt", "optimal", "ageing", "mpc", "ars", "sweep", "compare", "all")
 
 
 def _optimal_cases(cases: list[tuple[str, dict[str, Any], int]], gap_tol: float = 1e-3) -> list[dict[str, Any]]:
@@ -537,6 +539,13 @@ def run_benchmarks(which: str, quick: bool = False, horizon: int | None = None,
             print(f"  {row['case']:28s} {row['seconds']:7.2f} s  gap {row['gap']:.2e}  "
                   f"exact LQT/J* {row['exact_lqt_over_optimum']:.4f}  paper/J* {row['paper_over_optimum']:.4g}  "
                   f"peak {row['process_peak_rss_GB']:.2f} GB")
+    if which in ("ageing", "all"):
+        from .bench_ageing import bench_ageing, print_ageing
+
+        report["ageing"] = bench_ageing(quick=quick)
+        print_report("certified optimum with the ageing in the cost (CPU s)",
+                     {k: v for k, v in report["ageing"].items() if k not in ("cases", "episode")})
+        print_ageing(report["ageing"])
     if which in ("mpc", "all"):
         report["mpc"] = bench_mpc(quick=quick)
         print_report("MPC on the abs model, Q1 = 1e8", {k: v for k, v in report["mpc"].items()
