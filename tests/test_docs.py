@@ -111,7 +111,9 @@ def test_benchmark_tables_follow_the_committed_bench_report(tmp_path, capsys):
     import json
 
     build = _build()
-    root = _copy_files(tmp_path, "docs/optimum.md", "docs/results/bench/mpc.json", "docs/results/bench/optimal.json")
+    root = _copy_files(tmp_path, "docs/optimum.md", "docs/results/bench/mpc.json", "docs/results/bench/optimal.json",
+                       "docs/results/bench/ageing.json", "docs/results/pareto_ageing_linear/pareto_ageing.json",
+                       "docs/results/pareto_ageing_abs/pareto_ageing.json")
     assert build.main(["--check", "--root", str(root)]) == 0, capsys.readouterr().err
     report = root / "docs/results/bench/mpc.json"
     rec = json.loads(report.read_text())
