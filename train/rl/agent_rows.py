@@ -27,7 +27,7 @@ from ema_env.config import EnvConfig
 
 from .residual import BaseController, residual_action
 
-__all__ = ["AgentRows", "LinearActor", "NetworkActor", "linear_actor", "network_actor", "push_frame"]
+__all__ = ["AgentRows", "LinearActor", "NetworkActor", "ObservationActor", "linear_actor", "network_actor", "push_frame"]
 
 
 def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
@@ -41,28 +41,40 @@ def push_frame(stack: np.ndarray, frame: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class LinearActor:
-    """A deterministic actor that is one linear map of the (normalised) observation, as the numpy
-    actor computes it: ``x = clip((float32(o) − mean) / std, ±clip_obs)`` (no normalisation when
-    ``mean`` is None), ``a = post(W x + b)`` with ``post`` "none", "clip" (to ``[low, high]``) or
-    "tanh". For a policy scheduled on ``log10 Q1`` (``nodes``), ``W``/``b`` are per node (n, d),
-    (n,) and act on ``x`` without its last entry ``q``, weighted by
-    :func:`~train.rl.gain_schedule.schedule_weights` of ``q``."""
+class ObservationActor:
+    """What the deterministic actors of the compiled loop share: the observation as the numpy actor
+    feeds it, ``x = clip((float32(o) − mean) / std, ±clip_obs)`` (no normalisation when ``mean`` is
+    None), and the output's ``post``: "none", "clip" (to ``[low, high]``) or "tanh"."""
 
-    W: np.ndarray
-    b: np.ndarray
     mean: np.ndarray | None
     std: np.ndarray | None
     clip_obs: float
     post: str
     low: float
     high: float
-    nodes: np.ndarray | None = None
 
     def transform(self, obs: np.ndarray) -> np.ndarray:
         """``x`` of observations (n, D)."""
         x = np.asarray(obs, dtype=np.float32).astype(np.float64)
         return x if self.mean is None else np.clip((x - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+
+    def finish(self, y: np.ndarray) -> np.ndarray:
+        """The actions (n,) of the network's outputs ``y`` (n,): ``post(y)``."""
+        if self.post == "tanh":
+            return np.tanh(y)
+        return np.clip(y, self.low, self.high) if self.post == "clip" else y
+
+
+@dataclass(frozen=True)
+class LinearActor(ObservationActor):
+    """A deterministic actor that is one linear map of the (normalised) observation
+    (:class:`ObservationActor`), ``a = post(W x + b)``. For a policy scheduled on ``log10 Q1``
+    (``nodes``), ``W``/``b`` are per node (n, d), (n,) and act on ``x`` without its last entry
+    ``q``, weighted by :func:`~train.rl.gain_schedule.schedule_weights` of ``q``."""
+
+    W: np.ndarray
+    b: np.ndarray
+    nodes: np.ndarray | None = None
 
     def gains(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per row ``(W (n, D), b (n,))`` on the whole normalised observation for rows whose
@@ -82,10 +94,7 @@ class LinearActor:
         """Actions (n,) as the compiled loop computes them (per row: its gains, then the map)."""
         x = self.transform(obs)
         W, b = self.gains(obs)
-        y = np.einsum("nd,nd->n", W, x) + b
-        if self.post == "tanh":
-            return np.tanh(y)
-        return np.clip(y, self.low, self.high) if self.post == "clip" else y
+        return self.finish(np.einsum("nd,nd->n", W, x) + b)
 
 
 def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], check_samples: int = 256,
@@ -117,7 +126,8 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
         Wt, bias = layers[0][1]
         W, b = Wt[:, 0].copy(), float(bias[0])
     mean, std, clip_obs = normalizer_stats(agent)
-    actor = LinearActor(W, np.asarray(b, dtype=np.float64), mean, std, clip_obs, post, low, high, nodes)
+    actor = LinearActor(mean=mean, std=std, clip_obs=clip_obs, post=post, low=low, high=high, W=W,
+                        b=np.asarray(b, dtype=np.float64), nodes=nodes)
     probe = probe_observations(agent, mean, std, nodes, check_samples, seed)
     want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
     got = actor(probe)
@@ -127,35 +137,25 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
 
 
 @dataclass(frozen=True)
-class NetworkActor:
-    """A deterministic actor that is a feed-forward network of the (normalised) observation, as
-    the numpy actor computes it: ``x = clip((float32(o) − mean) / std, ±clip_obs)`` (no
-    normalisation when ``mean`` is None), ``hˡ⁺¹ = act_l(W_l hˡ + b_l)`` over ``layers``
-    (``(W (out, in), b (out,), activation)``, activation "none", "relu" or "tanh"), and
-    ``a = post(h^L)`` with ``post`` "none" or "clip" (to ``[low, high]``): SB3's SAC, TD3 and PPO
-    actors, ARS and LSPI (one layer). The layers of :func:`ema_env.batched.run_network_policy`."""
+class NetworkActor(ObservationActor):
+    """A deterministic actor that is a feed-forward network of the (normalised) observation
+    (:class:`ObservationActor`): ``hˡ⁺¹ = act_l(W_l hˡ + b_l)`` over ``layers`` (``(W (out, in),
+    b (out,), activation)``, activation "none", "relu" or "tanh"), ``a = post(h^L)`` with ``post``
+    "none" or "clip": SB3's SAC, TD3 and PPO actors. The layers of
+    :func:`ema_env.batched.run_network_policy`."""
 
     layers: tuple[tuple[np.ndarray, np.ndarray, str], ...]
-    mean: np.ndarray | None
-    std: np.ndarray | None
-    clip_obs: float
-    post: str
-    low: float
-    high: float
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (n,) of observations (n, D) (numpy's products: the compiled loop's to rounding)."""
-        x = np.asarray(obs, dtype=np.float32).astype(np.float64)
-        if self.mean is not None:
-            x = np.clip((x - self.mean) / self.std, -self.clip_obs, self.clip_obs)
+        x = self.transform(obs)
         for W, b, act in self.layers:
             x = x @ W.T + b
             if act == "relu":
                 x = np.maximum(x, 0.0)
             elif act == "tanh":
                 x = np.tanh(x)
-        y = x[:, 0]
-        return np.clip(y, self.low, self.high) if self.post == "clip" else y
+        return self.finish(x[:, 0])
 
 
 def network_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], check_samples: int = 256,
@@ -187,8 +187,8 @@ def network_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], che
     if not layers or layers[-1][0].shape[0] != 1:
         return None
     mean, std, clip_obs = normalizer_stats(agent)
-    actor = NetworkActor(tuple((W, b, act) for W, b, act in layers), mean, std, clip_obs, post,
-                         float(agent.action_space.low[0]), float(agent.action_space.high[0]))
+    actor = NetworkActor(mean=mean, std=std, clip_obs=clip_obs, post=post, low=float(agent.action_space.low[0]),
+                         high=float(agent.action_space.high[0]), layers=tuple((W, b, act) for W, b, act in layers))
     probe = probe_observations(agent, mean, std, None, check_samples, seed)
     want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
     got = actor(probe)
