@@ -363,6 +363,7 @@ BENCH_MEASURES = {
     "cpu_seconds_max_in_cost": "slowest optimum with the ageing in the cost (CPU s)",
     "cpu_seconds_max_budget": "slowest budget form (CPU s)",
     "cases_failed": "cases that ended in an error",
+    "again_wall_s": "the suite's wall time again, the kernels compiled (s)",
     "heldout_peak_GB": "peak memory of the held-out process (GB)",
     "gap_max": "largest relative gap",
     "fig2_seconds_max": "slowest Fig. 2 optimum (s)",
@@ -383,7 +384,7 @@ BENCH_MEASURES = {
     "vector1024_vs_10M_per_s": "vector env (1024) over 10 M steps/s",
     "wall_over_zero_policy": "the suite's wall time over the zero policy's alone",
     "rollouts_over_zero_policy": "the suite's rollouts over the zero policy's",
-    "wall_s": "the suite's wall time (s)",
+    "wall_s": "the suite's wall time, a first run (s)",
     "peak_GB": "peak memory, the command or its largest worker (GB)",
 }
 
@@ -491,9 +492,12 @@ def bench_compare(root: Path) -> str:
     rows = [[f"phase: {name}", f"{sec:.2f}", f"{sec / wall:.0%}"] for name, sec in r["phases_s"].items()]
     rows += [[f"rollouts of the {name}", f"{sec:.2f}", f"{sec / wall:.0%}"]
              for name, sec in r["rollouts_by_family_s"].items()]
+    if "again" in r:
+        rows.append(["again, the kernels compiled (wall)", f"{r['again']['wall_s']:.2f}", ""])
     rows.append(["the same scenarios, zero policy alone", f"{r['zero_policy']['wall_s']:.2f}", ""])
     peak = r["peak_rss_MB"]
-    head = (f"suite `{r['suite']}`, {r['workers']} worker(s): {wall:.1f} s in all; peak memory "
+    first = "on a first run (empty caches, every kernel compiled)" if "again" in r else "in all"
+    head = (f"suite `{r['suite']}`, {r['workers']} worker(s): {wall:.1f} s {first}; peak memory "
             f"{peak['self']:.0f} MB (the command), {peak['children']:.0f} MB (its largest worker)\n\n")
     return _bench_header(rec) + head + table(["part", "seconds", "share"], rows) + "\n" + _goals(r)
 
