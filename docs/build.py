@@ -385,7 +385,7 @@ BENCH_MEASURES = {
     "wall_over_zero_policy": "the suite's wall time over the zero policy's alone",
     "rollouts_over_zero_policy": "the suite's rollouts over the zero policy's",
     "wall_s": "the suite's wall time, a first run (s)",
-    "peak_GB": "peak memory, the command or its largest worker (GB)",
+    "peak_GB": "peak memory, the processes' peaks summed (GB)",
 }
 
 
