@@ -326,6 +326,24 @@ def _clarabel(qp: _qp.QPData, settings: dict[str, Any]):
 
 
 _OK = ("Solved", "AlmostSolved")
+#: A status whose point is certified anyway when its residuals are at most :data:`USABLE_RESIDUAL`
+#: (Clarabel stopped short of its own duality-gap test): nothing of the solver's is trusted for
+#: the result (the lower bound is the certificate's dual-feasible point, the upper bound the
+#: simulated plan, the gap tested as for any solve), so a point that is not good enough only
+#: leaves a gap, which the grouping's refinement and the next settings then work on; its
+#: temperatures do not become the cones' next shift.
+_USABLE = ("InsufficientProgress",)
+USABLE_RESIDUAL = 1e-6
+
+
+def _usable(status: str, sol: Any, info: Any) -> bool:
+    """Whether a solve that ended with ``status`` gives a point to certify (:data:`_OK`, or
+    :data:`_USABLE` with small residuals and a finite point)."""
+    if status in _OK:
+        return True
+    return (status in _USABLE and float(info.res_primal) <= USABLE_RESIDUAL
+            and float(info.res_dual) <= USABLE_RESIDUAL
+            and bool(np.all(np.isfinite(np.asarray(sol.x, dtype=np.float64)))))
 
 #: Clarabel settings tried in turn by :func:`solve_optimal`: the fast one first; the next when a
 #: solve fails (e.g. ``InsufficientProgress``) or its point leaves a gap the grouping cannot close.
@@ -561,6 +579,8 @@ def solve_optimal(
     history: list[dict[str, Any]] = []
     P_uniform = None if panels is None else int(panels)
     result = None
+    best: OptimalResult | None = None  # the plan of least cost that meets the budget, so far
+    best_lb = -math.inf
     for it in range(int(max_solves)):
         t0 = time.perf_counter()
         qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
@@ -570,7 +590,7 @@ def solve_optimal(
         while True:
             sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
             status = _status_name(sol.status)
-            if status in _OK:
+            if _usable(status, sol, info):
                 break
             if budget is not None and status in _INFEASIBLE:
                 if budget_solve < budget:
@@ -612,7 +632,7 @@ def solve_optimal(
         )
         X, d_qp, U, _ = qp.unpack(w)
         u_plan = np.clip(U, -u_max, u_max)
-        if ageing_on:
+        if ageing_on and status in _OK:
             d_ref = d_qp[1:].copy()
         t0 = time.perf_counter()
         if abs_model:  # the final plan is re-simulated step by step below
@@ -692,6 +712,21 @@ def solve_optimal(
             n_groups=n_groups, stats=stats, history=history, reference=r, z0=z0v, ageing=age_sim,
             life_budget=budget, life_multiplier=mu,
         )
+        # Every solve's lower bound bounds the optimum (any grouping's relaxation is below the
+        # model) and every plan that meets the budget bounds it from above: the result is the
+        # best plan so far with the best bound so far.
+        best_lb = max(best_lb, lb)
+        if budget_ok and (best is None or J_ub < best.upper_bound):
+            best = result
+        if best is not None:
+            if best_lb > best.upper_bound + 1e-9 * max(1.0, abs(best.upper_bound)):
+                raise OptimalControlError(
+                    f"verification failed: a certified lower bound {best_lb!r} exceeds the simulated cost "
+                    f"{best.upper_bound!r} of a feasible input sequence (a model mismatch between QP and env)"
+                )
+            gap = _gap(best_lb, best.upper_bound)
+            result = OptimalResult(**{**best.__dict__, "lower_bound": best_lb, "gap": gap, "stats": stats,
+                                      "history": history})
         if gap <= gap_tol:
             break
         tightened = False

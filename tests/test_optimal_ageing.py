@@ -306,3 +306,27 @@ def test_bench_ageing_budgets_are_met_and_priced():
         for r in budgets:
             assert r["ageing"] <= r["life_budget"] and r["life_multiplier"] > 0
     assert all(r["gap"] <= 1e-3 for r in rows)
+
+
+def test_insufficient_progress_points_are_certified():
+    """A held-out episode (``square_03`` at ``Q_life = 1e3`` on ``abs``) on which Clarabel stops
+    with ``InsufficientProgress`` at every setting of its first solves: their small-residual points
+    are certified like any other (the certificate trusts nothing of the solver's) and the result
+    reaches the gap; its lower bound is below the env's cost of perturbed plans and of the exact
+    LQT, its upper bound the env's cost of its plan."""
+    from train.evaluation.scenarios import heldout_scenarios
+
+    sc = next(s for s in heldout_scenarios() if s.name == "heldout_square_03")
+    kw = {**sc.env_kwargs, "thermal_model": "abs", "Q1": 0.0, "Q_life": 1e3}
+    env = gym.make("EMADegradation-v0", **kw)
+    env.reset(seed=sc.seed)
+    res = solve_optimal(env)
+    assert res.gap <= 1e-3
+    assert any(h["status"] == "InsufficientProgress" for h in res.history)
+    assert _env_cost(env, sc.seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
+    limit = env.unwrapped.config.action_limit
+    rng = np.random.default_rng(1)
+    for scale in (1e-3, 1e-2):
+        u = np.clip(res.u + scale * limit * rng.standard_normal(res.u.size), -limit, limit)
+        assert _env_cost(env, sc.seed, u) >= res.lower_bound
+    assert _policy_cost(env, sc.seed, LQTPolicy(env, method="exact")) >= res.lower_bound
