@@ -199,16 +199,23 @@ def _run(args: argparse.Namespace, episodes: list[Any], policies: list[Any], gri
                   "policies": [p.name for p in policies], "env_overrides": overrides,
                   "agents": [portable_path(p.spec.path, out) for p in policies if p.kind == "agent"],
                   "agent_runs": {p.name: p.spec.run_name for p in policies if p.kind == "agent"}}
-        with phases("writing"):
-            paths = write_points(stage.path, points, record)
-        with phases("plots"):
-            paths.append(plot_pareto(stage.path / "pareto.png", points,
-                                     f"thermal_model={thermal!r}: {len(episodes)} held-out episodes, Q1 = "
-                                     f"{grid[0]:g} … {grid[-1]:g}"))
-        write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases, args.address))
-        paths.append(stage.path / "timing.json")
-        final = stage.commit()
+        title = f"thermal_model={thermal!r}: {len(episodes)} held-out episodes, Q1 = {grid[0]:g} … {grid[-1]:g}"
+        final, paths = _finish(stage, phases, lambda: write_points(stage.path, points, record),
+                               lambda: plot_pareto(stage.path / "pareto.png", points, title), t0, workers, args.address)
     return final, paths, points, workers
+
+
+def _finish(stage: StagedDir, phases: Phases, write: Callable[[], list[Path]], plot: Callable[[], Path], t0: float,
+            workers: int, address: str | None) -> tuple[Path, list[Path]]:
+    """The end of a pareto run: its files written (``write``) and plotted (``plot``), each phase
+    timed, ``timing.json``, the staged folder committed; returns the final folder and the files."""
+    with phases("writing"):
+        paths = write()
+    with phases("plots"):
+        paths.append(plot())
+    write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases, address))
+    paths.append(stage.path / "timing.json")
+    return stage.commit(), paths
 
 
 def _print(points: list[dict[str, Any]]) -> None:
@@ -307,17 +314,12 @@ def _ageing_files(args: argparse.Namespace, run: Any, workers: int, phases: Phas
                   "groups": {g: [s.as_dict() for s in eps] for g, eps in run.groups.items()},
                   "env_overrides": run.env_overrides, "insulation": {"class": "F", "ambient_C": 40.0,
                                                                       "rated_life_h": 20_000.0}}
-        with phases("writing"):
-            paths = write_ageing(stage.path, points, record)
-        with phases("plots"):
-            paths.append(plot_ageing(stage.path / "pareto_ageing.png", points,
-                                     f"thermal_model={thermal!r}: tracking against insulation ageing\nthe ageing-"
-                                     f"optimal front over Q_life = {min(map(min, run.q_life_grids.values())):g} … "
-                                     f"{max(map(max, run.q_life_grids.values())):g}, "
-                                     f"the proxy over Q1 = {run.q1_grid[0]:g} … {run.q1_grid[-1]:g}"))
-        write_json(stage.path / "timing.json", timing_record(time.perf_counter() - t0, workers, phases, args.address))
-        paths.append(stage.path / "timing.json")
-        final = stage.commit()
+        title = (f"thermal_model={thermal!r}: tracking against insulation ageing\nthe ageing-optimal front over "
+                 f"Q_life = {min(map(min, run.q_life_grids.values())):g} … {max(map(max, run.q_life_grids.values())):g}, "
+                 f"the proxy over Q1 = {run.q1_grid[0]:g} … {run.q1_grid[-1]:g}")
+        final, paths = _finish(stage, phases, lambda: write_ageing(stage.path, points, record),
+                               lambda: plot_ageing(stage.path / "pareto_ageing.png", points, title), t0, workers,
+                               args.address)
     return final, paths, points, workers
 
 

@@ -34,13 +34,13 @@ import numpy as np
 from tqdm import tqdm
 
 from controllers import LQTPolicy
+from ema_env.batched import run_network_policy
 from ema_env.config import EnvConfig, make_config
 
 from .metrics import METRICS, episode_metrics, ratio
 from .optimum import Optimum, OptimumPool, episode_start
 from .policies import AGENT_INTERFACE_KEYS, AnalyticRows, MPCRows, PolicyEntry, design_policies
 from .rollout import CHUNK_BYTES, Episode, _seeded_core, runs_compiled, simulate
-from ema_env.batched import run_network_policy
 from .scenarios import Scenario
 
 __all__ = ["WEIGHT_KEYS", "RunConfigs", "scenario_configs", "agent_config", "check_inputs", "Unit", "UnitResult",
