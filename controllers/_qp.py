@@ -29,9 +29,17 @@ a life budget; otherwise the QP above is assembled and solved unchanged). New va
 shift near the solution's temperature, so that ``τ_k ≈ 1``), each an exponential cone of
 Clarabel, ``(ξ, η, ζ) ∈ K_exp ⇔ η e^{ξ/η} ≤ ζ, η > 0``, through the affine map ``σ = b − A w``:
 
-    (c (d̃_{k+1}/s − ρ_k), 1, τ_k) ∈ K_exp     (3 rows per k: −c/s on d̃_{k+1}, b = −c ρ_k; b = 1; −1 on τ_k)
+    (c (d̃_{k+1}/s − ρ_k), 1, τ_k) ∈ K_exp     (3 rows per k: −c/s on d̃_{k+1}, b = −c ρ_k; b = 1;
+                                              τ_k = 1 + σ_k/T: −1/T on σ_k, b = 1)
     objective += Σ_k ω dt (e^{c ρ_k} τ_k − 1) / scale     (ω = Q_life, or 0 in the budget form)
-    budget:   (1/N) Σ_k e^{c ρ_k} τ_k ≤ 1 + B/(N dt)      (one row: Σ_k Δa_k ≤ B; a NonnegativeCone)
+    budget:   (1/N) Σ_k e^{c ρ_k} σ_k / T ≤ (B/dt − Σ_k (e^{c ρ_k} − 1)) / N   (one row: Σ_k Δa_k ≤ B;
+                                                                           a NonnegativeCone)
+
+With a large ageing weight the variables are the excesses ``σ_k = T (τ_k − 1)``, ``T`` such that
+the objective's weight on each is about :data:`AGEING_WEIGHT` (:func:`ageing_scale`; other scales
+by :data:`controllers.optimal.AGEING_SCALES` when Clarabel fails): ``τ_k`` is within ~1e-3 of 1
+near a solution, and a large weight on it ended in ``NumericalError`` on held-out episodes at
+``Q_life`` 1e6-1e7, while scaling a small one ended in ``InsufficientProgress`` on others at 1e3-1e4.
 
 The rows come after the QP's (zero cone, nonnegative cone, [budget row], exponential cones), so
 the solver's multipliers of the QP's rows keep their places for :func:`certify`.
@@ -66,6 +74,8 @@ __all__ = [
 
 #: Temperature unit of the QP: millikelvin (d̃ = D_SCALE · d).
 D_SCALE = 1e3
+#: The largest mean weight of the objective on an ageing variable (:func:`ageing_scale`).
+AGEING_WEIGHT = 1e-2
 
 
 class COO:
@@ -369,6 +379,7 @@ class QPData:
     base: QPData | None = None
     n_budget: int = 0
     n_exp: int = 0
+    t_scale: float = 1.0
 
     @property
     def n_var(self) -> int:
@@ -518,14 +529,24 @@ def build_qp(
 
 
 # ----------------------------------------------------------------------------- insulation ageing
+def ageing_scale(qp: QPData, q_life: float, dt: float, d_ref: np.ndarray, c: float) -> float:
+    """The scale ``T`` of the ageing's variables (module docstring): 1 while the objective's weight on
+    ``τ_k``, ``Q_life dt e^{c ρ_k} / scale``, is at most :data:`AGEING_WEIGHT` (on average), else the
+    factor that brings the weight on ``σ_k`` to it."""
+    weight = q_life * dt * float(np.mean(np.exp(c * np.asarray(d_ref, dtype=np.float64)))) / qp.scale
+    return max(1.0, weight / AGEING_WEIGHT)
+
+
 def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | None,
-               d_ref: np.ndarray | None = None) -> QPData:
+               d_ref: np.ndarray | None = None, t_scale: float | None = None) -> QPData:
     """The problem of ``qp`` with the ageing variables, cones and (``budget`` not None) the budget
     row of the module docstring; ``q_life`` (≥ 0) weighs ``Σ_k dt (τ_k − 1)`` in the objective.
 
     ``d_ref`` (N,) K, optional: temperatures near the solution's ``d_1 … d_N``; the cones are then
     written on ``τ_k ≥ e^{c (d_{k+1} − d_ref,k)}`` (``τ_k ≈ 1``: better scaled for the solver)
-    with ``e^{c d_ref,k}`` on ``τ_k`` in the objective and the budget row: the same problem."""
+    with ``e^{c d_ref,k}`` on ``τ_k`` in the objective and the budget row: the same problem.
+    ``t_scale``: ``T`` of the variables ``σ_k = T (τ_k − 1)`` (1: ``τ_k`` itself); default
+    :func:`ageing_scale`."""
     N, n, s = qp.N, qp.n_var, D_SCALE
     m = qp.A.shape[0]
     ks = np.arange(N)
@@ -533,8 +554,11 @@ def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | N
     gain = np.exp(c * ref)
     P = sp.csc_matrix((qp.P.data, qp.P.indices, np.concatenate([qp.P.indptr, np.full(N, qp.P.indptr[-1])])),
                       shape=(n + N, n + N))
-    q = np.concatenate([qp.q, q_life * dt * gain / qp.scale])
-    const = qp.const - q_life * dt * N / qp.scale
+    S = ageing_scale(qp, q_life, dt, ref, c) if t_scale is None else float(t_scale)
+    # τ_k itself (S = 1), or σ_k = S (τ_k − 1)
+    shift = 0.0 if S == 1.0 else 1.0
+    q = np.concatenate([qp.q, q_life * dt * gain / (qp.scale * S)])
+    const = qp.const - q_life * dt * N / qp.scale + shift * q_life * dt * float(np.sum(gain)) / qp.scale
     A = qp.A.tocoo()
     rows, cols, vals = [A.row], [A.col], [A.data]
     b_extra = []
@@ -543,22 +567,24 @@ def add_ageing(qp: QPData, q_life: float, dt: float, c: float, budget: float | N
     if budget is not None:
         rows.append(np.full(N, r0))
         cols.append(n + ks)
-        vals.append(gain / N)
-        b_extra.append(np.array([1.0 + budget / (N * dt)]))
+        vals.append(gain / (N * S))
+        rhs = 1.0 + budget / (N * dt) if S == 1.0 else (budget / dt - float(np.sum(np.expm1(c * ref)))) / N
+        b_extra.append(np.array([rhs]))
         r0 += 1
         n_budget = 1
     re = r0 + 3 * ks
     rows += [re, re + 2]
     cols += [qp.od + ks + 1, n + ks]
-    vals += [np.full(N, -c / s), -np.ones(N)]
+    vals += [np.full(N, -c / s), np.full(N, -1.0 / S)]
     be = np.zeros((N, 3))
     be[:, 0] = -c * ref
     be[:, 1] = 1.0
+    be[:, 2] = shift
     b_extra.append(be.ravel())
     A2 = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                        shape=(r0 + 3 * N, n + N))
     fields = {**qp.__dict__, "P": P, "q": q, "const": const, "A": A2, "b": np.concatenate([qp.b, *b_extra]),
-              "otau": n, "base": qp, "n_budget": n_budget, "n_exp": N}
+              "otau": n, "base": qp, "n_budget": n_budget, "n_exp": N, "t_scale": S}
     return QPData(**fields)
 
 

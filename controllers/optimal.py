@@ -127,7 +127,7 @@ from ema_env.validate import reference_samples
 from . import _qp
 from .exact import exact_design
 
-__all__ = ["OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
+__all__ = ["AGEING_SCALES", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
            "resolve_source"]
 
 
@@ -440,6 +440,14 @@ def _budget_infeasible(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.
     return ValueError(msg)
 
 
+#: The scales of the ageing's variables (:func:`controllers._qp.add_ageing`) tried in turn by
+#: :func:`solve_optimal` with the ageing in the problem: the automatic one
+#: (:func:`controllers._qp.ageing_scale`), then fixed ones. Clarabel's success on these problems
+#: depends on the scale, and not monotonically: on the held-out episodes of the ``abs`` model at
+#: ``Q_life`` 1e3-1e7 each scale solved some that another did not.
+AGEING_SCALES: tuple[float | None, ...] = (None, 1e3, 1.0)
+
+
 def solve_optimal(
     config_or_env: Any,
     reference: Any = None,
@@ -492,8 +500,28 @@ def solve_optimal(
         OptimalControlError: the solver failed with every setting of :data:`SOLVER_LADDER`
             (status named), a verification failed, or the gap is above ``gap_tol`` after
             ``max_solves`` solves or with nothing left to refine or to solve more carefully
-            (budget form: also when no plan met the budget in simulation, ``gap = inf``).
+            (budget form: also when no plan met the budget in simulation, ``gap = inf``). With
+            the ageing in the problem, only after each of :data:`AGEING_SCALES` (the last error).
     """
+    t_start = time.perf_counter()
+    config, _ = resolve_source(config_or_env)
+    ageing = life_budget is not None or float(config.weights.Q_life) > 0.0
+    error: OptimalControlError | None = None
+    for t_scale in AGEING_SCALES if ageing else (None,):
+        try:
+            res = _solve(config_or_env, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
+                         t_scale)
+        except OptimalControlError as exc:
+            error = exc
+            continue
+        return OptimalResult(**{**res.__dict__, "total_time": time.perf_counter() - t_start})
+    assert error is not None
+    raise error
+
+
+def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
+           solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None) -> OptimalResult:
+    """:func:`solve_optimal` with the ageing's variables at the scale ``t_scale``."""
     t_start = time.perf_counter()
     config, env = resolve_source(config_or_env)
     if panels is not None:
@@ -585,7 +613,7 @@ def solve_optimal(
         t0 = time.perf_counter()
         qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
         if ageing_on:
-            qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve, d_ref)
+            qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve, d_ref, t_scale)
         t_build = time.perf_counter() - t0
         while True:
             sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
@@ -700,7 +728,7 @@ def solve_optimal(
             "nnz_kkt_factor": nnzL,
         }
         if ageing_on:
-            rec.update({"ageing": age_sim, "ageing_qp": _plan_ageing(d_qp, dt, weights.life_halving),
+            rec.update({"ageing_scale": qp.t_scale, "ageing": age_sim, "ageing_qp": _plan_ageing(d_qp, dt, weights.life_halving),
                         "life_budget_solved": budget_solve, "life_multiplier": mu})
         if it == 0:
             rec.update(presplit)

@@ -65,6 +65,7 @@ def test_ageing_optimum_against_lbfgsb():
     r = _reference(N)
     z0 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 20.0])
     res = solve_optimal(cfg, r, z0)
+    assert res.history[0]["ageing_scale"] > 1.0  # the ageing's variables scaled (_qp.ageing_scale)
     free, Gam = condensed(cfg.model, N, z0)
     ubar = cfg.action_limit
     fun = lambda u: cost_and_gradient(u, free, Gam, r, 4000.0, 1.0, Q1, q_life, cfg.model.dt)  # noqa: E731
@@ -308,21 +309,25 @@ def test_bench_ageing_budgets_are_met_and_priced():
     assert all(r["gap"] <= 1e-3 for r in rows)
 
 
-def test_insufficient_progress_points_are_certified():
-    """A held-out episode (``square_03`` at ``Q_life = 1e3`` on ``abs``) on which Clarabel stops
-    with ``InsufficientProgress`` at every setting of its first solves: their small-residual points
-    are certified like any other (the certificate trusts nothing of the solver's) and the result
-    reaches the gap; its lower bound is below the env's cost of perturbed plans and of the exact
-    LQT, its upper bound the env's cost of its plan."""
+@pytest.mark.parametrize(("name", "q_life", "status"), [("heldout_square_03", 1e3, "InsufficientProgress"),
+                                                     ("heldout_random_steps_04", 1e6, None)])
+def test_hard_held_out_episodes_are_certified(name, q_life, status):
+    """Two held-out episodes on ``abs`` that Clarabel did not solve: ``square_03`` at ``Q_life = 1e3``
+    stops with ``InsufficientProgress`` at every setting of its first solves (their small-residual
+    points are certified like any other: the certificate trusts nothing of the solver's), and
+    ``random_steps_04`` at ``1e6`` ended in ``NumericalError`` with the ageing's variables unscaled.
+    Both reach the gap; the lower bound is below the env's cost of perturbed plans and of the exact
+    LQT, the upper bound the env's cost of the plan."""
     from train.evaluation.scenarios import heldout_scenarios
 
-    sc = next(s for s in heldout_scenarios() if s.name == "heldout_square_03")
-    kw = {**sc.env_kwargs, "thermal_model": "abs", "Q1": 0.0, "Q_life": 1e3}
+    sc = next(s for s in heldout_scenarios() if s.name == name)
+    kw = {**sc.env_kwargs, "thermal_model": "abs", "Q1": 0.0, "Q_life": q_life}
     env = gym.make("EMADegradation-v0", **kw)
     env.reset(seed=sc.seed)
     res = solve_optimal(env)
     assert res.gap <= 1e-3
-    assert any(h["status"] == "InsufficientProgress" for h in res.history)
+    if status is not None:
+        assert any(h["status"] == status for h in res.history)
     assert _env_cost(env, sc.seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
     limit = env.unwrapped.config.action_limit
     rng = np.random.default_rng(1)
