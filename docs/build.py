@@ -195,6 +195,48 @@ def pareto_ageing(folder: str) -> Callable[[Path], str]:
     return block
 
 
+def pareto_ageing_facts(folder: str) -> Callable[[Path], str]:
+    def block(root: Path) -> str:
+        rec = read_json(root, f"{folder}/pareto_ageing.json")
+        lines = [f"`{rec['command']}`\n"]
+        for group, episodes in rec["groups"].items():
+            pts = [p for p in rec["points"] if p["group"] == group]
+            classical = next((p for p in pts if p["series"] == "classical"), None)
+            if classical is None:
+                raise BlockError(f"{folder}: no classical point on {group}")
+            out = classical.get("excluded") or []
+            facts = [f"episodes in every series: {classical['episodes']} of {len(episodes)}"
+                     + (f" (left out: {', '.join(out)}: the solver found no plan for one of their optima)" if out else "")]
+            facts.append(f"the classical tracker: the winding's peak {fmt(classical['peak_temperature'])} K above "
+                         f"ambient, its ageing {fmt(classical['ageing'])} s at ambient per episode of "
+                         f"{fmt(classical['duration_s'])} s, {fmt(classical['life_hours_per_1000h'])} h of rated life "
+                         "per 1000 h of operation")
+            front = [p["ageing"] for p in pts if p["series"] == "optimum" and p["ageing"] is not None]
+            if front:
+                facts.append(f"the front's ageing over its `Q_life` grid: {fmt(max(front))} to {fmt(min(front))} s "
+                             "at ambient")
+            for policy, label in (("exact", "the exact LQT"), ("paper", "the paper's recursion")):
+                ex = [(e["Q1"], e["excess_ratio"]) for e in rec["excess"] if e["group"] == group
+                      and e["policy"] == policy and e["excess_ratio"] is not None]
+                if ex:
+                    facts.append(f"{label}'s ageing over the front's at equal tracking: {fmt(min(v for _, v in ex))} × to "
+                                 f"{fmt(max(v for _, v in ex))} × (`Q1` {_q1(min(q for q, _ in ex))} to "
+                                 f"{_q1(max(q for q, _ in ex))}, where the front spans it)")
+            hours = [e["excess_hours_per_1000h"] for e in rec["excess"] if e["group"] == group
+                     and e["excess_hours_per_1000h"] is not None]
+            if hours:
+                facts.append(f"the proxy's largest excess: {fmt(max(hours))} h of rated life per 1000 h of operation")
+            mpc = sorted((p["value"], p["J_ratio"]) for p in pts if p["series"] == "mpc" and p["J_ratio"] is not None)
+            if mpc:
+                facts.append("the MPC planning with the ageing, `J / J*` at `Q_life` "
+                             + ", ".join(f"{q:.0e}".replace("e+0", "e") + f": {fmt(j)}" for q, j in mpc))
+            lines.append(f"{group}:\n\n" + "".join(f"- {f}\n" for f in facts))
+        return "\n".join(lines)
+    block.__doc__ = (f"what the ageing front of {RESULTS / folder / 'pareto_ageing.json'} measured, per group: its "
+                     "episodes, the classical tracker, the front's span, the proxy's excess, the MPC.")
+    return block
+
+
 #: The headline's proxy point: the exact LQT at the paper's Q1 = 1e8 on the held-out episodes, on ``abs``.
 AGEING_HEADLINE = ("heldout", "exact", 1e8)
 
@@ -562,6 +604,8 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "pareto-ageing-linear": pareto_ageing("pareto_ageing_linear"),
     "pareto-ageing-abs": pareto_ageing("pareto_ageing_abs"),
     "pareto-ageing-headline": pareto_ageing_headline,
+    "pareto-ageing-abs-facts": pareto_ageing_facts("pareto_ageing_abs"),
+    "pareto-ageing-linear-facts": pareto_ageing_facts("pareto_ageing_linear"),
     "seeds-heldout": seeds_heldout,
     "seeds-scenarios": seeds_scenarios,
     "training-cost": training_cost,
