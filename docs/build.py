@@ -211,6 +211,12 @@ def pareto_ageing_facts(folder: str) -> Callable[[Path], str]:
                          f"ambient, its ageing {fmt(classical['ageing'])} s at ambient per episode of "
                          f"{fmt(classical['duration_s'])} s, {fmt(classical['life_hours_per_1000h'])} h of rated life "
                          "per 1000 h of operation")
+            loose = [(p["value"], len(p["not_certified"])) for p in pts if p["series"] == "optimum"
+                     and p.get("not_certified")]
+            if loose:
+                facts.append("optima whose gap stayed above the tolerance (their plans stay on the front, "
+                             "`not_certified` in the JSON): " + ", ".join(
+                                 f"{n} at `Q_life = {q:.0e}`".replace("e+0", "e") for q, n in loose))
             front = [p["ageing"] for p in pts if p["series"] == "optimum" and p["ageing"] is not None]
             if front:
                 facts.append(f"the front's ageing over its `Q_life` grid: {fmt(max(front))} to {fmt(min(front))} s "
