@@ -424,7 +424,7 @@ def warm_up(part: str, scenario: Scenario, env_overrides: dict[str, Any], entrie
         return
     if part == "rollouts":
         rest = [p for p in analytic if p not in paper]
-        if len(rest) > 1:  # (one row is another specialisation of the compiled loop than the suite's)
+        if rest:
             _run_model_based(scen, configs, [0], rest, ignore, [{}], None)
         return
     ref = _seeded_core(config, [scenario.seed])[1][0]  # (read-only, as the rollouts' references: the same types)
@@ -649,10 +649,9 @@ def _rows_per_simulation(config: EnvConfig) -> int:
     """Analytic rows of one scenario designed and run together in the compiled loop: as many as
     keep their laws (7 numbers per step: ``K_k``, ``f_k``) and trajectories (13 per step: the
     state, the input and the five cost terms) within :data:`~train.evaluation.rollout.CHUNK_BYTES`
-    (every row of a scenario for the short episodes; at least two: the compiled loop of one row
-    is another specialisation of its kernels, compiled once more)."""
+    (every row of a scenario for the short episodes; at least one)."""
     N = config.episode_steps
-    return max(2, CHUNK_BYTES // (8 * (7 * N + 6 * (N + 1) + 6 * N)))
+    return max(1, CHUNK_BYTES // (8 * (7 * N + 6 * (N + 1) + 6 * N)))
 
 
 def _run_model_based(scenarios: Sequence[Scenario], configs: Sequence[EnvConfig], members: list[int],

@@ -166,16 +166,15 @@ def runs_compiled(controller: RowController, compiled: bool | None = None) -> bo
 
 
 #: The rows of a compiled rollout run in chunks whose trajectory buffers (states, inputs and cost
-#: terms of every sample) take at most about this many bytes (at least two rows per chunk): a long
+#: terms of every sample) take at most about this many bytes (at least one row per chunk): a long
 #: episode's rows do not all hold their trajectories at once (:func:`simulate`'s ``on_episode``).
 CHUNK_BYTES = 64 * 2**20
 
 
 def _chunk_rows(rows: int, steps: int) -> int:
-    """Rows per chunk of a compiled rollout of ``steps`` samples (:data:`CHUNK_BYTES`; at least
-    two: the compiled loop of a single row is another specialisation of its kernels)."""
+    """Rows per chunk of a compiled rollout of ``steps`` samples (:data:`CHUNK_BYTES`; at least one)."""
     per_row = 8 * (6 * (steps + 1) + 6 * steps)  # Z (6 per state), U and the five terms per sample
-    return min(rows, max(2, CHUNK_BYTES // per_row))
+    return min(rows, max(1, CHUNK_BYTES // per_row))
 
 
 def _seeded_core(config: EnvConfig, seeds: Sequence[int]) -> tuple[BatchedEMA, list[np.ndarray]]:
