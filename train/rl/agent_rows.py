@@ -97,14 +97,34 @@ class LinearActor(ObservationActor):
         return self.finish(np.einsum("nd,nd->n", W, x) + b)
 
 
+def _one_action_plain(agent: Any) -> bool:
+    """Whether the agent acts on one observation frame without a residual base, with one action:
+    the actors the compiled loop can run."""
+    return agent.frame_stack == 1 and agent.residual is None and int(np.prod(agent.action_space.shape)) == 1
+
+
+def _checked(actor: Any, agent: Any, reference: Callable[[np.ndarray], np.ndarray], check_samples: int, tol: float,
+             seed: int) -> Any:
+    """``actor`` if it agrees with ``reference`` to ``tol`` on random observations
+    (:func:`~train.rl.fast_actor.probe_observations`, over a ``Q1`` schedule's nodes too), else None."""
+    from .fast_actor import probe_observations
+
+    probe = probe_observations(agent, actor.mean, actor.std, getattr(actor, "nodes", None), check_samples, seed)
+    want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
+    got = actor(probe)
+    if want.shape != got.shape or not np.allclose(got, want, rtol=tol, atol=tol):
+        return None
+    return actor
+
+
 def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], check_samples: int = 256,
                  tol: float = 1e-12, seed: int = 1) -> LinearActor | None:
     """The agent's actor as a :class:`LinearActor` if it is one (ARS, LSPI and its ``Q1`` schedule;
     one action, no frame stack, no residual base), checked against ``reference`` (the numpy actor
     the rollout engine would otherwise call) on random observations to ``tol``; else None."""
-    if agent.frame_stack != 1 or agent.residual is not None or int(np.prod(agent.action_space.shape)) != 1:
+    if not _one_action_plain(agent):
         return None
-    from .fast_actor import actor_layers, normalizer_stats, probe_observations
+    from .fast_actor import actor_layers, normalizer_stats
     from .gain_schedule import ScheduledLinearPolicy
 
     policy = agent.model.policy
@@ -128,12 +148,7 @@ def linear_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], chec
     mean, std, clip_obs = normalizer_stats(agent)
     actor = LinearActor(mean=mean, std=std, clip_obs=clip_obs, post=post, low=low, high=high, W=W,
                         b=np.asarray(b, dtype=np.float64), nodes=nodes)
-    probe = probe_observations(agent, mean, std, nodes, check_samples, seed)
-    want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
-    got = actor(probe)
-    if want.shape != got.shape or not np.allclose(got, want, rtol=tol, atol=tol):
-        return None
-    return actor
+    return _checked(actor, agent, reference, check_samples, tol, seed)
 
 
 @dataclass(frozen=True)
@@ -164,9 +179,9 @@ def network_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], che
     ``ReLU`` and ``Tanh`` with one action, no frame stack, no residual base; not a ``Q1`` schedule:
     :func:`linear_actor`), checked against ``reference`` (the numpy actor the rollout engine would
     otherwise call) on random observations to ``tol``; else None."""
-    if agent.frame_stack != 1 or agent.residual is not None or int(np.prod(agent.action_space.shape)) != 1:
+    if not _one_action_plain(agent):
         return None
-    from .fast_actor import actor_layers, normalizer_stats, probe_observations
+    from .fast_actor import actor_layers, normalizer_stats
     from .gain_schedule import ScheduledLinearPolicy
 
     if isinstance(agent.model.policy, ScheduledLinearPolicy):
@@ -189,12 +204,7 @@ def network_actor(agent: Any, reference: Callable[[np.ndarray], np.ndarray], che
     mean, std, clip_obs = normalizer_stats(agent)
     actor = NetworkActor(mean=mean, std=std, clip_obs=clip_obs, post=post, low=float(agent.action_space.low[0]),
                          high=float(agent.action_space.high[0]), layers=tuple((W, b, act) for W, b, act in layers))
-    probe = probe_observations(agent, mean, std, None, check_samples, seed)
-    want = np.asarray(reference(probe), dtype=np.float64).reshape(-1)
-    got = actor(probe)
-    if want.shape != got.shape or not np.allclose(got, want, rtol=tol, atol=tol):
-        return None
-    return actor
+    return _checked(actor, agent, reference, check_samples, tol, seed)
 
 
 class AgentRows:
