@@ -18,3 +18,20 @@ def episode_cost(env, policy, seed) -> float:
         J -= float(reward)
         done = terminated or truncated
     return J
+
+
+def closed_loop(ctl, cfg, r, z0):
+    """An MPC controller (``ctl.control(k, z)``) on the env's model, one step at a time from
+    ``z0`` with the reference ``r``; returns ``(J as the env accounts it, inputs)``
+    (:func:`controllers.optimal.simulate_inputs`)."""
+    from controllers.optimal import simulate_inputs
+
+    ctl.reset(r)
+    N = cfg.episode_steps
+    z = np.array(z0, dtype=float)
+    U = np.empty(N)
+    for k in range(N):
+        U[k] = ctl.control(k, z)
+        z = cfg.model.step(z, U[k])
+    J, _, _ = simulate_inputs(cfg, U, r, z0)
+    return J, U

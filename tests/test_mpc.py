@@ -9,6 +9,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from rollout import closed_loop
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import ema_env  # noqa: F401
@@ -18,19 +19,6 @@ from ema_env.config import make_config
 
 TIGHT_OSQP = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True}
 TIGHT_CLARABEL = {"tol_gap_rel": 1e-12, "tol_gap_abs": 1e-12, "tol_feas": 1e-12, "iterative_refinement_enable": True}
-
-
-def closed_loop(ctl: MPCController, cfg, r, z0):
-    """Run the controller on the env's model; returns (J as the env accounts it, inputs)."""
-    ctl.reset(r)
-    N = cfg.episode_steps
-    z = np.array(z0, dtype=float)
-    U = np.empty(N)
-    for k in range(N):
-        U[k] = ctl.control(k, z)
-        z = cfg.model.step(z, U[k])
-    J, _, _ = simulate_inputs(cfg, U, r, z0)
-    return J, U
 
 
 def _steady_state(model, r):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from rollout import closed_loop
 
 import ema_env  # noqa: F401
 from controllers.mpc import MPCController, horizon_for
@@ -133,13 +134,7 @@ def test_long_horizon_closed_loop_approaches_the_optimum_at_large_q1():
     opt = solve_optimal(env)
     ctl = MPCController(cfg, thermal_model="linear")
     assert ctl.horizon == horizon_for(1e10) == 200
-    ctl.reset(r)
-    z = z0.copy()
-    U = np.empty(N)
-    for k in range(N):
-        U[k] = ctl.control(k, z)
-        z = cfg.model.step(z, U[k])
-    J = simulate_inputs(cfg, U, r, z0)[0]
+    J, _ = closed_loop(ctl, cfg, r, z0)
     assert opt.lower_bound * (1 - 1e-12) <= J <= 1.03 * opt.upper_bound
 
 
@@ -155,13 +150,7 @@ def test_riccati_and_osqp_paths_agree_on_the_abs_model():
     Js = {}
     for solver in ("riccati", "osqp"):
         ctl = MPCController(cfg, horizon=30, solver=solver)
-        ctl.reset(r)
-        z = z0.copy()
-        U = np.empty(N)
-        for k in range(N):
-            U[k] = ctl.control(k, z)
-            z = cfg.model.step(z, U[k])
-        Js[solver] = simulate_inputs(cfg, U, r, z0)[0]
+        Js[solver], _ = closed_loop(ctl, cfg, r, z0)
         if solver == "riccati":
             assert ctl.stats()["osqp_fallback_steps"] <= N // 4
     assert Js["riccati"] == pytest.approx(Js["osqp"], rel=2e-3)
@@ -192,14 +181,8 @@ def test_abs_plan_settles_without_a_price_on_the_heat(q_life):
     r, z0 = env.unwrapped.reference_trajectory[:, 0], env.unwrapped.state
     opt = solve_optimal(env)
     ctl = MPCController(cfg)
-    ctl.reset(r)
-    z = z0.copy()
-    U = np.empty(N)
-    for k in range(N):
-        U[k] = ctl.control(k, z)
-        z = cfg.model.step(z, U[k])
+    J, _ = closed_loop(ctl, cfg, r, z0)
     assert ctl.stats()["osqp_fallback_steps"] == 0
-    J = simulate_inputs(cfg, U, r, z0)[0]
     assert opt.lower_bound * (1 - 1e-9) <= J <= 1.001 * opt.upper_bound
 
 
@@ -219,13 +202,7 @@ def test_nearly_settled_steps_are_not_handed_to_osqp(monkeypatch):
     for tol in (mpc.UNSETTLED_TOL, 0.0):
         monkeypatch.setattr(mpc, "UNSETTLED_TOL", tol)
         ctl = MPCController(cfg)
-        ctl.reset(r)
-        z = z0.copy()
-        U = np.empty(cfg.episode_steps)
-        for k in range(cfg.episode_steps):
-            U[k] = ctl.control(k, z)
-            z = cfg.model.step(z, U[k])
-        out[tol] = simulate_inputs(cfg, U, r, z0)[0], ctl.stats()["osqp_fallback_steps"]
+        out[tol] = closed_loop(ctl, cfg, r, z0)[0], ctl.stats()["osqp_fallback_steps"]
     (J, fb), (J_osqp, fb_osqp) = out.values()
     assert fb < 0.01 * cfg.episode_steps < fb_osqp
     assert J == pytest.approx(J_osqp, rel=1e-6)
