@@ -442,7 +442,8 @@ def _budget_infeasible(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.
 
 #: The scales of the ageing's variables (:func:`controllers._qp.add_ageing`) tried in turn by
 #: :func:`solve_optimal` with the ageing in the problem: the automatic one
-#: (:func:`controllers._qp.ageing_scale`), then fixed ones. Clarabel's success on these problems
+#: (:func:`controllers._qp.ageing_scale`), then fixed ones (one that an earlier attempt used for
+#: every solve is skipped). Clarabel's success on these problems
 #: depends on the scale, and not monotonically: on the held-out episodes of the ``abs`` model at
 #: ``Q_life`` 1e3-1e7 each scale solved some that another did not.
 AGEING_SCALES: tuple[float | None, ...] = (None, 1e3, 1.0)
@@ -507,10 +508,15 @@ def solve_optimal(
     config, _ = resolve_source(config_or_env)
     ageing = life_budget is not None or float(config.weights.Q_life) > 0.0
     error: OptimalControlError | None = None
+    tried: list[set[float]] = []  # the scales each attempt's solves used
     for t_scale in AGEING_SCALES if ageing else (None,):
+        if t_scale is not None and {float(t_scale)} in tried:
+            continue  # (an earlier attempt solved at this scale throughout: the same solves again)
+        used: set[float] = set()
+        tried.append(used)
         try:
             res = _solve(config_or_env, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
-                         t_scale)
+                         t_scale, used)
         except OptimalControlError as exc:
             error = exc
             continue
@@ -520,8 +526,10 @@ def solve_optimal(
 
 
 def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
-           solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None) -> OptimalResult:
-    """:func:`solve_optimal` with the ageing's variables at the scale ``t_scale``."""
+           solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None,
+           used: set[float]) -> OptimalResult:
+    """:func:`solve_optimal` with the ageing's variables at the scale ``t_scale`` (None: automatic);
+    the scales its solves used are added to ``used``."""
     t_start = time.perf_counter()
     config, env = resolve_source(config_or_env)
     if panels is not None:
@@ -614,6 +622,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
         if ageing_on:
             qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve, d_ref, t_scale)
+            used.add(qp.t_scale)
         t_build = time.perf_counter() - t0
         while True:
             sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
