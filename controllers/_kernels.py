@@ -595,3 +595,85 @@ def mpc_plan(A0, B0, Qc, qc, R, Q1, plan_abs, e_lin, b_lin, Gg, hg, a4m1, Pf, pf
             converged = not bad
             break
     return it, converged, du0
+
+
+@nb.njit(cache=True)
+def reweighted_pass(A, B, Qx, qx, R, M, P_N, v_N, x0, Ps, vs, XU):  # pragma: no cover - compiled
+    """Time-varying LQ tracker with a stage weight on ``w = [x; u]`` (the reweighted tail of
+    :mod:`controllers.reweighted`), backward ``j = n−1 … 0`` then forward from ``x0``:
+
+        ℓ_j = xᵀQx x − 2 qx_jᵀx + R u² + wᵀ M_j w,   x_{j+1} = A x_j + B u_j
+        H_uu = R + M_j[u,u] + BᵀP_{j+1}B,   h_j = M_j[x,u] + AᵀP_{j+1}B
+        u_j = −K_jᵀx + f_j,   K_j = h_j / H_uu,   f_j = Bᵀv_{j+1} / H_uu
+        P_j = Qx + M_j[x,x] + AᵀP_{j+1}A − h_j K_jᵀ   (symmetrised)
+        v_j = qx_j + Aᵀv_{j+1} − h_j f_j
+
+    (value ``V_j(x) = xᵀP_j x − 2v_jᵀx + const``; ``n = M.shape[0]``). Writes ``Ps`` (n+1, 5, 5),
+    ``vs`` (n+1, 5) (``j = n``: ``P_N``, ``v_N``) and the plan ``XU`` (n, 6) in place.
+    """
+    n = M.shape[0]
+    m = A.shape[0]
+    K = np.empty((n, m))
+    f = np.empty(n)
+    PA = np.empty((m, m))
+    PB = np.empty(m)
+    h = np.empty(m)
+    for i in range(m):
+        vs[n, i] = v_N[i]
+        for c in range(m):
+            Ps[n, i, c] = P_N[i, c]
+    for j in range(n - 1, -1, -1):
+        P1 = Ps[j + 1]
+        v1 = vs[j + 1]
+        for i in range(m):
+            s = 0.0
+            for l in range(m):
+                s += P1[i, l] * B[l]
+            PB[i] = s
+            for c in range(m):
+                s = 0.0
+                for l in range(m):
+                    s += P1[i, l] * A[l, c]
+                PA[i, c] = s
+        huu = R + M[j, m, m]
+        btv = 0.0
+        for l in range(m):
+            huu += B[l] * PB[l]
+            btv += B[l] * v1[l]
+        for i in range(m):
+            s = M[j, i, m]
+            for l in range(m):
+                s += A[l, i] * PB[l]
+            h[i] = s
+        for i in range(m):
+            K[j, i] = h[i] / huu
+        f[j] = btv / huu
+        for i in range(m):
+            s = qx[j, i] - h[i] * f[j]
+            for l in range(m):
+                s += A[l, i] * v1[l]
+            vs[j, i] = s
+        for i in range(m):
+            for c in range(i, m):
+                s = 0.5 * (Qx[i, c] + Qx[c, i]) + 0.5 * (M[j, i, c] + M[j, c, i]) - 0.5 * (h[i] * K[j, c] + h[c] * K[j, i])
+                for l in range(m):
+                    s += A[l, i] * PA[l, c]
+                Ps[j, i, c] = s
+                Ps[j, c, i] = s
+    x = np.empty(m)
+    xn = np.empty(m)
+    for i in range(m):
+        x[i] = x0[i]
+    for j in range(n):
+        u = f[j]
+        for i in range(m):
+            u -= K[j, i] * x[i]
+            XU[j, i] = x[i]
+        XU[j, m] = u
+        for i in range(m):
+            s = B[i] * u
+            for c in range(m):
+                s += A[i, c] * x[c]
+            xn[i] = s
+        for i in range(m):
+            x[i] = xn[i]

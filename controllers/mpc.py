@@ -17,7 +17,8 @@ these ``h + 1`` samples at step ``k``.
 
 Horizon: ``horizon=None`` (default) is :func:`horizon_for` the config's ``Q1`` (50 up to
 ``Q1 = 1e8``, doubled per decade above): the thermal costate is slow, so the window must grow
-with the weight on heating.
+with the weight on heating; with the ``"reweighted"`` terminal it is :data:`REWEIGHTED_HORIZON`
+(1).
 
 Terminal cost ``V_f`` (``terminal=``):
 
@@ -35,7 +36,21 @@ Terminal cost ``V_f`` (``terminal=``):
   ``R + B2ᵀQ1B2`` on ``A1, B1``);
 - ``"env"``: the env's terminal term ``Φ`` (S̄_N, P̄_N, eq. (25)) at the horizon's end;
 - ``"none"``;
-- ``"auto"`` (default): ``"tail"`` for the linear plan with the Riccati solver; otherwise
+- ``"reweighted"`` (abs model and abs plan): the value of the rest of the episode with the heat
+  priced by the ageing it causes, ``V_{k+h}(x) = xᵀP x − 2vᵀx`` of
+  :class:`controllers.reweighted.ReweightedTail` (an iteratively reweighted LQ tracker over the
+  episode's whole remaining reference, solved once per episode from its first state). The
+  terminals above price the currents after the window at zero ageing, so where the ageing
+  dominates the cost the controller puts off every correction to a future that never pays for it
+  (measured on the held-out abs episodes at ``Q1 = 0``: ``"dare_plant"`` 1.033 / 1.71 / 2.37 × J*
+  at ``Q_life`` 1e5 / 1e6 / 1e7, a 5 × worse tracking than the optimum's with less ageing). Unlike
+  the others this terminal reads the reference beyond the window, as the LQT policies do. With it
+  the window is one step by default (:data:`REWEIGHTED_HORIZON`): the tail carries the plan and
+  the window the input bound and the step's heat on the node groups; longer windows cost more
+  (measured on one held-out episode at ``Q_life = 1e7``: 1.005 / 1.012 / 1.017 × J* at H = 1 / 2
+  / 3, more OSQP steps);
+- ``"auto"`` (default): ``"reweighted"`` for the abs plan of the abs model with ``Q_life > 0``;
+  otherwise ``"tail"`` for the linear plan with the Riccati solver; otherwise
   ``"dare"`` for ``task="track"`` with ``Q1 > 0`` and ``"dare_plant"`` for ``"regulate"`` or
   ``Q1 = 0`` (measured on 4 held-out abs episodes at ``Q1 = 0`` with the ageing term,
   ``Q_life`` 10-1e3: ``"dare_plant"`` 1.0001-1.001 × J*, ``"dare"`` up to 1.054 × J*; both
@@ -113,10 +128,12 @@ from .policy import (
     step_counter,
 )
 from .problem import augmented_lq
+from .reweighted import ReweightedTail, TailValue
 
-__all__ = ["MPCController", "MPCPolicy", "TERMINALS", "SOLVERS", "DEFAULT_HORIZON", "DEFAULT_PANELS", "horizon_for"]
+__all__ = ["MPCController", "MPCPolicy", "TERMINALS", "SOLVERS", "DEFAULT_HORIZON", "DEFAULT_PANELS", "REWEIGHTED_HORIZON",
+           "horizon_for"]
 
-TERMINALS = ("auto", "dare", "dare_plant", "env", "none", "tail")
+TERMINALS = ("auto", "dare", "dare_plant", "env", "none", "reweighted", "tail")
 SOLVERS = ("riccati", "osqp")
 #: Riccati solver, abs plan: a node group's current within SIGN_TOL × (the plan's largest group
 #: current) of zero on the other side than planned counts as consistent (its heat is then off by
@@ -146,8 +163,11 @@ MAX_PASSES = 12
 #: ``AGEING_EXPANSIONS`` times per step.
 AGEING_TOL = 1e-3
 AGEING_EXPANSIONS = 4
-#: Default horizon (samples): see NOTES / ``controllers.bench.bench_mpc`` (cost vs H vs time).
+#: Default horizon (samples): ``ema-degradation bench mpc`` measures cost against H and time (docs/optimum.md).
 DEFAULT_HORIZON = 50
+#: Default horizon with the ``"reweighted"`` terminal: the tail carries the plan, the window the
+#: input bound and the step's own heat (module docstring).
+REWEIGHTED_HORIZON = 1
 
 
 def _dare_kind(cfg: Any) -> str:
@@ -224,8 +244,8 @@ class _Structure:
         xi = h * nv + np.arange(5)
         di = h * nv + 5
         self.term_lin = np.zeros((0, n))  # q = term_lin.T @ target (rows: target components)
-        if terminal in ("dare", "dare_plant"):
-            Pxx = ctl.P_terminal[terminal]
+        if terminal in ("dare", "dare_plant", "reweighted"):  # reweighted: values set at every step
+            Pxx = ctl.P_terminal["dare_plant" if terminal == "reweighted" else terminal]
             coo.add(np.repeat(xi, 5), np.tile(xi, 5), 2 * Pxx.ravel())
         elif terminal == "env":
             if w.task == "track":
@@ -245,15 +265,12 @@ class _Structure:
         self.P = sp.triu(Pm, format="csc")
         self.d_idx = d_idx
         if ctl.Q_life > 0.0:
-            pos = np.empty(h, dtype=np.int64)
-            for s_, col in enumerate(d_idx):
-                lo, hi = self.P.indptr[col], self.P.indptr[col + 1]
-                hit = np.flatnonzero(self.P.indices[lo:hi] == col)
-                if hit.size != 1:
-                    raise RuntimeError(f"the QP's weight on the temperature of stage {s_ + 1} is not stored")
-                pos[s_] = lo + hit[0]
-            self.age_pos = pos
-            self.age_base = self.P.data[pos].copy()
+            self.age_pos = self._positions(np.stack([d_idx, d_idx], axis=1), "the temperature")
+            self.age_base = self.P.data[self.age_pos].copy()
+        if terminal == "reweighted":  # the upper triangle of the terminal block, row-major
+            a, b = np.triu_indices(5)
+            self.term_ab = (a, b)
+            self.term_pos = self._positions(np.stack([xi[a], xi[b]], axis=1), "the terminal state")
         # linear term: q = q_theta ⊙ r (stage θ targets) + terminal target term
         self.theta_idx = X(js, 3)
         self.theta_coef = -2.0 * float(w.Q[0, 0]) / c if w.task == "track" else 0.0
@@ -315,6 +332,26 @@ class _Structure:
         self.l, self.u = l, u
         self.u_idx = js * nv + 6
 
+    def _positions(self, entries: np.ndarray, what: str) -> np.ndarray:
+        """Indices in ``P.data`` of the (row, column) ``entries`` (upper triangle) of ``P``."""
+        pos = np.empty(len(entries), dtype=np.int64)
+        for s_, (row, col) in enumerate(entries):
+            lo, hi = self.P.indptr[col], self.P.indptr[col + 1]
+            hit = np.flatnonzero(self.P.indices[lo:hi] == row)
+            if hit.size != 1:
+                raise RuntimeError(f"the QP's weight on {what} ({row}, {col}) is not stored")
+            pos[s_] = lo + hit[0]
+        return pos
+
+    def terminal_update(self, q: np.ndarray, P_x: np.ndarray, v_x: np.ndarray, Ti: np.ndarray, c: float) -> np.ndarray:
+        """Terminal ``"reweighted"``: the value ``xᵀP_x x − 2v_xᵀx`` (original coordinates) on
+        the terminal state: sets ``q`` there in place and returns the values of ``P`` at
+        :attr:`term_pos` (QP coordinates ``ξ = T x``, cost scale ``c``)."""
+        Pt = Ti.T @ P_x @ Ti
+        q[self.xi] = -2.0 * (Ti.T @ v_x) / c
+        a, b = self.term_ab
+        return 2.0 * Pt[a, b] / c
+
     def ageing_update(self, q: np.ndarray, w: np.ndarray, lin: np.ndarray, c: float) -> np.ndarray:
         """Add the ageing expansion ``w_s d_s² + lin_s d_s`` (s = 1 … h, kelvin) to ``q`` in place
         and return the new values of ``P`` at :attr:`age_pos` (``d̃ = D_SCALE d``, cost scale ``c``)."""
@@ -345,6 +382,7 @@ class _Row:
         self.sig: np.ndarray | None = None
         self.plan: np.ndarray | None = None  # the last step's planned inputs (h,)
         self.dplan: np.ndarray | None = None  # the last step's planned temperatures d_0 … d_h (K)
+        self.tail: TailValue | None = None  # terminal "reweighted": the episode's tail value
 
 
 class MPCController:
@@ -384,8 +422,11 @@ class MPCController:
         solver: str = "riccati",
     ) -> None:
         cfg = env_config(config, "config")
+        if terminal == "auto" and thermal_model == "abs" and cfg.model.thermal_model == "abs" \
+                and float(cfg.weights.Q_life) > 0.0:  # measured: see the module docstring
+            terminal = "reweighted"
         if horizon is None:
-            horizon = horizon_for(float(cfg.weights.Q1[0, 0]))
+            horizon = REWEIGHTED_HORIZON if terminal == "reweighted" else horizon_for(float(cfg.weights.Q1[0, 0]))
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         for name, val, lo in (("horizon", horizon, 1), ("panels", panels, 1), ("max_iter", max_iter, 1)):
@@ -395,6 +436,9 @@ class MPCController:
             raise ValueError(f"thermal_model must be 'abs' or 'linear', got {thermal_model!r}")
         if terminal not in TERMINALS:
             raise ValueError(f"terminal must be one of {TERMINALS}, got {terminal!r}")
+        if terminal == "reweighted" and (thermal_model != "abs" or cfg.model.thermal_model != "abs"):
+            raise ValueError("terminal='reweighted' needs the 'abs' thermal model, in the env and in the plan "
+                             f"(got {cfg.model.thermal_model!r} and {thermal_model!r})")
         if terminal == "tail" and solver == "osqp":
             raise ValueError("terminal='tail' needs solver='riccati' (its terminal weight changes every step)")
         for name, val in (("shrink", shrink), ("warm_start", warm_start)):
@@ -587,6 +631,7 @@ class MPCController:
         self._term["none"] = (np.zeros((6, 6)), np.zeros(6))
         self._work: dict[int, tuple[np.ndarray, ...]] = {}
         self._tail: tuple[np.ndarray, np.ndarray] | None = None
+        self._reweighted: ReweightedTail | None = None
         self._tail_age: np.ndarray | None = None
 
     def _tail_values(self) -> tuple[np.ndarray, np.ndarray]:
@@ -631,6 +676,9 @@ class MPCController:
         if kind == "tail":
             Pt, vt = self._tail_values()
             Pf, pf = Pt[k + h], vt[k + h] * rr[h]
+        elif kind == "reweighted":
+            Pf, pf = np.zeros((6, 6)), np.zeros(6)
+            Pf[:5, :5], pf[:5] = self._reweighted_value(row, k, h, z)
         else:
             Pf, pf_unit = self._term[kind]
             pf = pf_unit * rr[h]
@@ -663,6 +711,16 @@ class MPCController:
         if not conv and self.plan_abs and du0 <= UNSETTLED_DU * self.u_max:
             conv = self._nearly_settled(U, Z, sg, pi)
         return float(min(max(U[0], -self.u_max), self.u_max)), int(it), bool(conv)
+
+    def _reweighted_value(self, row: _Row, k: int, h: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Terminal ``"reweighted"``: ``(P, v)`` of the tail's value at step ``k + h`` (5 × 5, 5;
+        original coordinates), the tail solved once per episode from the first state it is asked at."""
+        if row.tail is None:
+            if self._reweighted is None:
+                self._reweighted = ReweightedTail(self.config)
+            row.tail = self._reweighted.solve(row.reference[k:], z, k)
+        j = min(k + h, self.N) - row.tail.k
+        return row.tail.P[j], row.tail.v[j]
 
     def _nearly_settled(self, U: np.ndarray, Z: np.ndarray, sig: np.ndarray, pi: np.ndarray) -> bool:
         """An unsettled abs plan whose first input did not move in its last pass (by more than
@@ -791,6 +849,7 @@ class MPCController:
         row.reference = np.zeros(self.N + 1) if self.config.task == "regulate" else r[: self.N + 1].copy()
         row.last = None
         row.act = row.sig = row.plan = row.dplan = None
+        row.tail = None
 
     # ------------------------------------------------------------------ control
     def control(self, k: int, z: np.ndarray) -> np.ndarray | float:
@@ -864,6 +923,10 @@ class MPCController:
         else:
             target = None
         q = st.linear_term(rr[:h], target)
+        Px, Px_idx = [], []
+        if kind == "reweighted":
+            Px.append(st.terminal_update(q, *self._reweighted_value(row, k, h, z), self.Ti, self.cost_scale))
+            Px_idx.append(st.term_pos)
         l = st.l
         u = st.u
         xi = self.T @ z[:5]
@@ -872,8 +935,10 @@ class MPCController:
         l[5] = u[5] = _S * z[5]
         if self.Q_life > 0.0:  # the ageing expanded around the last plan's temperatures
             w, lin, wh, lh, _ = self._ageing_terms(k, h, self._ageing_point(row, h, z), kind)
-            Px = st.ageing_update(q, np.r_[w[1:], wh], np.r_[lin[1:], lh], self.cost_scale)
-            solver.update(Px=Px, Px_idx=st.age_pos)
+            Px.append(st.ageing_update(q, np.r_[w[1:], wh], np.r_[lin[1:], lh], self.cost_scale))
+            Px_idx.append(st.age_pos)
+        if Px:
+            solver.update(Px=np.concatenate(Px), Px_idx=np.concatenate(Px_idx))
         solver.update(q=q, l=l, u=u)
         if self.warm and row.last is not None:
             x_ws, y_ws = self._shift(row.last, st)

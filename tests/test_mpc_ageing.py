@@ -181,12 +181,13 @@ HELDOUT_SINE = dict(episode_steps=3000, initial_state="random", terminal_cost=Tr
 def test_abs_mpc_with_ageing_near_the_certified_optimum(q1, q_life, tol):
     """A held-out sine episode of the abs model (seed and kwargs of ``heldout_sine_00``): the MPC's
     closed-loop cost with the ageing term (env rollout) is above the certified lower bound and
-    within ``tol`` of the optimum. At ``Q1 = 0`` the default terminal is the plant-only DARE (the
-    augmented DARE's cost 1.054 × J* at ``Q_life = 10``)."""
+    within ``tol`` of the optimum. The default terminal is the reweighted tail with the term, else
+    the DARE (at ``Q1 = 0`` the plant-only one: the augmented DARE's cost 1.054 × J* at
+    ``Q_life = 10``)."""
     kw = {**HELDOUT_SINE, "Q1": q1, "Q_life": q_life}
     env = gym.make("EMADegradation-v0", **kw)
     env.reset(seed=900015)
     opt = solve_optimal(env)
     J, _, pol = env_rollout(kw, 900015)
-    assert pol.controller.terminal == ("dare" if q1 > 0 else "dare_plant")
+    assert pol.controller.terminal == ("reweighted" if q_life > 0 else "dare" if q1 > 0 else "dare_plant")
     assert opt.lower_bound <= J <= tol * opt.upper_bound

@@ -1,0 +1,142 @@
+"""The MPC's ``"reweighted"`` terminal (:mod:`controllers.reweighted`): its LQ pass against a
+stacked least-squares solve built here, its value without the heat's price against the exact LQT
+(:mod:`controllers.exact`, other kernels), and the MPC with it against the certified optimum
+(Clarabel) where the plant-LQ terminal puts corrections off."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from rollout import closed_loop
+
+import ema_env  # noqa: F401
+from controllers import _kernels
+from controllers.env_access import episode_reference
+from controllers.exact import exact_design
+from controllers.mpc import REWEIGHTED_HORIZON, MPCController
+from controllers.optimal import simulate_inputs, solve_optimal
+from controllers.reweighted import ReweightedTail
+from ema_env.config import make_config
+
+
+def _stacked_solve(A, B, Qx, qx, R, M, P_N, v_N, x0):
+    """``min_U J`` of :func:`controllers._kernels.reweighted_pass`'s problem with the states
+    eliminated (``x_j = Φ_j x0 + Γ_j U``): the normal equations of the quadratic in ``U``."""
+    n, m = M.shape[0], A.shape[0]
+    Phi, Gam = np.empty((n + 1, m)), np.zeros((n + 1, m, n))
+    Phi[0] = x0
+    for j in range(n):
+        Phi[j + 1] = A @ Phi[j]
+        Gam[j + 1] = A @ Gam[j]
+        Gam[j + 1, :, j] += B
+    H = np.zeros((n, n))
+    g = np.zeros(n)
+    c = 0.0
+
+    def add(W, lin, X0, Xg):  # wᵀWw − 2 linᵀw with w = X0 + Xg U
+        nonlocal H, g, c
+        H += Xg.T @ W @ Xg
+        g += Xg.T @ (W @ X0 - lin)
+        c += X0 @ W @ X0 - 2 * lin @ X0
+
+    for j in range(n):
+        E = np.zeros((n,))
+        E[j] = 1.0
+        W = M[j].copy()
+        W[:m, :m] += Qx
+        W[m, m] += R
+        add(W, np.r_[qx[j], 0.0], np.r_[Phi[j], 0.0], np.vstack([Gam[j], E[None, :]]))
+    add(P_N, v_N, Phi[n], Gam[n])
+    U = np.linalg.solve(H, -g)
+    return U, float(U @ H @ U + 2 * g @ U + c)
+
+
+def test_reweighted_pass_equals_the_stacked_least_squares_solve():
+    """The kernel's plan and value (``V_0(x0) = x0ᵀP_0x0 − 2v_0ᵀx0``, up to the problem's
+    constant) on the EMA's plant with random positive semidefinite stage weights."""
+    cfg = make_config(thermal_model="abs")
+    A = np.ascontiguousarray(cfg.model.A[:5, :5])
+    B = np.ascontiguousarray(cfg.model.B[:5, 0])
+    rng = np.random.default_rng(3)
+    n = 12
+    L = rng.normal(size=(n, 6, 3))
+    M = np.ascontiguousarray(np.einsum("jak,jbk->jab", L, L))
+    Qx = np.zeros((5, 5))
+    Qx[3, 3] = 4000.0
+    qx = np.ascontiguousarray(rng.normal(size=(n, 5)))
+    Pn = rng.normal(size=(5, 2))
+    P_N, v_N, R = Pn @ Pn.T, rng.normal(size=5), 1.0
+    values = []
+    for x0 in (rng.normal(size=5), rng.normal(size=5)):
+        Ps, vs, XU = np.empty((n + 1, 5, 5)), np.empty((n + 1, 5)), np.empty((n, 6))
+        _kernels.reweighted_pass(A, B, Qx, qx, R, M, P_N, v_N, np.ascontiguousarray(x0), Ps, vs, XU)
+        U, J = _stacked_solve(A, B, Qx, qx, R, M, P_N, v_N, x0)
+        np.testing.assert_allclose(XU[:, 5], U, rtol=1e-7, atol=1e-9 * np.max(np.abs(U)))
+        values.append((x0 @ Ps[0] @ x0 - 2 * vs[0] @ x0, J))
+    (V_a, J_a), (V_b, J_b) = values
+    assert (V_a - V_b) == pytest.approx(J_a - J_b, rel=1e-7, abs=1e-9 * max(abs(J_a), abs(J_b)))
+
+
+def test_reweighted_tail_without_a_heat_price_is_the_exact_lqt():
+    """``Q_life = 0`` and ``Q1 = 0``: no weight on the current, so the tail is the tracker of the
+    plant; its value differences equal those of the exact LQT (riccati_gains and feedforward),
+    whose ``d`` does not enter the cost there."""
+    cfg = make_config(thermal_model="abs", episode_steps=200, reference="sine", Q1=0.0, terminal_cost=True)
+    r = 0.5 * np.sin(np.linspace(0.0, 6.0, cfg.episode_steps + 1))
+    lqt = exact_design(cfg.model, cfg.weights, r)
+    tail = ReweightedTail(cfg).solve(r, np.zeros(6), 0)
+    rng = np.random.default_rng(0)
+    za, zb = np.r_[rng.normal(size=5) * 0.1, 0.0], np.r_[rng.normal(size=5) * 0.1, 0.0]
+    V = [z[:5] @ tail.P[0] @ z[:5] - 2 * tail.v[0] @ z[:5] for z in (za, zb)]
+    W = [float(lqt.cost_to_go(z)) for z in (za, zb)]
+    assert V[0] - V[1] == pytest.approx(W[0] - W[1], rel=1e-6)
+
+
+ABS_800 = dict(thermal_model="abs", episode_steps=800, initial_state="random", terminal_cost=True, Q1=0.0)
+
+
+@pytest.mark.parametrize("reference, seed, q_life", [
+    ({"reference": "random_steps"}, 900003, 1e7),
+    ({"reference": "sine", "reference_kwargs": {"amplitude": 0.611, "period": 16.1645}}, 900015, 1e7),
+])
+def test_reweighted_mpc_near_the_certified_optimum_where_the_plant_lq_terminal_is_not(reference, seed, q_life):
+    """Held-out-like episodes (800 steps) with the ageing dominating the cost: the default MPC
+    (``"reweighted"``, one-step window) is within 2 % of the certified optimum and above its
+    lower bound; the plant-LQ terminal of a 50-step window prices the currents after the window at
+    no ageing and puts the corrections off, at least 10 % above the optimum."""
+    kw = {**ABS_800, **reference, "Q_life": q_life}
+    env = gym.make("EMADegradation-v0", **kw)
+    env.reset(seed=seed)
+    cfg, r, z0 = env.unwrapped.config, episode_reference(env, 0), env.unwrapped.state.copy()
+    opt = solve_optimal(cfg, reference=r, z0=z0)
+    ctl = MPCController(cfg)
+    assert (ctl.terminal, ctl.horizon) == ("reweighted", REWEIGHTED_HORIZON)
+    J, U = closed_loop(ctl, cfg, r, z0)
+    assert np.all(np.abs(U) <= cfg.action_limit)
+    assert opt.lower_bound <= J <= 1.02 * opt.upper_bound
+    J_lq, _ = closed_loop(MPCController(cfg, terminal="dare_plant", horizon=50), cfg, r, z0)
+    assert J_lq > 1.10 * opt.upper_bound
+    # the tail's own plan (no input bound) costs, on the env's accounting, within 5 % of J* as well
+    plan = ctl._rows[0].tail.plan
+    if np.all(np.abs(plan[:, 5]) <= cfg.action_limit):
+        J_plan, _, _ = simulate_inputs(cfg, plan[:, 5], r, z0)
+        assert opt.lower_bound <= J_plan <= 1.05 * opt.upper_bound
+
+
+def test_reweighted_terminal_refuses_a_linear_model_and_bad_settings():
+    lin = make_config(thermal_model="linear", Q_life=1e3)
+    with pytest.raises(ValueError, match="terminal='reweighted' needs the 'abs' thermal model"):
+        MPCController(lin, terminal="reweighted")
+    with pytest.raises(ValueError, match="terminal='reweighted' needs the 'abs' thermal model"):
+        MPCController(make_config(thermal_model="abs", Q_life=1e3), terminal="reweighted", thermal_model="linear")
+    with pytest.raises(ValueError, match="needs thermal_model='abs'"):
+        ReweightedTail(lin)
+    cfg = make_config(thermal_model="abs", Q_life=1e3)
+    for kw, name in (({"floor": 0.0}, "floor"), ({"floor": np.nan}, "floor"), ({"iterations": -1}, "iterations"),
+                     ({"iterations": 1.5}, "iterations")):
+        with pytest.raises(ValueError, match=name):
+            ReweightedTail(cfg, **kw)
+    assert MPCController(lin, thermal_model="linear").terminal == "tail"  # auto on the linear model: unchanged
+    assert MPCController(lin).terminal == "dare"  # the abs plan of the linear model: unchanged
+    assert MPCController(make_config(thermal_model="abs")).terminal == "dare"  # no ageing: unchanged
