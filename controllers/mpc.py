@@ -42,13 +42,11 @@ Terminal cost ``V_f`` (``terminal=``):
   episode's whole remaining reference, solved once per episode from its first state). The
   terminals above price the currents after the window at zero ageing, so where the ageing
   dominates the cost the controller puts off every correction to a future that never pays for it
-  (measured on the held-out abs episodes at ``Q1 = 0``: ``"dare_plant"`` 1.033 / 1.71 / 2.37 × J*
-  at ``Q_life`` 1e5 / 1e6 / 1e7, a 5 × worse tracking than the optimum's with less ageing). Unlike
-  the others this terminal reads the reference beyond the window, as the LQT policies do. With it
-  the window is one step by default (:data:`REWEIGHTED_HORIZON`): the tail carries the plan and
-  the window the input bound and the step's heat on the node groups; longer windows cost more
-  (measured on one held-out episode at ``Q_life = 1e7``: 1.005 / 1.012 / 1.017 × J* at H = 1 / 2
-  / 3, more OSQP steps);
+  (it ages less than the optimum and tracks several times worse; docs/optimum.md). Unlike the
+  others this terminal reads the reference beyond the window, as the LQT policies do. With it the
+  window is one step by default (:data:`REWEIGHTED_HORIZON`): the tail carries the plan and the
+  window the input bound and the step's heat on the node groups; longer windows send more steps
+  to OSQP, whose accuracy the tail's large curvatures limit, and cost more;
 - ``"auto"`` (default): ``"reweighted"`` for the abs plan of the abs model with ``Q_life > 0``;
   otherwise ``"tail"`` for the linear plan with the Riccati solver; otherwise
   ``"dare"`` for ``task="track"`` with ``Q1 > 0`` and ``"dare_plant"`` for ``"regulate"`` or
@@ -391,11 +389,12 @@ class MPCController:
     Args:
         config: an :class:`ema_env.config.EnvConfig` (or an env whose ``.unwrapped.config`` is
             one): model, weights, ``action_limit``, ``terminal_cost``, ``N = episode_steps``.
-        horizon: ``H`` ≥ 1 samples; None (default): :func:`horizon_for` the config's ``Q1``.
+        horizon: ``H`` ≥ 1 samples; None (default): :func:`horizon_for` the config's ``Q1``
+            (:data:`REWEIGHTED_HORIZON` with the ``"reweighted"`` terminal).
         thermal_model: the model the controller plans with: ``"abs"`` (default) or ``"linear"``.
         panels: node groups per sample of the ``"abs"`` plan (1 ≤ panels ≤ 800; default :data:`DEFAULT_PANELS`).
-        terminal: ``"auto"`` | ``"dare"`` | ``"dare_plant"`` | ``"env"`` | ``"none"`` (module
-            docstring).
+        terminal: ``"auto"`` | ``"dare"`` | ``"dare_plant"`` | ``"env"`` | ``"none"`` |
+            ``"reweighted"`` | ``"tail"`` (module docstring).
         shrink: plan to the episode's end (``h = min(H, N − k)``, default) or always ``H`` steps
             (references beyond ``r_N`` held at ``r_N``).
         warm_start: start each solve from the previous solution shifted by one stage.
