@@ -75,6 +75,20 @@ cost ``d_j`` on every later state, computed once per episode beside the exact LQ
 inputs respond to the price there, e.g. the linear model's "cooling" current). With
 ``Q_life = 0`` none of this is computed: the controller is the one without the term.
 
+Ageing budget (``life_budget=B``, s at ambient; abs model and plan, ``"reweighted"`` terminal):
+the controller minimises the cost without the ageing term (the config's ``Q_life`` is not used)
+subject to the episode's ageing ``Σ_k Δa_k ≤ B``, as :func:`controllers.solve_optimal`'s budget
+form does, by planning with a price ``μ`` on the ageing in its place. At the first step of an
+episode and then every ``budget_period`` steps (:data:`BUDGET_PERIOD`) ``μ`` is set so that the
+reweighted tail's plan of the rest of the episode from the measured state ages at most the
+budget left, ``B`` minus the ageing of the steps so far (counted from the measured temperatures,
+``Δa_{k−1} = dt·expm1(c d_k)``): ``μ = 0`` when the plan without a price fits, else bracketed by
+factors of 10 and bisected geometrically (:data:`BUDGET_BISECTIONS`, each trial a tail of
+:data:`BUDGET_ITERATIONS` reweightings), keeping the price that fits. The budget is thus spent as
+the ageing-optimal plan at that price spends it, and re-set from where the episode is. It is met
+to the accuracy of the tail's plan (the closed loop follows it closely; ``budget_prices()`` lists
+each setting); a budget below what any plan can reach leaves ``μ`` at :data:`BUDGET_PRICE_MAX`.
+
 Solvers (``solver=``):
 
 - ``"riccati"`` (default): each step's QP solved by Riccati recursions over the horizon (compiled,
@@ -102,6 +116,7 @@ Step times and ``J / J*`` of both solvers: ``ema-degradation bench mpc`` (docs/o
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -166,6 +181,15 @@ DEFAULT_HORIZON = 50
 #: Default horizon with the ``"reweighted"`` terminal: the tail carries the plan, the window the
 #: input bound and the step's own heat (module docstring).
 REWEIGHTED_HORIZON = 1
+#: ``life_budget``: steps between two settings of the ageing's price ``μ`` (module docstring).
+BUDGET_PERIOD = 1000
+#: ... the reweightings of each trial plan, the geometric bisections, the first trial price and
+#: the range of prices (1/s).
+BUDGET_ITERATIONS = 10
+BUDGET_BISECTIONS = 6
+BUDGET_PRICE_START = 1e4
+BUDGET_PRICE_MIN = 1e-2
+BUDGET_PRICE_MAX = 1e12
 
 
 def _dare_kind(cfg: Any) -> str:
@@ -257,12 +281,12 @@ class _Structure:
                 e_val = np.concatenate([A3, [(A4 - 1.0) / s]])
                 coo.add(np.repeat(e_idx, 6), np.tile(e_idx, 6), 2 * pn * np.outer(e_val, e_val).ravel())
         d_idx = (js + 1) * nv + 5  # d̃_1 … d̃_h (d̃_h = di)
-        if ctl.Q_life > 0.0:  # the ageing expansion's weights, set at every step (:meth:`ageing_update`)
+        if ctl.ageing_on:  # the ageing expansion's weights, set at every step (:meth:`ageing_update`)
             coo.add(d_idx, d_idx, np.zeros(h))
         Pm = coo.matrix((n, n), 1.0 / c)
         self.P = sp.triu(Pm, format="csc")
         self.d_idx = d_idx
-        if ctl.Q_life > 0.0:
+        if ctl.ageing_on:
             self.age_pos = self._positions(np.stack([d_idx, d_idx], axis=1), "the temperature")
             self.age_base = self.P.data[self.age_pos].copy()
         if terminal == "reweighted":  # the upper triangle of the terminal block, row-major
@@ -381,6 +405,11 @@ class _Row:
         self.plan: np.ndarray | None = None  # the last step's planned inputs (h,)
         self.dplan: np.ndarray | None = None  # the last step's planned temperatures d_0 … d_h (K)
         self.tail: TailValue | None = None  # terminal "reweighted": the episode's tail value
+        self.age_a = 0.0  # the ageing's price × dt the row plans with (Q_life dt, or the budget's μ dt)
+        self.mu: float | None = None  # life_budget: the price set last, at step price_k
+        self.price_k: int | None = None
+        self.spent = 0.0  # life_budget: Σ Δa of the row's steps so far (s at ambient)
+        self.k_last: int | None = None
 
 
 class MPCController:
@@ -400,6 +429,8 @@ class MPCController:
         warm_start: start each solve from the previous solution shifted by one stage.
         max_iter: OSQP iteration cap per step.
         osqp_settings: further OSQP settings (override the defaults, e.g. ``eps_abs``).
+        life_budget: None, or the episode's ageing budget ``B`` (s at ambient; module docstring).
+        budget_period: steps between two settings of the budget's price (≥ 1).
 
     Use: ``reset(reference)`` at each episode start, then ``control(k, z)`` at step ``k``.
 
@@ -419,10 +450,22 @@ class MPCController:
         max_iter: int = 200,
         osqp_settings: dict[str, Any] | None = None,
         solver: str = "riccati",
+        life_budget: float | None = None,
+        budget_period: int = BUDGET_PERIOD,
     ) -> None:
         cfg = env_config(config, "config")
+        if life_budget is not None:
+            if isinstance(life_budget, bool) or not isinstance(life_budget, (int, float, np.integer, np.floating)) \
+                    or not np.isfinite(life_budget):
+                raise ValueError(f"life_budget must be None or a finite number of seconds at ambient, got {life_budget!r}")
+            if thermal_model != "abs" or cfg.model.thermal_model != "abs" or terminal not in ("auto", "reweighted"):
+                raise ValueError("life_budget needs the 'abs' thermal model in the env and in the plan and the "
+                                 f"'reweighted' terminal (got {cfg.model.thermal_model!r}, {thermal_model!r}, "
+                                 f"{terminal!r})")
+            if isinstance(budget_period, bool) or not isinstance(budget_period, (int, np.integer)) or budget_period < 1:
+                raise ValueError(f"budget_period must be an integer >= 1, got {budget_period!r}")
         if terminal == "auto" and thermal_model == "abs" and cfg.model.thermal_model == "abs" \
-                and float(cfg.weights.Q_life) > 0.0:  # measured: see the module docstring
+                and (float(cfg.weights.Q_life) > 0.0 or life_budget is not None):  # module docstring
             terminal = "reweighted"
         if horizon is None:
             horizon = REWEIGHTED_HORIZON if terminal == "reweighted" else horizon_for(float(cfg.weights.Q1[0, 0]))
@@ -451,6 +494,8 @@ class MPCController:
         self.config = cfg
         self.model = model
         self.weights = cfg.weights
+        self.life_budget = None if life_budget is None else float(life_budget)
+        self.budget_period = int(budget_period)
         self.N = cfg.episode_steps
         self.horizon = int(horizon)
         self.thermal_model = thermal_model
@@ -547,7 +592,8 @@ class MPCController:
     def _ageing_setup(self) -> None:
         """Constants of the ageing term ``Q_life · dt · expm1(c d_{k+1})`` (module docstring)."""
         w = self.weights
-        self.Q_life = float(w.Q_life)
+        self.Q_life = float(w.Q_life) if self.life_budget is None else 0.0  # a budget: priced by its μ
+        self.ageing_on = self.Q_life > 0.0 or self.life_budget is not None
         self._age_c = ageing_rate(w.life_halving)
         self._age_a = self.Q_life * float(self.model.dt)
         # Σ_{m=1}^{M} A4^m and Σ A4^{2m} for M = 0 … N: the sensitivity of the temperatures after the
@@ -568,7 +614,7 @@ class MPCController:
             out[0] = z[5]
         return out
 
-    def _ageing_terms(self, k: int, h: int, dhat: np.ndarray, kind: str
+    def _ageing_terms(self, k: int, h: int, dhat: np.ndarray, kind: str, age_a: float
                       ) -> tuple[np.ndarray, np.ndarray, float, float, np.ndarray | None]:
         """The ageing's second-order expansion around ``dhat`` (h + 1,): ``w_s d_s² + lin_s d_s`` on
         the states ``s = 0 … h − 1`` (``w_0 = lin_0 = 0``: ``d_0`` is measured) and ``(w_h, lin_h)``
@@ -579,7 +625,7 @@ class MPCController:
         d_{h+m}`` as the tail's value function ``−2 aᵀz_h`` of the linear model (the future inputs
         respond to the price; returns ``f'(d̂_h) a``, to be added to the terminal's ``p_f``)."""
         c = self._age_c
-        f1 = self._age_a * c * np.exp(c * dhat)  # f'(d̂)
+        f1 = age_a * c * np.exp(c * dhat)  # f'(d̂) (age_a = Q_life dt, or the budget's price μ dt)
         f2 = c * f1  # f''(d̂)
         w = 0.5 * f2
         lin = f1 - f2 * dhat
@@ -631,6 +677,7 @@ class MPCController:
         self._work: dict[int, tuple[np.ndarray, ...]] = {}
         self._tail: tuple[np.ndarray, np.ndarray] | None = None
         self._reweighted: ReweightedTail | None = None
+        self._prices: list[tuple[int, float, float, float]] = []
         self._tail_age: np.ndarray | None = None
 
     def _tail_values(self) -> tuple[np.ndarray, np.ndarray]:
@@ -699,7 +746,7 @@ class MPCController:
         args = (self._A0, self._B0, self._Qc)
         rest = (self._R, self._Q1, self.plan_abs, self._e_lin, self._b_lin, self._Gg, self._hg, self._a4m1)
         work = (SIGN_TOL, Ps, vs, Ks, fs, U, Z, g, E, b, Kh, pi, wd)
-        if self.Q_life > 0.0:
+        if self.ageing_on:
             it, conv, du0 = self._plan_with_ageing(row, k, h, kind, z, args, qc, rest, Pf, pf, a, sg, work)
         else:
             it, conv, du0 = _kernels.mpc_plan(*args, qc, *rest, Pf, pf, z, self.u_max, a, sg, MAX_PASSES, *work,
@@ -715,11 +762,62 @@ class MPCController:
         """Terminal ``"reweighted"``: ``(P, v)`` of the tail's value at step ``k + h`` (5 × 5, 5;
         original coordinates), the tail solved once per episode from the first state it is asked at."""
         if row.tail is None:
-            if self._reweighted is None:
-                self._reweighted = ReweightedTail(self.config)
-            row.tail = self._reweighted.solve(row.reference[k:], z, k)
+            row.tail = self._tail_model().solve(row.reference[k:], z, k, q_life=row.age_a / float(self.model.dt))
         j = min(k + h, self.N) - row.tail.k
         return row.tail.P[j], row.tail.v[j]
+
+    def _tail_model(self) -> ReweightedTail:
+        if self._reweighted is None:
+            self._reweighted = ReweightedTail(self.config)
+        return self._reweighted
+
+    def _budget_step(self, row: _Row, k: int, z: np.ndarray) -> None:
+        """``life_budget``: count the ageing of the row's last step (``Δa_{k−1} = dt·expm1(c d_k)``,
+        from the measured temperature) and, every :attr:`budget_period` steps, set the price."""
+        if row.k_last is not None and k == row.k_last + 1:
+            row.spent += float(self.model.dt) * float(np.expm1(self._age_c * z[5]))
+        row.k_last = k
+        if row.price_k is None or k - row.price_k >= self.budget_period:
+            self._set_price(row, k, z)
+
+    def _set_price(self, row: _Row, k: int, z: np.ndarray) -> None:
+        """The price ``μ`` whose reweighted plan of steps ``k … N`` from ``z`` ages the remaining
+        budget ``B − spent`` (module docstring): 0 when the plan without the price fits, else
+        bracketed by factors of 10 from the last price and bisected geometrically
+        (:data:`BUDGET_BISECTIONS`), keeping the side that fits; at most :data:`BUDGET_PRICE_MAX`."""
+        tail, r = self._tail_model(), row.reference[k:]
+        rem = self.life_budget - row.spent
+
+        def fits(mu: float) -> bool:
+            return tail.solve(r, z, k, q_life=mu, iterations=BUDGET_ITERATIONS).ageing <= rem
+
+        if fits(0.0):
+            mu = 0.0
+        else:
+            hi = row.mu if row.mu else BUDGET_PRICE_START
+            lo = hi
+            if fits(hi):
+                while lo > BUDGET_PRICE_MIN and fits(lo / 10.0):
+                    lo /= 10.0
+                hi, lo = lo, lo / 10.0
+            else:
+                while hi < BUDGET_PRICE_MAX and not fits(hi * 10.0):
+                    hi *= 10.0
+                hi, lo = min(hi * 10.0, BUDGET_PRICE_MAX), hi
+            for _ in range(BUDGET_BISECTIONS):
+                mid = math.sqrt(lo * hi)
+                if fits(mid):
+                    hi = mid
+                else:
+                    lo = mid
+            mu = hi
+        row.mu, row.price_k, row.age_a = mu, k, mu * float(self.model.dt)
+        row.tail = tail.solve(r, z, k, q_life=mu)
+        self._prices.append((k, mu, rem, row.tail.ageing))
+
+    def budget_prices(self) -> list[tuple[int, float, float, float]]:
+        """``life_budget``: each price set, ``(k, μ, remaining budget, the plan's ageing at μ)``."""
+        return list(self._prices)
 
     def _nearly_settled(self, U: np.ndarray, Z: np.ndarray, sig: np.ndarray, pi: np.ndarray) -> bool:
         """An unsettled abs plan whose first input did not move in its last pass (by more than
@@ -746,7 +844,7 @@ class MPCController:
         Pfa, pfa, qa = Pf.copy(), pf.copy(), np.empty_like(qc)
         passes, conv, du0 = 0, False, np.inf
         for _ in range(AGEING_EXPANSIONS):
-            w, lin, wh, lh, pv = self._ageing_terms(k, h, dhat, kind)
+            w, lin, wh, lh, pv = self._ageing_terms(k, h, dhat, kind, row.age_a)
             wd[:] = w
             qa[:] = qc
             qa[:, 5] -= 0.5 * lin
@@ -849,6 +947,9 @@ class MPCController:
         row.last = None
         row.act = row.sig = row.plan = row.dplan = None
         row.tail = None
+        row.age_a = self._age_a
+        row.mu = row.price_k = row.k_last = None
+        row.spent = 0.0
 
     # ------------------------------------------------------------------ control
     def control(self, k: int, z: np.ndarray) -> np.ndarray | float:
@@ -890,6 +991,8 @@ class MPCController:
         t0 = time.perf_counter()
         c0 = time.thread_time()
         row = self._rows[i]
+        if self.life_budget is not None:
+            self._budget_step(row, k, z)
         r = row.reference
         N = self.N
         if self.shrink:
@@ -932,8 +1035,8 @@ class MPCController:
         l[:5] = xi
         u[:5] = xi
         l[5] = u[5] = _S * z[5]
-        if self.Q_life > 0.0:  # the ageing expanded around the last plan's temperatures
-            w, lin, wh, lh, _ = self._ageing_terms(k, h, self._ageing_point(row, h, z), kind)
+        if self.ageing_on:  # the ageing expanded around the last plan's temperatures
+            w, lin, wh, lh, _ = self._ageing_terms(k, h, self._ageing_point(row, h, z), kind, row.age_a)
             Px.append(st.ageing_update(q, np.r_[w[1:], wh], np.r_[lin[1:], lh], self.cost_scale))
             Px_idx.append(st.age_pos)
         if Px:

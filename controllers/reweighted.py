@@ -62,13 +62,16 @@ class TailValue:
     """The value function ``V_j(x) = xᵀP[j − k]x − 2 v[j − k]ᵀx`` (+ a constant) of stages
     ``j = k … N`` (``P`` (n + 1, 5, 5), ``v`` (n + 1, 5), ``n = N − k``), the plan it is the
     value of (``plan`` (n, 6): ``x_j``, ``u_j``), its cost (tracking, input, ``Q1`` and ageing
-    of the plan on the tail's heat model) and the reweightings done."""
+    at the price ``q_life``, on the abs model's heat), its ageing ``Σ Δa_j`` (s at ambient), the
+    price and the reweightings done."""
 
     k: int
     P: np.ndarray
     v: np.ndarray
     plan: np.ndarray
     cost: float
+    ageing: float
+    q_life: float
     iterations: int
 
 
@@ -102,7 +105,8 @@ class ReweightedTail:
         self.A4 = float(model.A4[0, 0])
         self.R = float(w.R[0, 0])
         self.Q1 = float(w.Q1[0, 0])
-        self.age_a = float(w.Q_life) * float(model.dt)
+        self.dt = float(model.dt)
+        self.age_a = float(w.Q_life) * self.dt
         self.age_c = ageing_rate(w.life_halving)
         lq = augmented_lq(model, w)
         Qc = lq.Cy.T @ lq.Qy @ lq.Cy
@@ -121,13 +125,16 @@ class ReweightedTail:
         self.iw = np.asarray(iw, dtype=np.float64)
         self.VV = np.einsum("an,bn->nab", self.V, self.V).reshape(self.iw.size, 36)  # v_n v_nᵀ per node
 
-    def solve(self, reference: np.ndarray, z: np.ndarray, k: int = 0) -> TailValue:
+    def solve(self, reference: np.ndarray, z: np.ndarray, k: int = 0, q_life: float | None = None,
+              iterations: int | None = None) -> TailValue:
         """The value of stages ``k … N`` from the state ``z`` (6,) at step ``k``.
 
         Args:
             reference: ``r_k … r_N`` (N − k + 1,) (``task="track"``; ignored for ``"regulate"``).
             z: ``[x_k; d_k]`` (6,).
             k: the step (``0 ≤ k < N``).
+            q_life: the price of the ageing (≥ 0); None: the config's ``Q_life``.
+            iterations: reweightings at most; None: the tail's.
         """
         n = self.N - int(k)
         if not 0 < n <= self.N:
@@ -139,25 +146,26 @@ class ReweightedTail:
         qx = np.ascontiguousarray(np.outer(r[:n], self.qx_unit) if self.track else np.zeros((n, 5)))
         v_N = self.v_N_unit * (r[n] if self.track else 0.0)
         x0 = np.ascontiguousarray(z[:5])
+        age_a = self.age_a if q_life is None else float(q_life) * self.dt
+        iters = self.iterations if iterations is None else int(iterations)
         M = np.zeros((n, 6, 6))
         Ps, vs, XU = np.empty((n + 1, 5, 5)), np.empty((n + 1, 5)), np.empty((n, 6))
         last = np.inf
         done = 0
-        cost = np.inf
-        for it in range(self.iterations + 1):
+        cost = ageing = np.inf
+        for it in range(iters + 1):
             _kernels.reweighted_pass(self.A, self.B, self.Qx, qx, self.R, M, self.P_N, v_N, x0, Ps, vs, XU)
-            if it == self.iterations:
+            M_next, cost, ageing = self._weights(XU, qx, z[5], n, r, age_a)
+            if it == iters or abs(cost - last) <= REWEIGHT_TOL * max(abs(cost), 1e-300):
                 break
-            M, cost = self._weights(XU, qx, z[5], n, r)
-            done = it + 1
-            if abs(cost - last) <= REWEIGHT_TOL * max(abs(cost), 1e-300):
-                _kernels.reweighted_pass(self.A, self.B, self.Qx, qx, self.R, M, self.P_N, v_N, x0, Ps, vs, XU)
-                break
-            last = cost
-        return TailValue(k=int(k), P=Ps, v=vs, plan=XU, cost=float(cost), iterations=done)
+            M, last, done = M_next, cost, it + 1
+        return TailValue(k=int(k), P=Ps, v=vs, plan=XU, cost=float(cost), ageing=float(ageing),
+                         q_life=age_a / self.dt, iterations=done)
 
-    def _weights(self, XU: np.ndarray, qx: np.ndarray, d0: float, n: int, r: np.ndarray) -> tuple[np.ndarray, float]:
-        """The stage weights ``M_j`` (n, 6, 6) at the plan ``XU``, and the plan's cost."""
+    def _weights(self, XU: np.ndarray, qx: np.ndarray, d0: float, n: int, r: np.ndarray, age_a: float
+                 ) -> tuple[np.ndarray, float, float]:
+        """The stage weights ``M_j`` (n, 6, 6) at the plan ``XU`` (ageing priced ``age_a = Q_life
+        dt``), the plan's cost and its ageing."""
         I = XU @ self.V  # node currents (n, nodes)
         absI = np.abs(I)
         heat = absI @ self.iw
@@ -167,7 +175,7 @@ class ReweightedTail:
         for j in range(n):  # the abs model's d_{j+1} = A4 d_j + heat_j
             d[j + 1] = a4 * d[j] + heat[j]
         e = np.exp(self.age_c * d[1:])
-        f1 = self.age_a * self.age_c * e
+        f1 = age_a * self.age_c * e
         pi = np.empty(n)
         acc = 0.0
         for j in range(n - 1, -1, -1):
@@ -181,5 +189,6 @@ class ReweightedTail:
         X, U = XU[:, :5], XU[:, 5]
         track = float(np.einsum("ja,ab,jb->", X, self.Qx, X) - 2.0 * np.sum(qx * X)) + self.qy * float(r[:n] @ r[:n])
         dd = np.diff(d)
-        cost = track + self.R * float(U @ U) + self.Q1 * float(dd @ dd) + self.age_a * float(np.sum(e - 1.0))
-        return np.ascontiguousarray(M), cost
+        ageing = self.dt * float(np.sum(e - 1.0))
+        cost = track + self.R * float(U @ U) + self.Q1 * float(dd @ dd) + age_a * ageing / self.dt
+        return np.ascontiguousarray(M), cost, ageing
