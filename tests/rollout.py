@@ -35,3 +35,25 @@ def closed_loop(ctl, cfg, r, z0):
         z = cfg.model.step(z, U[k])
     J, _, _ = simulate_inputs(cfg, U, r, z0)
     return J, U
+
+
+def env_rollout(kw, seed, **mpc_kwargs):
+    """``J = −Σ reward`` and ``Σ info["ageing"]`` of the MPC on ``gym.make(**kw)``'s episode."""
+    import gymnasium as gym
+
+    import ema_env  # noqa: F401
+    from controllers.mpc import MPCPolicy
+
+    env = gym.make("EMADegradation-v0", **kw)
+    pol = MPCPolicy(env, **mpc_kwargs)
+    obs, _ = env.reset(seed=seed)
+    J = age = 0.0
+    start = True
+    while True:
+        a, _ = pol.predict(obs, episode_start=np.array([start]))
+        start = False
+        obs, rew, term, trunc, info = env.step(a)
+        J -= rew
+        age += info["ageing"]
+        if term or trunc:
+            return J, age, pol

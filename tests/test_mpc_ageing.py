@@ -9,10 +9,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from rollout import env_rollout
 
 import ema_env  # noqa: F401
 from controllers.env_access import episode_reference
-from controllers.mpc import MPCController, MPCPolicy
+from controllers.mpc import MPCController
 from controllers.optimal import simulate_inputs, solve_optimal
 from ema_env.config import make_config
 
@@ -82,23 +83,6 @@ def linear_optimum_with_ageing(cfg, r, z0):
         if np.max(np.abs(t * s)) < 1e-12 * max(1.0, np.max(np.abs(u))):
             break
     return u
-
-
-def env_rollout(kw, seed, **mpc_kwargs):
-    """``J = −Σ reward`` and ``Σ info["ageing"]`` of the MPC on ``gym.make(**kw)``'s episode."""
-    env = gym.make("EMADegradation-v0", **kw)
-    pol = MPCPolicy(env, **mpc_kwargs)
-    obs, _ = env.reset(seed=seed)
-    J = age = 0.0
-    start = True
-    while True:
-        a, _ = pol.predict(obs, episode_start=np.array([start]))
-        start = False
-        obs, rew, term, trunc, info = env.step(a)
-        J -= rew
-        age += info["ageing"]
-        if term or trunc:
-            return J, age, pol
 
 
 def _episode(kw, seed):

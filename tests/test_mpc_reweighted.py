@@ -8,7 +8,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from rollout import closed_loop
+from rollout import closed_loop, env_rollout
 
 import ema_env  # noqa: F401
 from controllers import _kernels
@@ -142,34 +142,15 @@ def test_reweighted_terminal_refuses_a_linear_model_and_bad_settings():
     assert MPCController(make_config(thermal_model="abs")).terminal == "dare"  # no ageing: unchanged
 
 
-def _env_episode(kw, seed, **mpc):
-    """``(J = −Σ reward, Σ info["ageing"])`` of :class:`controllers.mpc.MPCPolicy` on the env."""
-    from controllers.mpc import MPCPolicy
-
-    env = gym.make("EMADegradation-v0", **kw)
-    pol = MPCPolicy(env, **mpc)
-    obs, _ = env.reset(seed=seed)
-    J = age = 0.0
-    start, done = True, False
-    while not done:
-        a, _ = pol.predict(obs, episode_start=np.array([start]))
-        start = False
-        obs, rew, term, trunc, info = env.step(a)
-        J -= rew
-        age += info["ageing"]
-        done = term or trunc
-    return J, age, pol
-
-
 def test_mpc_with_a_life_budget_meets_it_near_the_budget_optimum():
     """``life_budget=B`` on an env without the ageing in its cost (``J`` is the cost the budget form
     minimises): the episode's ageing, as the env counts it, is within ``B``, and ``J`` within 1 %
     of the certified budget optimum (:func:`controllers.solve_optimal` with ``life_budget``) and
     above its lower bound; ``B`` is 0.8 × the ageing of the same MPC without a budget."""
     kw = {**ABS_800, "reference": "sine", "reference_kwargs": {"amplitude": 0.611, "period": 16.1645}, "Q_life": 0.0}
-    _, free, _ = _env_episode(kw, 900015)
+    _, free, _ = env_rollout(kw, 900015)
     B = 0.8 * free
-    J, age, pol = _env_episode(kw, 900015, life_budget=B, budget_period=300)
+    J, age, pol = env_rollout(kw, 900015, life_budget=B, budget_period=300)
     assert pol.controller.terminal == "reweighted"
     assert len(pol.controller.budget_prices()) == 3  # k = 0, 300, 600
     env = gym.make("EMADegradation-v0", **kw)
