@@ -90,7 +90,12 @@ relaxation's temperature is below the simulated one where the current changes si
 and the solver meets its row to a tolerance, so a plan can age a little more than ``B``; then the
 budget solved for is lowered to ``B − 1.1·(A_sim − B_solved)`` (and ``1e-9`` relative) and solved
 again with the refined grouping (raised back towards ``B`` as the excess shrinks), within
-``max_solves``. A ``B`` that the solver proves infeasible (for the relaxation too) is a
+``max_solves``. While that excess is above :data:`BUDGET_REFINE_FIRST` × ``B`` the relaxation is
+far from the model (e.g. at ``Q1 = 0``, where the first grouping has one group per sample and a
+current that rings inside a sample heats the winding unseen) and only the grouping is refined: a
+budget tightened by such an excess binds far too hard, and Clarabel stalled on it. The
+refinement prices heat at least at ``max(|LB|, UB) / |B|`` per unit of ageing (the price at which
+an error of the relaxation's ageing relative to ``B`` costs as much relative to the cost). A ``B`` that the solver proves infeasible (for the relaxation too) is a
 ``ValueError`` with the ageing of a plan of least ageing (the problem with the ageing weighted 1e6
 times the rest). The result's ``life_multiplier`` is ``μ``, ``ageing`` the plan's ``Σ Δa_k``.
 
@@ -127,7 +132,7 @@ from ema_env.validate import reference_samples
 from . import _qp
 from .exact import exact_design
 
-__all__ = ["AGEING_SCALES", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
+__all__ = ["AGEING_SCALES", "BUDGET_MAX_SOLVES", "BUDGET_REFINE_FIRST", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
            "resolve_source"]
 
 
@@ -420,6 +425,13 @@ def _least_ageing(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.ndarr
     return _plan_ageing(_qp.fast_states(config.model, u, z0), dt, config.weights.life_halving)
 
 
+#: Budget form: a plan that exceeds the budget solved for by more than this fraction of the budget
+#: refines the grouping without tightening the budget (module docstring).
+BUDGET_REFINE_FIRST = 1e-2
+#: Budget form: the default ``max_solves``.
+BUDGET_MAX_SOLVES = 12
+
+
 def _tighten(budget: float, solved: float, age_sim: float, dt: float) -> float:
     """The budget to solve for next when the plan solved for ``solved`` ages ``age_sim`` (> the
     budget ``B``, through the relaxation's slack on ``"abs"`` or the solver's tolerance): ``B``
@@ -456,7 +468,7 @@ def solve_optimal(
     *,
     panels: int | None = None,
     gap_tol: float = 1e-3,
-    max_solves: int = 8,
+    max_solves: int | None = None,
     solver_settings: dict[str, Any] | None = None,
     life_budget: Any = None,
 ) -> OptimalResult:
@@ -482,7 +494,8 @@ def solve_optimal(
             per sample, ``1 ≤ panels ≤`` the quadrature's node count (800), doubled while the
             gap exceeds ``gap_tol``. Ignored by ``thermal_model="linear"``.
         gap_tol: required relative gap ``(UB − LB)/|LB|``, > 0.
-        max_solves: at most this many QP solves (refinements + 1), ≥ 1.
+        max_solves: at most this many QP solves (refinements + 1), ≥ 1; None (default): 8, or
+            :data:`BUDGET_MAX_SOLVES` for the budget form (its tightened budgets take more).
         solver_settings: extra Clarabel settings (e.g. ``{"tol_gap_rel": 1e-10}``), applied on
             top of each of :data:`SOLVER_LADDER`'s settings (tried in turn when a solve fails or
             leaves a gap the grouping cannot close).
@@ -507,6 +520,8 @@ def solve_optimal(
     t_start = time.perf_counter()
     config, _ = resolve_source(config_or_env)
     ageing = life_budget is not None or float(config.weights.Q_life) > 0.0
+    if max_solves is None:
+        max_solves = 8 if life_budget is None else BUDGET_MAX_SOLVES
     error: OptimalControlError | None = None
     tried: list[set[float]] = []  # the scales each attempt's solves used
     for t_scale in AGEING_SCALES if ageing else (None,):
@@ -793,7 +808,12 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             dd_sim = np.diff(Z[:, 5])
             dd_qp = np.diff(d_qp)
             weight = q1 * np.abs(dd_sim + dd_qp) + 1e-300
-            w_price = q_life if budget is None else (mu or 0.0)
+            w_price = q_life
+            if budget is not None:
+                # the budget's multiplier, and at least the price at which the relaxation's error in
+                # the ageing, relative to the budget, costs as much relative to the cost: a plan
+                # can meet the budget only once the relaxation's ageing is near the model's
+                w_price = max(mu or 0.0, max(abs(lb), abs(J_ub), 1e-12) / max(abs(budget), dt))
             if ageing_on and w_price > 0.0:
                 weight = weight + _qp.ageing_price(Z[1:, 5], a4, w_price, dt, c_age)
             slack_budget = 0.1 * gap_tol * max(abs(lb), 1e-12)
@@ -805,7 +825,11 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             if budget is not None and (not budget_ok or budget_solve < budget):
                 # the plan exceeds the budget (the relaxation's slack), or a tightened budget
                 # leaves a gap: solve (on the refined grouping) for a budget corrected by the excess
-                new_b = _tighten(budget, budget_solve, age_sim, dt)
+                # the refined relaxation still leaves at this plan; while that excess is large the
+                # relaxation is far from the model and only the grouping is refined (a budget
+                # tightened by it binds far too hard)
+                far = n_split > 0 and age_sim - budget_solve > BUDGET_REFINE_FIRST * max(abs(budget), dt)
+                new_b = budget_solve if far else _tighten(budget, budget_solve, age_sim, dt)
                 tightened = new_b != budget_solve
                 budget_solve = new_b
             if n_split == 0 and not tightened:

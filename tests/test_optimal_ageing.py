@@ -238,6 +238,35 @@ def test_budget_abs_lagrangian_bound_below_env_rollouts():
         assert J + mu * (A - B) >= res.lower_bound
 
 
+def test_budget_at_q1_zero_certified_where_the_first_relaxation_is_far_from_the_model():
+    """``Q1 = 0`` on abs: the first grouping (one group per sample) sees far less heat than the
+    model (a current ringing inside a sample), so its plan ages ~40 % beyond the budget; the budget
+    form refines first and certifies. The plan meets the budget in the env's accounting and the
+    bound is below the cost of the MPC that meets the same budget, and of the plan perturbed
+    (J₀ + μ (A − B), weak duality)."""
+    from controllers.mpc import MPCPolicy
+
+    kw = dict(thermal_model="abs", episode_steps=800, initial_state="random", terminal_cost=True,
+              reference="random_steps", Q1=0.0)
+    env = gym.make("EMADegradation-v0", **kw)
+    env.reset(seed=900003)
+    _, A_free = _rollout(env, 900003, policy=MPCPolicy(env))
+    B = 0.7 * A_free
+    env.reset(seed=900003)
+    res = solve_optimal(env, life_budget=B)
+    assert res.gap <= 1e-3
+    assert res.history[0]["ageing"] > 1.2 * B  # the first relaxation's plan, simulated
+    J, A = _rollout(env, 900003, res.u)
+    assert A <= B and J == pytest.approx(res.upper_bound, rel=1e-6)
+    J_mpc, A_mpc = _rollout(env, 900003, policy=MPCPolicy(env, life_budget=B, budget_period=300))
+    assert A_mpc <= B and J_mpc >= res.lower_bound
+    rng = np.random.default_rng(2)
+    limit = env.unwrapped.config.action_limit
+    for scale in (1e-3, 1e-2):
+        J, A = _rollout(env, 900003, np.clip(res.u + scale * limit * rng.standard_normal(800), -limit, limit))
+        assert J + res.life_multiplier * (A - B) >= res.lower_bound
+
+
 def test_budget_below_the_ageing_without_current_refused_on_abs():
     env, floor = _abs_budget_env()
     with pytest.raises(ValueError, match=f"life_budget=.* is infeasible.* ages at least {floor:.6g} s"):
