@@ -762,7 +762,7 @@ class MPCController:
         """Terminal ``"reweighted"``: ``(P, v)`` of the tail's value at step ``k + h`` (5 × 5, 5;
         original coordinates), the tail solved once per episode from the first state it is asked at."""
         if row.tail is None:
-            row.tail = self._tail_model().solve(row.reference[k:], z, k, q_life=row.age_a / float(self.model.dt))
+            row.tail = self._tail_model().solve(row.reference[k:], z, k, q_life=row.mu)  # (None: the config's)
         j = min(k + h, self.N) - row.tail.k
         return row.tail.P[j], row.tail.v[j]
 
