@@ -87,7 +87,9 @@ factors of 10 and bisected geometrically (:data:`BUDGET_BISECTIONS`, each trial 
 :data:`BUDGET_ITERATIONS` reweightings), keeping the price that fits. The budget is thus spent as
 the ageing-optimal plan at that price spends it, and re-set from where the episode is. It is met
 to the accuracy of the tail's plan (the closed loop follows it closely; ``budget_prices()`` lists
-each setting); a budget below what any plan can reach leaves ``μ`` at :data:`BUDGET_PRICE_MAX`.
+each setting). A budget below the ageing of the winding without any current from the episode's
+first state (heat is never negative on ``"abs"``) is refused there (``ValueError``, by name); one
+that later cannot be met from where the episode is leaves ``μ`` at :data:`BUDGET_PRICE_MAX`.
 
 Solvers (``solver=``):
 
@@ -787,6 +789,15 @@ class MPCController:
         (:data:`BUDGET_BISECTIONS`), keeping the side that fits; at most :data:`BUDGET_PRICE_MAX`."""
         tail, r = self._tail_model(), row.reference[k:]
         rem = self.life_budget - row.spent
+        if row.price_k is None:  # the episode's first setting: a budget no input can meet is refused
+            # abs heat is never negative: without current d_{k+j} = A4^j d_k, the least ageing left
+            least = float(np.sum(float(self.model.dt) * np.expm1(
+                self._age_c * float(z[5]) * self.A4 ** np.arange(1, self.N - k + 1, dtype=np.float64))))
+            if rem < least:
+                raise ValueError(
+                    f"life_budget={self.life_budget:g} s is infeasible from this state: heat is never negative on "
+                    f"the 'abs' model, so the winding ages at least {least:.6g} s at ambient over the rest of the "
+                    "episode (its ageing without current)")
 
         def fits(mu: float) -> bool:
             return tail.solve(r, z, k, q_life=mu, iterations=BUDGET_ITERATIONS).ageing <= rem

@@ -170,3 +170,17 @@ def test_life_budget_refuses_what_it_cannot_plan():
             MPCController(abs_cfg, **kw)
     with pytest.raises(ValueError, match="life_budget needs"):
         MPCController(make_config(thermal_model="linear"), life_budget=1.0)
+    # a hot winding ages without any current: a budget below that is refused at the episode's start
+    cfg = make_config(thermal_model="abs", episode_steps=200, reference="sine", Q1=0.0)
+    z0 = np.zeros(6)
+    z0[5] = 10.0
+    m = cfg.model
+    floor = m.dt * np.sum(2.0 ** (10.0 * m.A4[0, 0] ** np.arange(1, 201) / 10.0) - 1.0)  # Montsinger, by hand
+    r = np.zeros(201)
+    ctl = MPCController(cfg, life_budget=0.999 * floor)
+    ctl.reset(r)
+    with pytest.raises(ValueError, match=f"life_budget=.* is infeasible.* at least {floor:.6g} s"):
+        ctl.control(0, z0)
+    ctl = MPCController(cfg, life_budget=1.001 * floor)
+    ctl.reset(r)
+    assert abs(ctl.control(0, z0)) <= cfg.action_limit
