@@ -757,7 +757,7 @@ class MPCController:
         row.plan = U.copy()
         row.dplan = Z[:, 5].copy()
         if not conv and self.plan_abs and du0 <= UNSETTLED_DU * self.u_max:
-            conv = self._nearly_settled(U, Z, sg, pi)
+            conv = self._nearly_settled(U, Z, sg, pi, a, g)
         return float(min(max(U[0], -self.u_max), self.u_max)), int(it), bool(conv)
 
     def _reweighted_value(self, row: _Row, k: int, h: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -830,12 +830,18 @@ class MPCController:
         """``life_budget``: each price set, ``(k, μ, remaining budget, the plan's ageing at μ)``."""
         return list(self._prices)
 
-    def _nearly_settled(self, U: np.ndarray, Z: np.ndarray, sig: np.ndarray, pi: np.ndarray) -> bool:
+    def _nearly_settled(self, U: np.ndarray, Z: np.ndarray, sig: np.ndarray, pi: np.ndarray, act: np.ndarray,
+                        g: np.ndarray) -> bool:
         """An unsettled abs plan whose first input did not move in its last pass (by more than
-        :data:`UNSETTLED_DU` × ``action_limit``) is applied when its inputs are within the bounds and the heat it
-        misstates, ``Σ 2|π_j s_{j,p}|`` over the node groups whose current ``s`` has the other sign
-        than planned, costs at most :data:`UNSETTLED_TOL` × the QP's cost scale."""
+        :data:`UNSETTLED_DU` × ``action_limit``) is applied when its inputs are within the bounds,
+        its first input is not held at a bound that its multiplier would release (``act_0 g_0 > 0``:
+        the input applied now is then not the QP's, e.g. a one-step window whose bound the active
+        set released its limit of times) and the heat it misstates, ``Σ 2|π_j s_{j,p}|`` over the
+        node groups whose current ``s`` has the other sign than planned, costs at most
+        :data:`UNSETTLED_TOL` × the QP's cost scale."""
         if np.any(np.abs(U) > self.u_max * (1.0 + 1e-9)):
+            return False
+        if act[0] in (-1, 1) and act[0] * g[0] > 0.0:
             return False
         h = U.size
         s = Z[:h, :5] @ self._Gg.T + U[:, None] * self._hg[None, :]

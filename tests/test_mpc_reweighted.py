@@ -124,6 +124,18 @@ def test_reweighted_mpc_near_the_certified_optimum_where_the_plant_lq_terminal_i
         assert opt.lower_bound <= J_plan <= 1.05 * opt.upper_bound
 
 
+def test_one_step_window_does_not_apply_a_bound_its_multiplier_releases():
+    """A 400-step episode from a random state where, at step 1, the one-step window's active set
+    releases the input bound its limit of times: the step must not be applied as "nearly settled"
+    (it was, at the bound, and the episode cost 1.14 × J*). Against the certified optimum."""
+    env = gym.make("EMADegradation-v0", **{**ABS_800, "episode_steps": 400, "reference": "random_steps", "Q_life": 1e6})
+    env.reset(seed=900003)
+    cfg, r, z0 = env.unwrapped.config, episode_reference(env, 0), env.unwrapped.state.copy()
+    opt = solve_optimal(cfg, reference=r, z0=z0)
+    J, _ = closed_loop(MPCController(cfg), cfg, r, z0)
+    assert opt.lower_bound <= J <= 1.02 * opt.upper_bound
+
+
 def test_reweighted_terminal_refuses_a_linear_model_and_bad_settings():
     lin = make_config(thermal_model="linear", Q_life=1e3)
     with pytest.raises(ValueError, match="terminal='reweighted' needs the 'abs' thermal model"):
