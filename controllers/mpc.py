@@ -126,7 +126,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ema_env.config import env_config
-from ema_env.insulation import ageing_rate
+from ema_env.insulation import ageing_increment, ageing_rate
 from ema_env.model import abs_quadrature
 
 from . import _kernels, _qp
@@ -777,7 +777,7 @@ class MPCController:
         """``life_budget``: count the ageing of the row's last step (``Δa_{k−1} = dt·expm1(c d_k)``,
         from the measured temperature) and, every :attr:`budget_period` steps, set the price."""
         if row.k_last is not None and k == row.k_last + 1:
-            row.spent += float(self.model.dt) * float(np.expm1(self._age_c * z[5]))
+            row.spent += ageing_increment(float(z[5]), float(self.model.dt), self.weights.life_halving)
         row.k_last = k
         if row.price_k is None or k - row.price_k >= self.budget_period:
             self._set_price(row, k, z)
@@ -791,8 +791,8 @@ class MPCController:
         rem = self.life_budget - row.spent
         if row.price_k is None:  # the episode's first setting: a budget no input can meet is refused
             # abs heat is never negative: without current d_{k+j} = A4^j d_k, the least ageing left
-            least = float(np.sum(float(self.model.dt) * np.expm1(
-                self._age_c * float(z[5]) * self.A4 ** np.arange(1, self.N - k + 1, dtype=np.float64))))
+            least = float(np.sum(ageing_increment(float(z[5]) * self.A4 ** np.arange(1, self.N - k + 1, dtype=np.float64),
+                                                  float(self.model.dt), self.weights.life_halving)))
             if rem < least:
                 raise ValueError(
                     f"life_budget={self.life_budget:g} s is infeasible from this state: heat is never negative on "

@@ -41,10 +41,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ema_env.config import EnvConfig
-from ema_env.insulation import ageing_rate
+from ema_env.insulation import ageing_increment, ageing_rate
 from ema_env.model import abs_quadrature
 
-from . import _kernels
+from . import _kernels, _qp
 from .problem import augmented_lq
 
 __all__ = ["REWEIGHT_FLOOR", "REWEIGHT_ITERATIONS", "REWEIGHT_TOL", "ReweightedTail", "TailValue"]
@@ -97,6 +97,8 @@ class ReweightedTail:
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
             raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
         self.config = config
+        self.model = model
+        self.halving = float(w.life_halving)
         self.floor = float(floor)
         self.iterations = int(iterations)
         self.N = int(config.episode_steps)
@@ -106,7 +108,7 @@ class ReweightedTail:
         self.R = float(w.R[0, 0])
         self.Q1 = float(w.Q1[0, 0])
         self.dt = float(model.dt)
-        self.age_a = float(w.Q_life) * self.dt
+        self.q_life = float(w.Q_life)
         self.age_c = ageing_rate(w.life_halving)
         lq = augmented_lq(model, w)
         Qc = lq.Cy.T @ lq.Qy @ lq.Cy
@@ -146,7 +148,7 @@ class ReweightedTail:
         qx = np.ascontiguousarray(np.outer(r[:n], self.qx_unit) if self.track else np.zeros((n, 5)))
         v_N = self.v_N_unit * (r[n] if self.track else 0.0)
         x0 = np.ascontiguousarray(z[:5])
-        age_a = self.age_a if q_life is None else float(q_life) * self.dt
+        price = self.q_life if q_life is None else float(q_life)
         iters = self.iterations if iterations is None else int(iterations)
         M = np.zeros((n, 6, 6))
         Ps, vs, XU = np.empty((n + 1, 5, 5)), np.empty((n + 1, 5)), np.empty((n, 6))
@@ -155,32 +157,22 @@ class ReweightedTail:
         cost = ageing = np.inf
         for it in range(iters + 1):
             _kernels.reweighted_pass(self.A, self.B, self.Qx, qx, self.R, M, self.P_N, v_N, x0, Ps, vs, XU)
-            M_next, cost, ageing = self._weights(XU, qx, z[5], n, r, age_a)
+            M_next, cost, ageing = self._weights(XU, qx, z, n, r, price)
             if it == iters or abs(cost - last) <= REWEIGHT_TOL * max(abs(cost), 1e-300):
                 break
             M, last, done = M_next, cost, it + 1
         return TailValue(k=int(k), P=Ps, v=vs, plan=XU, cost=float(cost), ageing=float(ageing),
-                         q_life=age_a / self.dt, iterations=done)
+                         q_life=price, iterations=done)
 
-    def _weights(self, XU: np.ndarray, qx: np.ndarray, d0: float, n: int, r: np.ndarray, age_a: float
+    def _weights(self, XU: np.ndarray, qx: np.ndarray, z: np.ndarray, n: int, r: np.ndarray, price: float
                  ) -> tuple[np.ndarray, float, float]:
-        """The stage weights ``M_j`` (n, 6, 6) at the plan ``XU`` (ageing priced ``age_a = Q_life
-        dt``), the plan's cost and its ageing."""
+        """The stage weights ``M_j`` (n, 6, 6) at the plan ``XU`` from ``z`` (the ageing priced
+        ``price``, 1/s), the plan's cost and its ageing (its temperatures simulated on the env's
+        model, :func:`controllers._qp.fast_states`)."""
         I = XU @ self.V  # node currents (n, nodes)
         absI = np.abs(I)
-        heat = absI @ self.iw
-        d = np.empty(n + 1)
-        d[0] = d0
-        a4 = self.A4
-        for j in range(n):  # the abs model's d_{j+1} = A4 d_j + heat_j
-            d[j + 1] = a4 * d[j] + heat[j]
-        e = np.exp(self.age_c * d[1:])
-        f1 = age_a * self.age_c * e
-        pi = np.empty(n)
-        acc = 0.0
-        for j in range(n - 1, -1, -1):
-            acc = f1[j] + a4 * acc
-            pi[j] = acc
+        d = _qp.fast_states(self.model, XU[:, 5], z)[:, 5]
+        pi = _qp.ageing_price(d[1:], self.A4, price, self.dt, self.age_c)
         W = (pi[:, None] * self.iw[None, :]) / (2.0 * np.maximum(absI, self.floor))
         M = (W @ self.VV).reshape(n, 6, 6)
         if self.Q1 > 0.0:
@@ -189,6 +181,6 @@ class ReweightedTail:
         X, U = XU[:, :5], XU[:, 5]
         track = float(np.einsum("ja,ab,jb->", X, self.Qx, X) - 2.0 * np.sum(qx * X)) + self.qy * float(r[:n] @ r[:n])
         dd = np.diff(d)
-        ageing = self.dt * float(np.sum(e - 1.0))
-        cost = track + self.R * float(U @ U) + self.Q1 * float(dd @ dd) + age_a * ageing / self.dt
+        ageing = float(np.sum(ageing_increment(d[1:], self.dt, self.halving)))
+        cost = track + self.R * float(U @ U) + self.Q1 * float(dd @ dd) + price * ageing
         return np.ascontiguousarray(M), cost, ageing
