@@ -95,7 +95,8 @@ far from the model (e.g. at ``Q1 = 0``, where the first grouping has one group p
 current that rings inside a sample heats the winding unseen) and only the grouping is refined: a
 budget tightened by such an excess binds far too hard, and Clarabel stalled on it. The
 refinement prices heat at least at ``max(|LB|, UB) / |B|`` per unit of ageing (the price at which
-an error of the relaxation's ageing relative to ``B`` costs as much relative to the cost). A ``B`` that the solver proves infeasible (for the relaxation too) is a
+an error of the relaxation's ageing relative to ``B`` costs as much relative to the cost). A
+``B`` that the solver proves infeasible (for the relaxation too) is a
 ``ValueError`` with the ageing of a plan of least ageing (the problem with the ageing weighted 1e6
 times the rest). The result's ``life_multiplier`` is ``μ``, ``ageing`` the plan's ``Σ Δa_k``.
 
@@ -824,10 +825,9 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             history[-1]["groups_split"] = n_split
             if budget is not None and (not budget_ok or budget_solve < budget):
                 # the plan exceeds the budget (the relaxation's slack), or a tightened budget
-                # leaves a gap: solve (on the refined grouping) for a budget corrected by the excess
-                # the refined relaxation still leaves at this plan; while that excess is large the
-                # relaxation is far from the model and only the grouping is refined (a budget
-                # tightened by it binds far too hard)
+                # leaves a gap: solve (on the refined grouping) for a budget corrected by the plan's
+                # excess; while that excess is large the relaxation is far from the model and only
+                # the grouping is refined (a budget tightened by it binds far too hard)
                 far = n_split > 0 and age_sim - budget_solve > BUDGET_REFINE_FIRST * max(abs(budget), dt)
                 new_b = budget_solve if far else _tighten(budget, budget_solve, age_sim, dt)
                 tightened = new_b != budget_solve
