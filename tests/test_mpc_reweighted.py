@@ -118,10 +118,10 @@ def test_reweighted_mpc_near_the_certified_optimum_where_the_plant_lq_terminal_i
     J_lq, _ = closed_loop(MPCController(cfg, terminal="dare_plant", horizon=50), cfg, r, z0)
     assert J_lq > 1.10 * opt.upper_bound
     # the tail's own plan (no input bound) costs, on the env's accounting, within 5 % of J* as well
-    plan = ctl._rows[0].tail.plan
-    if np.all(np.abs(plan[:, 5]) <= cfg.action_limit):
-        J_plan, _, _ = simulate_inputs(cfg, plan[:, 5], r, z0)
-        assert opt.lower_bound <= J_plan <= 1.05 * opt.upper_bound
+    plan = ReweightedTail(cfg).solve(r, z0, 0).plan  # the tail the MPC solves at the episode's start
+    assert np.all(np.abs(plan[:, 5]) <= cfg.action_limit)  # (the tail does not impose the bound)
+    J_plan, _, _ = simulate_inputs(cfg, plan[:, 5], r, z0)
+    assert opt.lower_bound <= J_plan <= 1.05 * opt.upper_bound
 
 
 def test_one_step_window_does_not_apply_a_bound_its_multiplier_releases():
