@@ -63,10 +63,14 @@ __all__ = [
     "QPData",
     "build_qp",
     "add_ageing",
+    "add_tail_value",
     "ageing_price",
     "certify",
+    "certify_point",
+    "extend_grouping",
     "group_coefficients",
     "node_currents",
+    "priced_tail",
     "refine_grouping",
     "tangent_qp",
     "uniform_grouping",
@@ -526,6 +530,117 @@ def build_qp(
         z0=np.array(z0, dtype=np.float64), u_max=float(u_max), scale=float(scale),
         group_k=gk, G=G, h=h,
     )
+
+
+# ----------------------------------------------------------------------------- long horizons
+def add_tail_value(qp: QPData, P0: np.ndarray, v0: np.ndarray, d_price: float) -> QPData:
+    """The QP of ``qp`` with ``x_Nᵀ P0 x_N − 2 v0ᵀ x_N + d_price · d_N`` (natural units; ``P0`` (5, 5)
+    positive semidefinite) added on its final state: the value of the steps after a truncated
+    horizon (:mod:`controllers.optimal`, "Long horizons")."""
+    ix = qp.ox + 5 * qp.N + np.arange(5)
+    T = sp.csc_matrix((np.ravel(2.0 * np.asarray(P0)) / qp.scale, (np.repeat(ix, 5), np.tile(ix, 5))),
+                      shape=qp.P.shape)
+    q = qp.q.copy()
+    q[ix] -= 2.0 * np.asarray(v0) / qp.scale
+    q[qp.od + qp.N] += d_price / (D_SCALE * qp.scale)
+    return QPData(**{**qp.__dict__, "P": (qp.P + T).tocsc(), "q": q})
+
+
+@nb.njit(cache=True)
+def _priced_feedforward(A, B, K, Minv, q, sl, v_N, f):  # pragma: no cover - compiled
+    """Feed-forward of the LQ tracker with a stage term ``2 sl_k u`` besides ``−2 q_kᵀx``
+    (gains ``K_k`` (n, 5) and ``M_k⁻¹`` (n,) of the Riccati recursion, which the linear terms do
+    not change): ``f_k = M_k⁻¹ (Bᵀv_{k+1} − sl_k)``, ``v_k = q_k + K_kᵀ sl_k + (A − B K_k)ᵀ v_{k+1}``;
+    returns ``v_0``."""
+    n = q.shape[0]
+    m = A.shape[0]
+    v = v_N.copy()
+    vn = np.empty(m)
+    for k in range(n - 1, -1, -1):
+        bv = 0.0
+        for i in range(m):
+            bv += B[i] * v[i]
+        f[k] = Minv[k] * (bv - sl[k])
+        for i in range(m):
+            acc = q[k, i] + K[k, i] * sl[k]
+            for j in range(m):
+                acc += (A[j, i] - B[j] * K[k, i]) * v[j]
+            vn[i] = acc
+        for i in range(m):
+            v[i] = vn[i]
+    return v
+
+
+def priced_tail(A1: np.ndarray, B1: np.ndarray, gains, q: np.ndarray, v_N: np.ndarray, price: np.ndarray,
+                sign: np.ndarray, G: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's LQ tracker on a tail of ``n`` steps whose heat ``sign_k (Gᵀx_k + h u_k)`` (the
+    sample's signed heat, one node group, at the signs of a plan) is priced ``price_k`` per K.
+
+    ``gains``: :func:`controllers.exact.riccati_gains` of the plant's tracking problem (``K``,
+    ``L`` (n, 1, 5), ``P_0``); ``q`` (n, 5), ``v_N`` (5,): its tracking terms
+    (:func:`controllers.problem.tracking_terms`). Returns ``v_0`` (5,) (the value is
+    ``xᵀP_0x − 2v_0ᵀx + const``) and the feed-forward ``f`` (n,) of ``u_k = −K_k x_k + f_k``.
+    """
+    K, L, _ = gains
+    B = np.ascontiguousarray(B1, dtype=np.float64)
+    Kk = np.ascontiguousarray(K[:, 0, :])
+    Minv = (L[:, 0, :] @ B) / float(B @ B)  # L = M⁻¹Bᵀ
+    ps = np.asarray(price, dtype=np.float64) * np.asarray(sign, dtype=np.float64)
+    qk = np.ascontiguousarray(q - 0.5 * ps[:, None] * np.asarray(G)[None, :])
+    f = np.empty(q.shape[0])
+    v0 = _priced_feedforward(np.ascontiguousarray(A1, dtype=np.float64), B, Kk, np.ascontiguousarray(Minv), qk,
+                             np.ascontiguousarray(0.5 * ps * h), np.array(v_N, dtype=np.float64), f)
+    return v0, f
+
+
+def tail_rollout(A1: np.ndarray, B1: np.ndarray, gains, f: np.ndarray, x0: np.ndarray, u_max: float) -> np.ndarray:
+    """Inputs of the clipped closed loop ``u_k = clip(−K_k x_k + f_k, ±u_max)`` on the plant from ``x0``."""
+    K = np.ascontiguousarray(gains[0][:, 0, :])
+    X = np.empty((f.size + 1, 5))
+    U = np.empty(f.size)
+    _lq_rollout(np.ascontiguousarray(A1, dtype=np.float64), np.ascontiguousarray(B1, dtype=np.float64), K,
+                np.ascontiguousarray(f, dtype=np.float64), np.asarray(x0, dtype=np.float64), float(u_max), X, U)
+    return U
+
+
+def extend_grouping(grouping: Grouping, N: int) -> Grouping:
+    """``grouping`` on its samples, then one group per sample up to ``N``."""
+    if N <= grouping.N:
+        return grouping
+    m = grouping.n_nodes + 1
+    extra = np.arange(grouping.N, N, dtype=np.int64)[:, None] * m + np.array([0, grouping.n_nodes])[None, :]
+    return Grouping(np.concatenate([grouping.codes, extra.ravel()]), grouping.n_nodes, int(N))
+
+
+def certify_point(qp: QPData, Z: np.ndarray, u: np.ndarray, z_head: np.ndarray, head_groups: int,
+                  head_eq: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A primal point of ``qp`` (no ageing variables) from a simulated plan (``Z`` (N+1, 6),
+    ``u`` (N,)): its plant states and inputs, ``t̃_g = s|G_g x_k + h_g u_k|`` and the temperatures
+    of the relaxation's recursion; and sign multipliers for :func:`certify`: the solver's dual
+    ``z_head`` (rows from ``head_eq``) for the first ``head_groups`` groups where the group's heat
+    is below 1e-9 K (a kink: the solver's multiplier in ``[−c, c]``), elsewhere the sign of the
+    heat (the multiplier of ``|·|`` off its kink). Returns ``(w, z, d)``, ``d`` (N+1,) in K."""
+    N, s = qp.N, D_SCALE
+    gk = qp.group_k
+    gval = np.einsum("gj,gj->g", qp.G, Z[gk, :5]) + qp.h * u[gk]
+    t = np.abs(gval)
+    d = np.empty(N + 1)
+    _heat_rollout(qp.A4, float(qp.z0[5]), np.bincount(gk, weights=t, minlength=N), d)
+    w = np.zeros(qp.n_var)
+    w[qp.ox : qp.od] = Z[:, :5].ravel()
+    w[qp.od : qp.ou] = s * d
+    w[qp.ou : qp.oe] = u
+    w[qp.oe : qp.ot] = s * np.diff(d)
+    w[qp.ot :] = s * t
+    zp = np.where(gval > 0.0, np.inf, 0.0)
+    zm = np.where(gval < 0.0, np.inf, 0.0)
+    kink = np.flatnonzero(t[:head_groups] < 1e-9)
+    zp[kink] = z_head[head_eq + 2 * kink]
+    zm[kink] = z_head[head_eq + 2 * kink + 1]
+    z = np.zeros(qp.A.shape[0])
+    z[qp.n_eq : qp.n_eq + 2 * gk.size : 2] = zp
+    z[qp.n_eq + 1 : qp.n_eq + 2 * gk.size : 2] = zm
+    return w, z, d
 
 
 # ----------------------------------------------------------------------------- insulation ageing

@@ -79,6 +79,24 @@ grouping is refined with the heat's price including the ageing of every later st
 ``p_k = Σ_{j≥k} A4^{j−k} Q_life dt c e^{c d_{j+1}}`` (heat at ``k`` raises ``d_{j+1}`` by ``A4^{j−k}``).
 Without the term (``Q_life = 0``, no budget) the QP above is assembled and solved exactly as before.
 
+Long horizons (``"abs"``, ``Q_life > 0``, ``Q1 = 0``, no budget). On a long episode whose
+reference is constant after a transient (the paper's Fig. 3: 300 000 steps) the whole problem is
+too large for Clarabel to solve accurately (it stalls with several GB), yet after the transient
+the plan only holds the load, with a holding current of one sign. So Clarabel solves the first
+``K`` steps (``horizon``; by default :data:`TAIL_HORIZON` when ``N > 2K`` and the reference is
+constant from step ``K``) and the tail ``K … N`` is the plant's exact LQ tracker with each
+sample's heat priced linearly, ``π_k · sign_k (Gᵀx_k + h u_k)`` (one node group; ``π_k`` the
+heat's price at the last plan's temperatures, ``sign_k`` its current's sign): the Riccati gains
+are the plant tracker's, the feed-forward gains the price's terms
+(:func:`controllers._qp.priced_tail`). Its value ``x_KᵀP_Kx_K − 2v_Kᵀx_K`` and the tail's price of
+``d_K``, ``A4 π_K``, are the truncated problem's terminal cost; the plan is its ``K`` inputs, then
+the tail's closed loop from the simulated ``x_K``. The **lower bound is certified on the whole
+episode's problem** (every sample after ``K`` one node group): weak duality holds at any point, so
+the certificate above is rebuilt at the plan itself (its states, ``t_g = |g_g|``, the relaxation's
+temperatures; group multipliers the sign of the group's heat, or the solver's at the head's kinks),
+exactly as valid as at a solver's point and tight where the plan is near the optimum. Each solve
+re-prices the tail at the last plan; the upper bound is the plan simulated, as always.
+
 Budget form (``life_budget=B``). ``min J₀(u)`` — the cost without the ageing term (tracking,
 input, ``Q1``, ``Φ_N`` as configured; the config's ``Q_life`` is not used) — subject to
 ``Σ_k Δa_k ≤ B`` (s at ambient): the cones without their objective term and one row
@@ -131,10 +149,11 @@ from ema_env.model import abs_quadrature
 from ema_env.validate import reference_samples
 
 from . import _qp
-from .exact import exact_design
+from .exact import exact_design, riccati_gains
+from .problem import plant_lq, tracking_terms
 
 __all__ = ["AGEING_SCALES", "BUDGET_MAX_SOLVES", "BUDGET_REFINE_FIRST", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
-           "resolve_source"]
+           "resolve_source", "TAIL_HORIZON"]
 
 
 class OptimalControlError(RuntimeError):
@@ -193,6 +212,8 @@ class OptimalResult:
         life_budget: the budget ``B`` of the budget form (s at ambient), else None.
         life_multiplier: the budget form's multiplier ``μ ≥ 0`` of ``Σ Δa_k ≤ B`` (1/s; 0 when
             the budget is slack), else None.
+        horizon: the steps ``K`` solved by Clarabel (``N``: the whole episode; ``K < N``: the
+            truncated horizon of "Long horizons", the plan's later inputs from the priced tail).
     """
 
     lower_bound: float
@@ -213,6 +234,7 @@ class OptimalResult:
     ageing: float = 0.0
     life_budget: float | None = None
     life_multiplier: float | None = None
+    horizon: int | None = None
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -461,6 +483,63 @@ def _budget_infeasible(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.
 #: ``Q_life`` 1e3-1e7 each scale solved some that another did not.
 AGEING_SCALES: tuple[float | None, ...] = (None, 1e3, 1.0)
 
+#: The horizon solved by Clarabel in a long episode ("Long horizons" in the module docstring).
+TAIL_HORIZON = 3000
+
+
+def _tail_eligible(abs_model: bool, q_life: float, q1: float, budget: float | None) -> bool:
+    """Whether "Long horizons" applies: the ``"abs"`` model with the ageing in the cost, ``Q1 = 0``
+    (the tail's tracker has no ``Δd²`` term) and no budget (one row couples every step)."""
+    return abs_model and q_life > 0.0 and q1 == 0.0 and budget is None
+
+
+def _horizon(horizon: Any, r: np.ndarray, eligible: bool) -> int:
+    """The horizon ``K`` solved: ``horizon`` (None: :data:`TAIL_HORIZON` when the episode is more
+    than twice as long, its reference constant from there on and "Long horizons" applies, else
+    ``N``), at most ``N = r.size − 1``."""
+    N = r.size - 1
+    if horizon is None:
+        K = TAIL_HORIZON
+        return K if eligible and N > 2 * K and bool(np.all(r[K:] == r[K])) else N
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+        raise ValueError(f"horizon must be None (automatic) or an integer >= 1, got {horizon!r}")
+    if horizon < N and not eligible:
+        raise ValueError(
+            f"horizon={horizon} < N = {N} needs thermal_model='abs', Q_life > 0, Q1 = 0 and no life_budget "
+            "(solve_optimal's 'Long horizons'); pass None"
+        )
+    return min(int(horizon), N)
+
+
+class _Tail:
+    """The steps ``K … N`` of "Long horizons": the plant's exact LQ tracker (tracking and input
+    weights, ``S̄_N`` iff ``config.terminal_cost``) with each sample's heat priced linearly."""
+
+    def __init__(self, config: EnvConfig, r: np.ndarray, K: int, quad: tuple[np.ndarray, np.ndarray, np.ndarray]):
+        model, w = config.model, config.weights
+        if not config.terminal_cost:
+            w = replace(w, S_N=np.zeros_like(w.S_N))
+        lq = plant_lq(model, w)
+        self.K, self.N = K, config.episode_steps
+        self.A1, self.B1 = np.array(model.A1), np.array(model.B1[:, 0])
+        self.gains = riccati_gains(lq, self.N - K)
+        self.q, _, self.v_N, _ = tracking_terms(lq, r[K:])
+        _, G, h = _qp.group_coefficients(_qp.uniform_grouping(1, quad[2].size, 1), *quad)
+        self.G, self.h = G[0], float(h[0])
+
+    def heat(self, Z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The signed heat ``Gᵀx_k + h u_k`` of the tail's samples of a plan (K)."""
+        return Z[self.K : self.N, :5] @ self.G + self.h * u[self.K :]
+
+    def value(self, price: np.ndarray, sign: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(P_K, v_K, f)``: the tail's value ``xᵀP_Kx − 2v_Kᵀx`` (+ const) and feed-forward with the
+        heat of step ``k`` priced ``price_k · sign_k`` (``price``, ``sign``: (N − K,))."""
+        v0, f = _qp.priced_tail(self.A1, self.B1, self.gains, self.q, self.v_N, price, sign, self.G, self.h)
+        return self.gains[2], v0, f
+
+    def inputs(self, x_K: np.ndarray, f: np.ndarray, u_max: float) -> np.ndarray:
+        return _qp.tail_rollout(self.A1, self.B1, self.gains, f, x_K, u_max)
+
 
 def solve_optimal(
     config_or_env: Any,
@@ -472,6 +551,7 @@ def solve_optimal(
     max_solves: int | None = None,
     solver_settings: dict[str, Any] | None = None,
     life_budget: Any = None,
+    horizon: int | None = None,
 ) -> OptimalResult:
     """Certified finite-horizon optimum of the environment's cost on its own model.
 
@@ -503,6 +583,9 @@ def solve_optimal(
         life_budget: ``None`` (default), or the budget ``B`` of the extra insulation ageing
             ``Σ_k Δa_k`` in seconds at ambient (a finite real; negative budgets are reachable on
             the linear thermal model, whose currents can cool the winding).
+        horizon: the steps ``K`` Clarabel solves ("Long horizons" in the module docstring):
+            None (default: automatic), or an integer ``≥ 1`` (``≥ N``: the whole episode; ``< N``
+            only where "Long horizons" applies).
 
     Returns:
         :class:`OptimalResult` (``ageing``: the plan's ``Σ Δa_k``; budget form:
@@ -510,7 +593,8 @@ def solve_optimal(
         without ageing, and the plan meets the budget in simulation).
 
     Raises:
-        ValueError: an invalid argument (named), or a ``life_budget`` below the least ageing any
+        ValueError: an invalid argument (named; also a ``horizon < N`` where "Long horizons"
+            does not apply), or a ``life_budget`` below the least ageing any
             input within ``±action_limit`` reaches on the episode (the message gives it).
         OptimalControlError: the solver failed with every setting of :data:`SOLVER_LADDER`
             (status named), a verification failed, or the gap is above ``gap_tol`` after
@@ -532,7 +616,7 @@ def solve_optimal(
         tried.append(used)
         try:
             res = _solve(config_or_env, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
-                         t_scale, used)
+                         t_scale, used, horizon)
         except OptimalControlError as exc:
             error = exc
             continue
@@ -543,7 +627,7 @@ def solve_optimal(
 
 def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
            solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None,
-           used: set[float]) -> OptimalResult:
+           used: set[float], horizon: Any = None) -> OptimalResult:
     """:func:`solve_optimal` with the ageing's variables at the scale ``t_scale`` (None: automatic);
     the scales its solves used are added to ``used``."""
     t_start = time.perf_counter()
@@ -584,6 +668,8 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 f"the winding ages at least {least:.6g} s at ambient on this episode (its ageing without current)"
             )
     budget_solve = budget
+    # Long horizons (module docstring): Clarabel solves steps 0 … K, the tail's tracker the rest
+    K = _horizon(horizon, r, _tail_eligible(abs_model, q_life, q1, budget))
 
     # Objective scale: the linear model's exact LQT cost (cheap, same order as the optimum).
     lqt = exact_design(model, weights, r)
@@ -601,7 +687,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         n_nodes = iw.size
         if panels is not None and panels > n_nodes:
             raise ValueError(f"panels must be <= {n_nodes} (the quadrature's node count), got {panels}")
-        grouping = _qp.uniform_grouping(N, n_nodes, 1 if panels is None else int(panels))
+        grouping = _qp.uniform_grouping(K, n_nodes, 1 if panels is None else int(panels))
         if panels is None:
             # Pre-split where the exact LQT's plan (linear model, clipped) has costly slack: its
             # current rings where the optimum's does, which often saves a solve.
@@ -612,7 +698,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             if q_life > 0.0:
                 weight = weight + _qp.ageing_price(Za[1:, 5], a4, q_life, dt, c_age)
             grouping, est, n_split = _qp.refine_grouping(
-                grouping, Zl[:N, :5], Ul, *quad, weight, 0.1 * gap_tol * scale
+                grouping, Zl[:K, :5], Ul[:K], *quad, weight[:K], 0.1 * gap_tol * scale
             )
             presplit = {"presplit_time": time.perf_counter() - t0, "presplit_groups": n_split,
                         "presplit_slack_estimate": est}
@@ -622,11 +708,15 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
     # grouping cannot close. The caller's solver_settings apply on top of every rung.
     rung = 0
     d_ref = None
+    tail = Z_tail = u_tail = None
     if ageing_on:
         # the cones are written around temperatures near the solution's (module docstring of _qp):
         # the exact LQT's clipped plan simulated on the model first, then the last solve's
         Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
-        d_ref = (_qp.fast_states(model, Ul, z0v) if abs_model else Zl)[1:, 5].copy()
+        Z_tail, u_tail = (_qp.fast_states(model, Ul, z0v) if abs_model else Zl), Ul
+        d_ref = Z_tail[1 : K + 1, 5].copy()
+    if K < N:
+        tail = _Tail(config, r, K, quad)
 
     history: list[dict[str, Any]] = []
     P_uniform = None if panels is None else int(panels)
@@ -635,7 +725,14 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
     best_lb = -math.inf
     for it in range(int(max_solves)):
         t0 = time.perf_counter()
-        qp = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale, grouping, quad)
+        if tail is not None:
+            # the tail's heat priced at the last plan's temperatures and signs (first: the LQT's)
+            price = _qp.ageing_price(Z_tail[1:, 5], a4, q_life, dt, c_age)
+            P_K, v_K, f_tail = tail.value(price[K:], np.where(tail.heat(Z_tail, u_tail) < 0.0, -1.0, 1.0))
+        qp = _qp.build_qp(model, weights, r[: K + 1], z0v, config.terminal_cost and tail is None, u_max, scale,
+                          grouping, quad)
+        if tail is not None:
+            qp = _qp.add_tail_value(qp, P_K, v_K, a4 * float(price[K]))
         if ageing_on:
             qp = _qp.add_ageing(qp, q_life, dt, c_age, budget_solve, d_ref, t_scale)
             used.add(qp.t_scale)
@@ -688,6 +785,9 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         if ageing_on and status in _OK:
             d_ref = d_qp[1:].copy()
         t0 = time.perf_counter()
+        if tail is not None:
+            x_K = _qp.fast_states(model, u_plan, z0v)[K, :5]
+            u_plan = np.concatenate([u_plan, tail.inputs(x_K, f_tail, u_max)])
         if abs_model:  # the final plan is re-simulated step by step below
             Z = _qp.fast_states(model, u_plan, z0v)
             J_ub = _cost(cost_config, Z, u_plan, r)
@@ -707,9 +807,20 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             else:
                 mu = max(0.0, float(zd[qp.n_eq + qp.n_in])) * scale / (N * dt)
                 w_age = mu
-            cqp = _qp.tangent_qp(qp, d_qp[1:], w_age, dt, c_age)
             ub_c = J_ub + w_age * (age_sim if budget is not None else 0.0) - w_age * age_floor
-            cert = _qp.certify(cqp, w[: cqp.n_var], zd[: cqp.n_eq + cqp.n_in], ub_c / scale, q1)
+            if tail is None:
+                cqp = _qp.tangent_qp(qp, d_qp[1:], w_age, dt, c_age)
+                cert = _qp.certify(cqp, w[: cqp.n_var], zd[: cqp.n_eq + cqp.n_in], ub_c / scale, q1)
+            else:
+                # the whole episode's QP, certified at the plan (its relaxed point; the solver's
+                # multipliers at the head's kinks): weak duality holds at any point
+                full = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale,
+                                    _qp.extend_grouping(grouping, N), quad)
+                w_full, z_full, d_rel = _qp.certify_point(full, Z, u_plan, zd, grouping.n_groups, qp.n_eq)
+                cqp = _qp.tangent_qp(full, d_rel[1:], w_age, dt, c_age)
+                cert = _qp.certify(cqp, w_full, z_full, ub_c / scale, q1)
+                f_here = _qp.objective(cqp, w_full)
+                Z_tail, u_tail = Z, u_plan
             lb = cert["lower"] * scale - (mu * budget if mu is not None else 0.0)
         else:
             cert = _qp.certify(qp, w, zd, J_ub / scale, q1)
@@ -752,18 +863,20 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             "certify_time": t_cert, "n_variables": qp.n_var, "n_constraints": qp.n_eq + qp.n_in,
             "nnz_kkt_factor": nnzL,
         }
+        if tail is not None:
+            rec["horizon"] = K
         if ageing_on:
             rec.update({"ageing_scale": qp.t_scale, "ageing": age_sim, "ageing_qp": _plan_ageing(d_qp, dt, weights.life_halving),
                         "life_budget_solved": budget_solve, "life_multiplier": mu})
         if it == 0:
             rec.update(presplit)
         history.append(rec)
-        Zqp = np.hstack([X, d_qp[:, None]])
+        Zqp = np.hstack([X, d_qp[:, None]]) if tail is None else np.hstack([Z[:, :5], d_rel[:, None]])
         result = OptimalResult(
             lower_bound=lb, upper_bound=J_ub, gap=gap, u=u_plan, z=Z, z_qp=Zqp, qp_value=f_here * scale,
             thermal_model=model.thermal_model, panels=per if P_uniform is None else P_uniform,
             n_groups=n_groups, stats=stats, history=history, reference=r, z0=z0v, ageing=age_sim,
-            life_budget=budget, life_multiplier=mu,
+            life_budget=budget, life_multiplier=mu, horizon=K,
         )
         # Every solve's lower bound bounds the optimum (any grouping's relaxation is below the
         # model) and every plan that meets the budget bounds it from above: the result is the
@@ -806,7 +919,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             P_uniform = min(n_nodes, 2 * P_uniform)
             grouping = _qp.uniform_grouping(N, n_nodes, P_uniform)
         else:
-            dd_sim = np.diff(Z[:, 5])
+            dd_sim = np.diff(Z[: K + 1, 5])
             dd_qp = np.diff(d_qp)
             weight = q1 * np.abs(dd_sim + dd_qp) + 1e-300
             w_price = q_life
@@ -816,10 +929,10 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 # can meet the budget only once the relaxation's ageing is near the model's
                 w_price = max(mu or 0.0, max(abs(lb), abs(J_ub), 1e-12) / max(abs(budget), dt))
             if ageing_on and w_price > 0.0:
-                weight = weight + _qp.ageing_price(Z[1:, 5], a4, w_price, dt, c_age)
+                weight = weight + _qp.ageing_price(Z[1:, 5], a4, w_price, dt, c_age)[:K]
             slack_budget = 0.1 * gap_tol * max(abs(lb), 1e-12)
             t0 = time.perf_counter()
-            new, est, n_split = _qp.refine_grouping(grouping, X[:N], U, *quad, weight, slack_budget)
+            new, est, n_split = _qp.refine_grouping(grouping, X[:K], U, *quad, weight, slack_budget)
             history[-1]["refine_time"] = time.perf_counter() - t0
             history[-1]["slack_estimate"] = est
             history[-1]["groups_split"] = n_split
@@ -832,7 +945,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 new_b = budget_solve if far else _tighten(budget, budget_solve, age_sim, dt)
                 tightened = new_b != budget_solve
                 budget_solve = new_b
-            if n_split == 0 and not tightened:
+            if n_split == 0 and not tightened and tail is None:  # (a tail's prices move: solve again)
                 if rung + 1 == len(SOLVER_LADDER):
                     break
                 rung += 1

@@ -20,6 +20,20 @@ def episode_cost(env, policy, seed) -> float:
     return J
 
 
+def plan_cost(env, seed, actions) -> float:
+    """``J = −Σ reward`` of the gym env reset with ``seed`` and stepped with ``actions`` (rad, as
+    float32 actions of the env's action space)."""
+    env.reset(seed=seed)
+    limit = env.unwrapped.config.action_limit
+    J = 0.0
+    for a in actions:
+        _, rew, term, trunc, _ = env.step(np.array([a / limit], dtype=np.float32))
+        J -= float(rew)
+        if term or trunc:
+            break
+    return J
+
+
 def closed_loop(ctl, cfg, r, z0):
     """An MPC controller (``ctl.control(k, z)``) on the env's model, one step at a time from
     ``z0`` with the reference ``r``; returns ``(J as the env accounts it, inputs)``

@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import scipy.optimize
+from rollout import plan_cost
 
 import ema_env  # noqa: F401
 from controllers import LQTPolicy
@@ -86,19 +87,6 @@ def test_ageing_optimum_against_lbfgsb():
     assert res.ageing == pytest.approx(cfg.model.dt * np.sum(2.0 ** (Z[1:, 5] / 10.0) - 1.0), rel=1e-9)
 
 
-def _env_cost(env, seed, actions):
-    """``J = −Σ reward`` of the gym env stepped with ``actions`` (rad)."""
-    env.reset(seed=seed)
-    limit = env.unwrapped.config.action_limit
-    J = 0.0
-    for a in actions:
-        _, rew, term, trunc, _ = env.step(np.array([a / limit], dtype=np.float32))
-        J -= float(rew)
-        if term or trunc:
-            break
-    return J
-
-
 def _policy_cost(env, seed, policy):
     obs, _ = env.reset(seed=seed)
     J, done = 0.0, False
@@ -124,11 +112,11 @@ def test_lower_bound_below_env_rollouts(thermal_model):
     assert res.gap <= 1e-3
     limit = env.unwrapped.config.action_limit
     # the env's float32 action is the plan to within 6e-8 relative: its cost is the UB to 1e-6
-    assert _env_cost(env, seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
+    assert plan_cost(env, seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
     rng = np.random.default_rng(0)
     for scale in (1e-3, 1e-2, 1e-1):
         u = np.clip(res.u + scale * limit * rng.standard_normal(N), -limit, limit)
-        assert _env_cost(env, seed, u) >= res.lower_bound
+        assert plan_cost(env, seed, u) >= res.lower_bound
     for pol in (LQTPolicy(env, method="exact"), LQTPolicy(env, method="classical")):
         assert _policy_cost(env, seed, pol) >= res.lower_bound
 
@@ -357,10 +345,10 @@ def test_hard_held_out_episodes_are_certified(name, q_life, status):
     assert res.gap <= 1e-3
     if status is not None:
         assert any(h["status"] == status for h in res.history)
-    assert _env_cost(env, sc.seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
+    assert plan_cost(env, sc.seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
     limit = env.unwrapped.config.action_limit
     rng = np.random.default_rng(1)
     for scale in (1e-3, 1e-2):
         u = np.clip(res.u + scale * limit * rng.standard_normal(res.u.size), -limit, limit)
-        assert _env_cost(env, sc.seed, u) >= res.lower_bound
+        assert plan_cost(env, sc.seed, u) >= res.lower_bound
     assert _policy_cost(env, sc.seed, LQTPolicy(env, method="exact")) >= res.lower_bound
