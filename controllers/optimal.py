@@ -917,7 +917,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 rung += 1
                 continue
             P_uniform = min(n_nodes, 2 * P_uniform)
-            grouping = _qp.uniform_grouping(N, n_nodes, P_uniform)
+            grouping = _qp.uniform_grouping(K, n_nodes, P_uniform)
         else:
             dd_sim = np.diff(Z[: K + 1, 5])
             dd_qp = np.diff(d_qp)

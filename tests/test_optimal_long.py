@@ -12,7 +12,7 @@ from rollout import episode_cost, plan_cost
 
 import ema_env  # noqa: F401
 from controllers import LQTPolicy
-from controllers.optimal import TAIL_HORIZON, solve_optimal
+from controllers.optimal import TAIL_HORIZON, OptimalControlError, solve_optimal
 
 KW = dict(thermal_model="abs", Q1=0.0, reference="constant", reference_kwargs={"value": 1.0}, episode_steps=2000)
 SEED = 3
@@ -85,3 +85,17 @@ def test_truncated_horizon_refused_where_the_tail_bound_does_not_apply(kw, extra
 def test_horizon_validated(bad):
     with pytest.raises(ValueError, match="horizon must be"):
         solve_optimal(_env(Q_life=1e3), horizon=bad)
+
+
+def test_truncated_horizon_with_uniform_panels():
+    """``panels=P`` groups the head's samples (the tail's are one group each in the certificate):
+    a doubling keeps the head's horizon, and the bound holds against the env's cost of the plan
+    and of the exact LQT."""
+    env = _env(Q_life=1e3)
+    with pytest.raises(OptimalControlError) as err:  # a tolerance out of reach: two solves, panels doubled
+        solve_optimal(env, horizon=600, panels=2, max_solves=2, gap_tol=1e-9)
+    res = err.value.result
+    assert [h["n_groups"] for h in res.history] == [1200, 2400]
+    assert res.horizon == 600 and res.u.shape == (2000,)
+    assert plan_cost(env, SEED, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
+    assert episode_cost(env, LQTPolicy(env, method="exact"), SEED) >= res.lower_bound
