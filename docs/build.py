@@ -301,7 +301,11 @@ def bench_ageing_cases(root: Path) -> str:
                      str(c["solves"]), groups, mu])
     ep = r["episode"]
     head = (f"N = {ep['episode_steps']}, `terminal_cost={ep['terminal_cost']}`, `Q1 = {_q1(ep['Q1'])}`, the "
-            f"`{ep['reference']}` reference, seed {ep['seed']}; CPU seconds of the solving process.\n\n")
+            f"`{ep['reference']}` reference, seed {ep['seed']}"
+            + ("; the Fig. 3 rows: N = 300 000, `Q1 = 0`, the paper's constant 1-rad reference, solved on a "
+               "truncated horizon ([optimum.md](optimum.md#long-horizons))"
+               if any(c["problem"].startswith("Fig. 3") for c in r["cases"]) else "")
+            + "; CPU seconds of the solving process.\n\n")
     return _bench_header(rec) + head + table(["model", "d_0 (K)", "problem", "CPU (s)", "gap", "solves", "groups",
                                               "μ"], rows)
 
@@ -417,6 +421,8 @@ BENCH_MEASURES = {
     "fig2_seconds_max": "slowest Fig. 2 optimum (s)",
     "fig3_seconds_max": "slowest Fig. 3 optimum (s)",
     "fig3_peak_GB": "peak memory of a Fig. 3 process (GB)",
+    "fig3_cpu_seconds_max": "slowest Fig. 3 optimum with the ageing in the cost (CPU s)",
+    "fig3_process_peak_GB": "peak memory of the process after the Fig. 3 cases (GB)",
     "step_ms_median": "MPC step, median (ms, wall)",
     "step_ms_p99": "MPC step, 99th percentile (ms, wall)",
     "J_over_optimum_mean": "J / J*, mean over the episodes",

@@ -77,14 +77,14 @@ __all__ = ["DEFAULT_Q_LIFE_GRIDS", "DEFAULT_Q1_GRID", "GROUPS", "MPC_MAX_STEPS",
            "AgeingRun", "ageing_groups", "fig3_episode", "q_life_scenarios", "plan_run", "episode_ageing",
            "life_hours", "ageing_points", "proxy_excess", "supporting_violations", "plot_ageing", "write_points"]
 
-#: The grid of ``Q_life`` (1/s) of each group, one value per decade, from where the ageing starts to
-#: move the optimum to where it dominates (the front's "ageing ignored" end is its ``Q_life = 0``
-#: point): the ratio of the two objectives sets where the weight matters. Fig. 3 (3000 s at about
-#: 10 K: tracking and input ≈ 3.1e5 against ≈ 750 … 970 s at ambient): 1e1 … 1e3 (each of its
-#: certified optima, N = 300 000, takes minutes); the held-out episodes (30 s under 1 K: ≈ 1.5e4 …
-#: 2e4 against ≈ 0.6 s): 1e3 … 1e7.
+#: The grid of ``Q_life`` (1/s) of each group, from where the ageing starts to move the optimum to
+#: where it dominates (the front's "ageing ignored" end is its ``Q_life = 0`` point): the ratio of
+#: the two objectives sets where the weight matters. Fig. 3 (3000 s at about 10 K: tracking and
+#: input ≈ 3.1e5 against ≈ 750 … 970 s at ambient): 1 … 1e3, two values per decade (on ``abs`` the
+#: front bends most between 1 and 1e2); the held-out episodes (30 s under 1 K: ≈ 1.5e4 … 2e4
+#: against ≈ 0.6 s): 1e3 … 1e7, one per decade.
 DEFAULT_Q_LIFE_GRIDS: dict[str, tuple[float, ...]] = {
-    "fig3": tuple(10.0**e for e in range(1, 4)),
+    "fig3": (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0),
     "heldout": tuple(10.0**e for e in range(3, 8)),
 }
 #: The scenario groups, in order.

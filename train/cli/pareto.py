@@ -67,8 +67,8 @@ def register(sub: Any) -> None:
     p.add_argument("--q1", nargs="+", type=_positive_float, metavar="Q1", action=OnceList,
                    help="the grid of Q1 (default 1e2 … 1e10, one per decade)")
     p.add_argument("--q-life", nargs="+", type=_weight_value("Q_life"), metavar="Q_LIFE", action=OnceList,
-                   help="with --objective ageing: the grid of Q_life, 1/s, of every group (default one per decade, "
-                        "1e1 … 1e3 on fig3, 1e3 … 1e7 on heldout)")
+                   help="with --objective ageing: the grid of Q_life, 1/s, of every group (default "
+                        "1, 3, 10, … 1e3 on fig3, 1e3 … 1e7 on heldout)")
     p.add_argument("--groups", nargs="+", choices=list(AGEING_GROUPS), metavar="GROUP", action=OnceList,
                    help=f"with --objective ageing: the scenario groups (default: {' '.join(AGEING_GROUPS)}; "
                         "heldout only with --quick)")
