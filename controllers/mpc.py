@@ -412,6 +412,7 @@ class _Row:
         self.price_k: int | None = None
         self.spent = 0.0  # life_budget: Σ Δa of the row's steps so far (s at ambient)
         self.k_last: int | None = None
+        self.prices: list[tuple[int, float, float, float]] = []  # life_budget: this episode's settings
 
 
 class MPCController:
@@ -679,7 +680,6 @@ class MPCController:
         self._work: dict[int, tuple[np.ndarray, ...]] = {}
         self._tail: tuple[np.ndarray, np.ndarray] | None = None
         self._reweighted: ReweightedTail | None = None
-        self._prices: list[tuple[int, float, float, float]] = []
         self._tail_age: np.ndarray | None = None
 
     def _tail_values(self) -> tuple[np.ndarray, np.ndarray]:
@@ -824,11 +824,18 @@ class MPCController:
             mu = hi
         row.mu, row.price_k, row.age_a = mu, k, mu * float(self.model.dt)
         row.tail = tail.solve(r, z, k, q_life=mu)
-        self._prices.append((k, mu, rem, row.tail.ageing))
+        row.prices.append((k, mu, rem, row.tail.ageing))
 
-    def budget_prices(self) -> list[tuple[int, float, float, float]]:
-        """``life_budget``: each price set, ``(k, μ, remaining budget, the plan's ageing at μ)``."""
-        return list(self._prices)
+    def budget_prices(self, i: int = 0) -> list[tuple[int, float, float, float]]:
+        """``life_budget``: each price set in row ``i``'s current episode, ``(k, μ, remaining budget,
+        the plan's ageing at μ)``.
+
+        Raises:
+            ValueError: ``i`` is not a row of the controller.
+        """
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or not 0 <= i < len(self._rows):
+            raise ValueError(f"i must be a row index 0 … {len(self._rows) - 1}, got {i!r}")
+        return list(self._rows[i].prices)
 
     def _nearly_settled(self, U: np.ndarray, Z: np.ndarray, sig: np.ndarray, pi: np.ndarray, act: np.ndarray,
                         g: np.ndarray) -> bool:
@@ -967,6 +974,7 @@ class MPCController:
         row.age_a = self._age_a
         row.mu = row.price_k = row.k_last = None
         row.spent = 0.0
+        row.prices = []
 
     # ------------------------------------------------------------------ control
     def control(self, k: int, z: np.ndarray) -> np.ndarray | float:

@@ -196,3 +196,21 @@ def test_life_budget_refuses_what_it_cannot_plan():
     ctl = MPCController(cfg, life_budget=1.001 * floor)
     ctl.reset(r)
     assert abs(ctl.control(0, z0)) <= cfg.action_limit
+
+
+def test_budget_prices_are_kept_per_row_and_episode():
+    """Two rows with budgets set at different steps keep their own lists (each starting at
+    ``k = 0``), a new episode starts them afresh, and a row that does not exist is refused."""
+    cfg = make_config(**{**ABS_800, "episode_steps": 60, "Q_life": 0.0})
+    ctl = MPCController(cfg, life_budget=1.0, budget_period=20)
+    refs = np.vstack([np.full(61, 0.5), np.full(61, -0.3)])
+    Z = np.zeros((2, 6))
+    for _episode in range(2):
+        ctl.reset(refs)
+        for k in range(30):
+            U = ctl.control(k, Z)
+            Z = np.array([cfg.model.step(Z[i], float(U[i])) for i in range(2)])
+        for i in range(2):
+            assert [p[0] for p in ctl.budget_prices(i)] == [0, 20]
+    with pytest.raises(ValueError, match="row index"):
+        ctl.budget_prices(2)
