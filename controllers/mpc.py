@@ -86,7 +86,7 @@ budget left, ``B`` minus the ageing of the steps so far (counted from the measur
 factors of 10 and bisected geometrically (:data:`BUDGET_BISECTIONS`, each trial a tail of
 :data:`BUDGET_ITERATIONS` reweightings), keeping the price that fits. The budget is thus spent as
 the ageing-optimal plan at that price spends it, and re-set from where the episode is. It is met
-to the accuracy of the tail's plan (the closed loop follows it closely; ``budget_prices()`` lists
+to the accuracy of the tail's plan (the closed loop follows it closely; ``budget_prices(i)`` lists
 each setting). A budget below the ageing of the winding without any current from the episode's
 first state (heat is never negative on ``"abs"``) is refused there (``ValueError``, by name); one
 that later cannot be met from where the episode is leaves ``μ`` at :data:`BUDGET_PRICE_MAX`.
