@@ -199,7 +199,8 @@ class OptimalResult:
         gap: ``(upper_bound − lower_bound) / |lower_bound|`` (absolute if ``|lower_bound| < 1e-12``).
         u: (N,) the plan's inputs in rad (clipped to ``±action_limit``).
         z: (N + 1, 6) the plan's states simulated by ``config.model.step``.
-        z_qp: (N + 1, 6) the QP's states (``d`` of the relaxation: ``≤`` the simulated one).
+        z_qp: (N + 1, 6) the QP's states (``d`` of the relaxation: ``≤`` the simulated one); with a
+            truncated horizon (``horizon < N``) those of the point the bound is certified at.
         qp_value: the QP's objective at the returned point (≥ lower_bound).
         thermal_model: ``"linear"`` or ``"abs"``.
         panels: groups per sample: the uniform count, or the maximum over samples (adaptive).
