@@ -79,6 +79,15 @@ grouping is refined with the heat's price including the ageing of every later st
 ``p_k = Σ_{j≥k} A4^{j−k} Q_life dt c e^{c d_{j+1}}`` (heat at ``k`` raises ``d_{j+1}`` by ``A4^{j−k}``).
 Without the term (``Q_life = 0``, no budget) the QP above is assembled and solved exactly as before.
 
+Polish (``"abs"``, ``Q_life > 0``, no budget, the whole episode solved). At a high heat price the
+relaxation's plan lets its current change sign inside node groups, where the model heats more than
+the relaxation: its simulated cost can stay far above the optimum while refinement moves the
+ringing elsewhere. From solve :data:`POLISH_AFTER` on, while the gap is open, the best plan so far
+is therefore also polished: :data:`POLISH_ITERATIONS` more reweightings of the iteratively
+reweighted LQ tracker of :mod:`controllers.reweighted` on the model's own 800 nodes per sample
+(no groups; its majoriser of ``|i|`` held below :data:`POLISH_FLOOR`), started from that plan. The
+polished plan, clipped and simulated, is one more upper bound; the lower bound is unchanged.
+
 Long horizons (``"abs"``, ``Q_life > 0``, ``Q1 = 0``, no budget). On a long episode whose
 reference is constant after a transient (the paper's Fig. 3: 300 000 steps) the whole problem is
 too large for Clarabel to solve accurately (it stalls with several GB), yet after the transient
@@ -151,9 +160,11 @@ from ema_env.validate import reference_samples
 from . import _qp
 from .exact import exact_design, riccati_gains
 from .problem import plant_lq, tracking_terms
+from .reweighted import ReweightedTail
 
 __all__ = ["AGEING_SCALES", "BUDGET_MAX_SOLVES", "BUDGET_REFINE_FIRST", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
-           "resolve_source", "TAIL_HORIZON"]
+           "resolve_source", "TAIL_HORIZON", "POLISH_AFTER", "POLISH_ITERATIONS",
+           "POLISH_FLOOR"]
 
 
 class OptimalControlError(RuntimeError):
@@ -200,7 +211,8 @@ class OptimalResult:
         u: (N,) the plan's inputs in rad (clipped to ``±action_limit``).
         z: (N + 1, 6) the plan's states simulated by ``config.model.step``.
         z_qp: (N + 1, 6) the QP's states (``d`` of the relaxation: ``≤`` the simulated one); with a
-            truncated horizon (``horizon < N``) those of the point the bound is certified at.
+            truncated horizon (``horizon < N``) those of the point the bound is certified at; for a
+            polished plan (module docstring, "Polish") those of the solve it was polished from.
         qp_value: the QP's objective at the returned point (≥ lower_bound).
         thermal_model: ``"linear"`` or ``"abs"``.
         panels: groups per sample: the uniform count, or the maximum over samples (adaptive).
@@ -484,6 +496,13 @@ def _budget_infeasible(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.
 #: ``Q_life`` 1e3-1e7 each scale solved some that another did not.
 AGEING_SCALES: tuple[float | None, ...] = (None, 1e3, 1.0)
 
+#: The polish of the plan ("Polish" in the module docstring): from the solve of this index on (the
+#: refinement alone certifies most episodes within it), reweightings per solve, and the current
+#: below which the majoriser of ``|i|`` is held (A).
+POLISH_AFTER = 2
+POLISH_ITERATIONS = 25
+POLISH_FLOOR = 1e-4
+
 #: The horizon solved by Clarabel in a long episode ("Long horizons" in the module docstring).
 TAIL_HORIZON = 3000
 
@@ -718,6 +737,10 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         d_ref = Z_tail[1 : K + 1, 5].copy()
     if K < N:
         tail = _Tail(config, r, K, quad)
+    # Polish (module docstring): the reweighted tracker on the model's own nodes, from the best plan
+    polisher = None
+    if abs_model and q_life > 0.0 and budget is None and tail is None:
+        polisher = ReweightedTail(cost_config, floor=POLISH_FLOOR, iterations=POLISH_ITERATIONS)
 
     history: list[dict[str, Any]] = []
     P_uniform = None if panels is None else int(panels)
@@ -894,6 +917,26 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             gap = _gap(best_lb, best.upper_bound)
             result = OptimalResult(**{**best.__dict__, "lower_bound": best_lb, "gap": gap, "stats": stats,
                                       "history": history})
+        if polisher is not None and best is not None and gap > gap_tol and it >= POLISH_AFTER:
+            # the reweighted tracker on the model's own nodes, continued from the best plan so far:
+            # a plan of the model (no groups), whose simulated cost is another upper bound
+            t0 = time.perf_counter()
+            start = np.hstack([best.z[:N, :5], best.u[:, None]])
+            u_p = np.clip(polisher.solve(r, z0v, 0, q_life=q_life, start=start).plan[:, 5], -u_max, u_max)
+            Z_p = _qp.fast_states(model, u_p, z0v)
+            J_p = _cost(cost_config, Z_p, u_p, r)
+            rec.update({"polish_upper_bound": J_p, "polish_time": time.perf_counter() - t0})
+            if J_p < best.upper_bound:
+                if best_lb > J_p + 1e-9 * max(1.0, abs(J_p)):
+                    raise OptimalControlError(
+                        f"verification failed: a certified lower bound {best_lb!r} exceeds the simulated cost "
+                        f"{J_p!r} of the polished plan (a model mismatch between QP and env)"
+                    )
+                best = OptimalResult(**{**best.__dict__, "upper_bound": J_p, "u": u_p, "z": Z_p,
+                                        "ageing": _plan_ageing(Z_p, dt, weights.life_halving)})
+                gap = _gap(best_lb, J_p)
+                result = OptimalResult(**{**best.__dict__, "lower_bound": best_lb, "gap": gap, "stats": stats,
+                                          "history": history})
         if gap <= gap_tol:
             break
         tightened = False

@@ -128,7 +128,7 @@ class ReweightedTail:
         self.VV = np.einsum("an,bn->nab", self.V, self.V).reshape(self.iw.size, 36)  # v_n v_nᵀ per node
 
     def solve(self, reference: np.ndarray, z: np.ndarray, k: int = 0, q_life: float | None = None,
-              iterations: int | None = None) -> TailValue:
+              iterations: int | None = None, start: np.ndarray | None = None) -> TailValue:
         """The value of stages ``k … N`` from the state ``z`` (6,) at step ``k``.
 
         Args:
@@ -137,6 +137,9 @@ class ReweightedTail:
             k: the step (``0 ≤ k < N``).
             q_life: the price of the ageing (≥ 0); None: the config's ``Q_life``.
             iterations: reweightings at most; None: the tail's.
+            start: None (the first pass without the heat's price), or a plan ``(N − k, 6)``
+                (``x_j``, ``u_j``) whose currents and temperatures give the first pass's weights
+                (a warm start: the reweighting continues from that plan).
         """
         n = self.N - int(k)
         if not 0 < n <= self.N:
@@ -150,7 +153,13 @@ class ReweightedTail:
         x0 = np.ascontiguousarray(z[:5])
         price = self.q_life if q_life is None else float(q_life)
         iters = self.iterations if iterations is None else int(iterations)
-        M = np.zeros((n, 6, 6))
+        if start is None:
+            M = np.zeros((n, 6, 6))
+        else:
+            plan = np.asarray(start, dtype=np.float64)
+            if plan.shape != (n, 6) or not np.all(np.isfinite(plan)):
+                raise ValueError(f"start must be a finite plan of shape ({n}, 6) (x_j, u_j), got {np.shape(start)}")
+            M = self._weights(np.ascontiguousarray(plan), qx, z, n, r, price)[0]
         Ps, vs, XU = np.empty((n + 1, 5, 5)), np.empty((n + 1, 5)), np.empty((n, 6))
         last = np.inf
         done = 0

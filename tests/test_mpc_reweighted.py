@@ -214,3 +214,10 @@ def test_budget_prices_are_kept_per_row_and_episode():
             assert [p[0] for p in ctl.budget_prices(i)] == [0, 20]
     with pytest.raises(ValueError, match="row index"):
         ctl.budget_prices(2)
+
+
+@pytest.mark.parametrize("bad", [np.zeros((59, 6)), np.zeros((60, 5)), np.full((60, 6), np.nan)])
+def test_reweighted_start_validated(bad):
+    cfg = make_config(**{**ABS_800, "episode_steps": 60, "Q_life": 1e5})
+    with pytest.raises(ValueError, match="start must be"):
+        ReweightedTail(cfg).solve(np.zeros(61), np.zeros(6), 0, start=bad)

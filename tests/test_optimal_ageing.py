@@ -327,14 +327,17 @@ def test_bench_ageing_budgets_are_met_and_priced():
 
 
 @pytest.mark.parametrize(("name", "q_life", "status"), [("heldout_square_03", 1e3, "InsufficientProgress"),
-                                                     ("heldout_random_steps_04", 1e6, None)])
+                                                     ("heldout_random_steps_04", 1e6, None),
+                                                     ("heldout_sine_03", 1e7, "polished")])
 def test_hard_held_out_episodes_are_certified(name, q_life, status):
-    """Two held-out episodes on ``abs`` that Clarabel did not solve: ``square_03`` at ``Q_life = 1e3``
+    """Three held-out episodes on ``abs`` that Clarabel did not solve: ``square_03`` at ``Q_life = 1e3``
     stops with ``InsufficientProgress`` at every setting of its first solves (their small-residual
-    points are certified like any other: the certificate trusts nothing of the solver's), and
-    ``random_steps_04`` at ``1e6`` ended in ``NumericalError`` with the ageing's variables unscaled.
-    Both reach the gap; the lower bound is below the env's cost of perturbed plans and of the exact
-    LQT, the upper bound the env's cost of the plan."""
+    points are certified like any other: the certificate trusts nothing of the solver's),
+    ``random_steps_04`` at ``1e6`` ended in ``NumericalError`` with the ageing's variables unscaled,
+    and ``sine_03`` at ``1e7`` stayed above the gap after 8 solves at every scale (its plans' currents
+    ring inside the node groups) until the plan's polish gave the upper bound. All reach the gap;
+    the lower bound is below the env's cost of perturbed plans and of the exact LQT, the upper bound
+    the env's cost of the plan."""
     from train.evaluation.scenarios import heldout_scenarios
 
     sc = next(s for s in heldout_scenarios() if s.name == name)
@@ -343,7 +346,11 @@ def test_hard_held_out_episodes_are_certified(name, q_life, status):
     env.reset(seed=sc.seed)
     res = solve_optimal(env)
     assert res.gap <= 1e-3
-    if status is not None:
+    if status == "polished":
+        # the plan is a polished one (its cost re-simulated step by step: equal to round-off)
+        assert any(abs(h.get("polish_upper_bound", np.inf) - res.upper_bound) <= 1e-9 * res.upper_bound
+                   for h in res.history)
+    elif status is not None:
         assert any(h["status"] == status for h in res.history)
     assert plan_cost(env, sc.seed, res.u) == pytest.approx(res.upper_bound, rel=1e-6)
     limit = env.unwrapped.config.action_limit
