@@ -46,6 +46,11 @@ the solver's multipliers of the QP's rows keep their places for :func:`certify`.
 :func:`tangent_qp` gives the QP (no ``τ``, no cones) whose ageing term is the tangent of
 ``ω dt (e^{c d} − 1)`` at a point ``d̂``: a global under-estimator (the term is convex), so its
 minimum is at most the true one, and :func:`certify` bounds it from below unchanged.
+
+Long horizons (:mod:`controllers.optimal`): :func:`add_tail_value` puts a tail's value on the
+final state of a truncated QP, :func:`priced_tail` and :func:`tail_rollout` are the tail's
+tracker, and :func:`certify_point` builds the point (and sign multipliers) at which
+:func:`certify` bounds the whole episode's QP from a simulated plan.
 """
 
 from __future__ import annotations
@@ -71,6 +76,7 @@ __all__ = [
     "group_coefficients",
     "node_currents",
     "priced_tail",
+    "tail_rollout",
     "refine_grouping",
     "tangent_qp",
     "uniform_grouping",
