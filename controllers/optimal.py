@@ -213,7 +213,8 @@ class OptimalResult:
         z_qp: (N + 1, 6) the QP's states (``d`` of the relaxation: ``≤`` the simulated one); with a
             truncated horizon (``horizon < N``) those of the point the bound is certified at; for a
             polished plan (module docstring, "Polish") those of the solve it was polished from.
-        qp_value: the QP's objective at the returned point (≥ lower_bound).
+        qp_value: the QP's objective at the returned point (≥ lower_bound; for a polished plan, at
+            the point of the solve it was polished from).
         thermal_model: ``"linear"`` or ``"abs"``.
         panels: groups per sample: the uniform count, or the maximum over samples (adaptive).
         n_groups: total number of groups (``"abs"``; 0 for ``"linear"``).
