@@ -28,6 +28,7 @@ from train.evaluation.optimum import (
 from train.evaluation.protocol import scenario_configs
 from train.evaluation.scenarios import heldout_scenarios
 from train.pareto import pareto_scenarios
+from train.pareto_ageing import q_life_scenarios, tracking_input
 
 HELD = heldout_scenarios()
 
@@ -45,7 +46,8 @@ def _problem(scenario, model: str):
 # ------------------------------------------------------------------ the entries, re-solved
 # fast entries (N = 3000, held-out): compare's at its Q1 = 1e8 and pareto's at both ends of its grid
 FAST = [("compare", HELD[3]), ("compare", HELD[12]),
-        ("pareto", pareto_scenarios([HELD[16]], [1e2])[0]), ("pareto", pareto_scenarios([HELD[7]], [1e10])[0])]
+        ("pareto", pareto_scenarios([HELD[16]], [1e2])[0]), ("pareto", pareto_scenarios([HELD[7]], [1e10])[0]),
+        ("pareto_ageing", q_life_scenarios([HELD[5]], [1e5], "heldout")[0])]
 
 
 @pytest.mark.parametrize("model", SHIPPED_THERMAL_MODELS)
@@ -75,7 +77,7 @@ def test_linear_entries_are_the_exact_lqt():
     least that, and equal to it to 1e-7 where the LQT's inputs stay inside the bound."""
     cfgs = {}
     checked = equal = 0
-    for suite in SHIPPED_SUITES:
+    for suite in ("compare", "pareto"):  # (pareto_ageing's optima have the ageing term: not an LQT)
         entries = _table(suite, "linear")["entries"]
         scen = list(HELD) if suite == "compare" else pareto_scenarios(HELD, (1e2, 1e5, 1e8, 1e10))
         for sc in scen:
@@ -103,12 +105,26 @@ def test_the_tables_cover_the_suites():
             assert data["suite"] == suite and data["thermal_model"] == model and data["gap_tol"] == DEFAULT_GAP
             entries = data["entries"]
             problems = shipped_problems(suite, model)
-            assert len(problems) == (26 if suite == "compare" else 180)
+            assert len(problems) == {"compare": 26, "pareto": 180, "pareto_ageing": 107}[suite]
             missing = [p.scenario for p in problems if p.key not in entries]
             assert missing == [], (suite, model)
             assert {entries[p.key]["scenario"] for p in problems} == {p.scenario for p in problems}
             assert all(om.is_certified(e["lower_bound"], e["upper_bound"], e["gap"], DEFAULT_GAP)
                        for e in entries.values())
+
+
+def test_the_front_reads_tracking_and_input_from_a_shipped_plan():
+    """A shipped plan keeps only PLAN_METRICS; the ageing front takes its J_tracking + J_input as
+    J − J_degradation − Q_life · Σ Δa (Σ Δa from life_consumed). On one optimum's plan, against the
+    plan's own J_tracking and J_input (the full episode metrics)."""
+    sc = q_life_scenarios([HELD[9]], [1e6], "heldout")[0]
+    cfg, ref, z0, key = _problem(sc, "abs")
+    opt = om.certified_optimum(cfg, ref, z0, DEFAULT_GAP)
+    kept = {m: opt.plan[m] for m in om.PLAN_METRICS}
+    expected = opt.plan["J_tracking"] + opt.plan["J_input"]
+    assert cfg.weights.Q_life * opt.plan["ageing"] > 0.1 * expected  # the ageing term is not negligible
+    assert tracking_input(kept, cfg) == pytest.approx(expected, rel=1e-9)
+    assert set(om.shipped_optimum(key).plan) == set(om.PLAN_METRICS)
 
 
 # ------------------------------------------------------------------ the key

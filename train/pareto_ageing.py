@@ -74,7 +74,7 @@ from .io import atomic_save, atomic_write_text, write_json
 from .pareto import DEFAULT_Q1_GRID, q1_label, weight_labels
 
 __all__ = ["DEFAULT_Q_LIFE_GRIDS", "DEFAULT_Q1_GRID", "GROUPS", "MPC_MAX_STEPS", "OPTIMUM", "PROXY", "SERIES",
-           "AgeingRun", "ageing_groups", "fig3_episode", "q_life_scenarios", "plan_run", "episode_ageing",
+           "AgeingRun", "ageing_groups", "fig3_episode", "q_life_scenarios", "plan_run", "episode_ageing", "tracking_input",
            "life_hours", "ageing_points", "proxy_excess", "supporting_violations", "plot_ageing", "write_points"]
 
 #: The grid of ``Q_life`` (1/s) of each group, from where the ageing starts to move the optimum to
@@ -217,12 +217,18 @@ def life_hours(ageing_s: float, insulation: InsulationModel = DEFAULT_INSULATION
     return float(insulation.fraction_of_ambient_seconds(ageing_s)) * insulation.reference_life_h
 
 
-def _tracking_input(m: dict[str, Any]) -> float:
-    """``J_tracking + J_input`` of a row or plan (from ``J`` less the weighted terms where only
-    those are kept)."""
+def tracking_input(m: dict[str, Any], config: EnvConfig) -> float:
+    """``J_tracking + J_input`` of a row or plan under ``config`` (from ``J`` less the weighted terms
+    where only those are kept: a shipped optimum's plan has ``J``, ``J_degradation`` and
+    ``life_consumed``, whence ``J_ageing = Q_life · Σ Δa``)."""
     if m.get("J_tracking") is not None and m.get("J_input") is not None:
         return float(m["J_tracking"]) + float(m["J_input"])
-    return float(m["J"]) - float(m.get("J_degradation") or 0.0) - float(m.get("J_ageing") or 0.0)
+    if m.get("J_ageing") is not None:
+        ageing_cost = float(m["J_ageing"])
+    else:
+        q_life = float(config.weights.Q_life)
+        ageing_cost = q_life * float(episode_ageing(m, config)) if q_life > 0.0 else 0.0
+    return float(m["J"]) - float(m.get("J_degradation") or 0.0) - ageing_cost
 
 
 def _summary(rows: list[dict[str, Any]], configs: dict[str, EnvConfig]) -> dict[str, Any]:
@@ -246,7 +252,7 @@ def _summary(rows: list[dict[str, Any]], configs: dict[str, EnvConfig]) -> dict[
         vals = [r.get(key) for r in ok]
         return None if any(v is None for v in vals) else float(np.mean(vals))
 
-    out.update(tracking_input=float(np.mean([_tracking_input(r) for r in ok])), ageing=float(np.mean(ageing)),
+    out.update(tracking_input=float(np.mean([tracking_input(r, configs[r['scenario']]) for r in ok])), ageing=float(np.mean(ageing)),
                life_hours=float(np.mean(hours)), life_hours_per_1000h=float(np.mean(per1000)),
                duration_s=float(np.mean(duration)), J=mean("J"), J_star=mean("J_star"), J_ratio=mean("J_ratio"),
                J_star_gap=mean("J_star_gap"), rmse=mean("rmse"), peak_temperature=mean("peak_temperature"))

@@ -1,7 +1,8 @@
 """``ema-degradation optima``: the shipped table of certified optima ``J*`` of the fixed suites.
 
-The scenarios of ``compare`` (its ``default`` suite, hence ``--quick``) and ``pareto`` (the 20
-held-out episodes at every ``Q1`` of its default grid, hence ``--quick``) are fixed and seeded;
+The scenarios of ``compare`` (its ``default`` suite, hence ``--quick``), ``pareto`` (the 20
+held-out episodes at every ``Q1`` of its default grid, hence ``--quick``) and ``pareto --objective
+ageing`` (``pareto_ageing``: its groups at every ``Q_life`` of their default grids) are fixed and seeded;
 their certified optima, on both thermal models, ship with the package
 (``train/evaluation/optima/<suite>_<thermal model>.json``: lower and upper bound, gap, the optimal
 plan's metrics and the versions of the solver, keyed by a digest of everything that defines the
@@ -67,8 +68,8 @@ def register(sub: Any) -> None:
                             ("check", "re-solve a sample of the table's entries and compare them")):
         q = cmds.add_parser(name, help=help_text, description=help_text)
         q.add_argument("--suite", choices=[*SHIPPED_SUITES, "all"], default="all",
-                       help="compare (its default suite, --quick included), pareto (held-out × Q1 grid) or all "
-                            "(default: %(default)s)")
+                       help="compare (its default suite, --quick included), pareto (held-out × Q1 grid), "
+                            "pareto_ageing (Fig. 3 and held-out × Q_life grids) or all (default: %(default)s)")
         q.add_argument("--thermal-model", choices=[*SHIPPED_THERMAL_MODELS, "all"], default="all",
                        help="default: %(default)s")
         q.add_argument("--dir", metavar="DIR", default=None,

@@ -398,9 +398,11 @@ class OptimumPool:
 
 
 # ----------------------------------------------------------------------------- the shipped table
-#: The suites whose optima ship: ``compare``'s ``default`` (``quick`` is a part of it) and
-#: ``pareto``'s held-out episodes at every ``Q1`` of its default grid (``--quick`` is a part of it).
-SHIPPED_SUITES = ("compare", "pareto")
+#: The suites whose optima ship: ``compare``'s ``default`` (``quick`` is a part of it),
+#: ``pareto``'s held-out episodes at every ``Q1`` of its default grid (``--quick`` is a part of it)
+#: and ``pareto --objective ageing``'s groups at every ``Q_life`` of their default grids
+#: (``pareto_ageing``; ``--quick`` and ``--groups`` are parts of it).
+SHIPPED_SUITES = ("compare", "pareto", "pareto_ageing")
 SHIPPED_THERMAL_MODELS = ("linear", "abs")
 #: Version of the shipped files' layout.
 TABLE_FORMAT = 1
@@ -437,6 +439,11 @@ def shipped_scenarios(suite: str) -> list[Any]:
         from ..pareto import DEFAULT_Q1_GRID, pareto_scenarios
 
         return pareto_scenarios(heldout_scenarios(), DEFAULT_Q1_GRID)
+    if suite == "pareto_ageing":
+        from ..pareto_ageing import DEFAULT_Q_LIFE_GRIDS, ageing_groups, q_life_scenarios
+
+        return [sc for g, episodes in ageing_groups().items()
+                for sc in q_life_scenarios(episodes, DEFAULT_Q_LIFE_GRIDS[g], g)]
     raise ValueError(f"suite must be one of {list(SHIPPED_SUITES)}, got {suite!r}")
 
 
