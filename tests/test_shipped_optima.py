@@ -260,6 +260,35 @@ def test_a_first_compare_quick_solves_nothing(model, no_solving, tmp_path, monke
     assert not (tmp_path / "cache").exists()
 
 
+def test_a_first_ageing_front_solves_nothing(no_solving, tmp_path, monkeypatch, run_cli):
+    """An empty disk cache, `pareto --objective ageing` on two held-out episodes at two `Q_life`
+    of the default grid: every optimum comes from the pareto_ageing table, none is solved or
+    cached, and the front's J* are the table's lower bounds."""
+    monkeypatch.setenv("EMA_DEGRADATION_CACHE", str(tmp_path / "cache"))
+    origins = []
+    result = OptimumPool.result
+
+    def recorded(self, key):
+        opt = result(self, key)
+        origins.append(opt.origin)
+        return opt
+
+    monkeypatch.setattr(OptimumPool, "result", recorded)
+    code, out, err = run_cli("pareto", "--objective", "ageing", "--groups", "heldout", "--episodes", "2",
+                             "--q-life", "1e3", "1e7", "--q1", "1e2", "1e8", "--env-kwargs", "thermal_model:abs",
+                             "--workers", "1", "--no-progress", "-o", tmp_path / "out")
+    assert code == 0, err
+    assert no_solving == [] and origins == ["shipped"] * 4
+    assert not (tmp_path / "cache").exists()
+    entries = _table("pareto_ageing", "abs")["entries"]
+    stars = {}
+    for sc in q_life_scenarios(HELD[:2], [1e3, 1e7], "heldout"):
+        stars.setdefault(sc.env_kwargs["Q_life"], []).append(entries[_problem(sc, "abs")[3]]["lower_bound"])
+    points = json.loads((tmp_path / "out" / "pareto_ageing.json").read_text())["points"]
+    front = {p["value"]: p["J_star"] for p in points if p["series"] == "optimum" and p["value"] > 0}
+    assert front == pytest.approx({q: float(np.mean(v)) for q, v in stars.items()}, rel=1e-12)
+
+
 # ------------------------------------------------------------------ the command
 def _copy_table(tmp_path, suite: str, model: str, keep) -> tuple[dict, object]:
     """A copy of a shipped table in tmp_path with only the entries ``keep(entry)`` selects."""
