@@ -698,6 +698,13 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
     if not math.isfinite(scale) or scale <= 1e-12:
         scale = 1.0
 
+    # The exact LQT's clipped plan (linear model), simulated on the model on "abs": the pre-split and
+    # the ageing's first temperatures both start from it (computed once)
+    Zl = Ul = Z_lqt = None
+    if (abs_model and panels is None) or ageing_on:
+        Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
+        Z_lqt = _qp.fast_states(model, Ul, z0v) if abs_model else Zl
+
     presplit: dict[str, Any] = {}  # statistics of the abs pre-split, recorded with the first solve
     quad = None
     grouping = None
@@ -713,11 +720,9 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             # Pre-split where the exact LQT's plan (linear model, clipped) has costly slack: its
             # current rings where the optimum's does, which often saves a solve.
             t0 = time.perf_counter()
-            Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
-            Za = _qp.fast_states(model, Ul, z0v)
-            weight = 2.0 * q1 * np.abs(np.diff(Za[:, 5])) + 1e-300
+            weight = 2.0 * q1 * np.abs(np.diff(Z_lqt[:, 5])) + 1e-300
             if q_life > 0.0:
-                weight = weight + _qp.ageing_price(Za[1:, 5], a4, q_life, dt, c_age)
+                weight = weight + _qp.ageing_price(Z_lqt[1:, 5], a4, q_life, dt, c_age)
             grouping, est, n_split = _qp.refine_grouping(
                 grouping, Zl[:K, :5], Ul[:K], *quad, weight[:K], 0.1 * gap_tol * scale
             )
@@ -733,8 +738,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
     if ageing_on:
         # the cones are written around temperatures near the solution's (module docstring of _qp):
         # the exact LQT's clipped plan simulated on the model first, then the last solve's
-        Zl, Ul = _qp.lq_rollout(model, lqt, z0v, u_max)
-        Z_tail, u_tail = (_qp.fast_states(model, Ul, z0v) if abs_model else Zl), Ul
+        Z_tail, u_tail = Z_lqt, Ul
         d_ref = Z_tail[1 : K + 1, 5].copy()
     if K < N:
         tail = _Tail(config, r, K, quad)
