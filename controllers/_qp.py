@@ -75,6 +75,7 @@ __all__ = [
     "extend_grouping",
     "group_coefficients",
     "node_currents",
+    "passive_temperatures",
     "priced_tail",
     "tail_rollout",
     "refine_grouping",
@@ -722,6 +723,12 @@ def tangent_qp(qp: QPData, d_hat: np.ndarray, weight: float, dt: float, c: float
     q[base.od + 1 : base.od + 1 + N] += g / s
     const = base.const + float(np.sum(f - g * d_hat))
     return QPData(**{**base.__dict__, "q": q, "const": const})
+
+
+def passive_temperatures(d0: float, a4: float, n: int) -> np.ndarray:
+    """``d_1 … d_n`` of the winding without heat from ``d_0``: ``A4^j d_0``. On ``"abs"`` heat is never
+    negative, so every trajectory's temperatures are at least these (``A4 > 0``)."""
+    return float(d0) * float(a4) ** np.arange(1, int(n) + 1, dtype=np.float64)
 
 
 def ageing_price(d_next: np.ndarray, a4: float, weight: float, dt: float, c: float) -> np.ndarray:

@@ -791,7 +791,7 @@ class MPCController:
         rem = self.life_budget - row.spent
         if row.price_k is None:  # the episode's first setting: a budget no input can meet is refused
             # abs heat is never negative: without current d_{k+j} = A4^j d_k, the least ageing left
-            least = float(np.sum(ageing_increment(float(z[5]) * self.A4 ** np.arange(1, self.N - k + 1, dtype=np.float64),
+            least = float(np.sum(ageing_increment(_qp.passive_temperatures(z[5], self.A4, self.N - k),
                                                   float(self.model.dt), self.weights.life_halving)))
             if rem < least:
                 raise ValueError(

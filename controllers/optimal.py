@@ -435,7 +435,7 @@ def _ageing_steps_min(abs_model: bool, a4: float, d0: float, N: int, dt: float, 
     A4^{k+1} d_0`` (the winding without current); on the linear model ``Δa_k > −dt``."""
     if not abs_model:
         return np.full(N, -dt)
-    return dt * np.expm1(c * d0 * a4 ** np.arange(1, N + 1, dtype=np.float64))
+    return dt * np.expm1(c * _qp.passive_temperatures(d0, a4, N))
 
 
 def _ageing_floor(abs_model: bool, a4: float, d0: float, N: int, dt: float, c: float) -> float:
@@ -451,7 +451,7 @@ def _least_ageing(qp: _qp.QPData, config: EnvConfig, r: np.ndarray, z0: np.ndarr
     None if that solve fails."""
     base = qp.base
     aq = _qp.add_ageing(base, 1e6 * base.scale / (base.N * dt), dt, c, None,
-                        np.asarray(z0[5]) * base.A4 ** np.arange(1, base.N + 1))
+                        _qp.passive_temperatures(z0[5], base.A4, base.N))
     try:
         sol, _, _, _ = _clarabel(aq, {"iterative_refinement_enable": True})
     except Exception:  # pragma: no cover - the message stays useful without it
