@@ -188,6 +188,21 @@ def no_solving(monkeypatch):
     return calls
 
 
+@pytest.fixture
+def recorded_origins(monkeypatch):
+    """The origin (shipped, cache, solved) of every optimum a pool returns, in order."""
+    origins = []
+    result = OptimumPool.result
+
+    def recorded(self, key):
+        opt = result(self, key)
+        origins.append(opt.origin)
+        return opt
+
+    monkeypatch.setattr(OptimumPool, "result", recorded)
+    return origins
+
+
 def test_a_shipped_optimum_is_looked_up_not_solved(no_solving, tmp_path):
     cfg, ref, z0, key = _problem(HELD[0], "abs")
     entry = _table("compare", "abs")["entries"][key]
@@ -232,21 +247,13 @@ def test_an_uncertified_cache_entry_is_solved_again(tmp_path):
 
 
 @pytest.mark.parametrize("model", SHIPPED_THERMAL_MODELS)
-def test_a_first_compare_quick_solves_nothing(model, no_solving, tmp_path, monkeypatch, run_cli):
+def test_a_first_compare_quick_solves_nothing(model, no_solving, recorded_origins, tmp_path, monkeypatch, run_cli):
     """An empty disk cache, the quick suite: every J* comes from the table (the zero policy alone,
     so that on the linear model too every J* is the pool's, not the exact LQT's episode). Checked
     three ways: no solve started, every optimum the pool returned came from the table, and nothing
     was written to the disk cache (a solve would have cached its result)."""
     monkeypatch.setenv("EMA_DEGRADATION_CACHE", str(tmp_path / "cache"))
-    origins = []
-    result = OptimumPool.result
-
-    def recorded(self, key):
-        opt = result(self, key)
-        origins.append(opt.origin)
-        return opt
-
-    monkeypatch.setattr(OptimumPool, "result", recorded)
+    origins = recorded_origins
     code, out, err = run_cli("compare", "--quick", "--no-progress", "--no-agents", "--no-plots", "--policy", "zero",
                              "--env-kwargs", f"thermal_model:{model}", "--out", tmp_path / "out")
     assert code == 0, err
@@ -260,20 +267,12 @@ def test_a_first_compare_quick_solves_nothing(model, no_solving, tmp_path, monke
     assert not (tmp_path / "cache").exists()
 
 
-def test_a_first_ageing_front_solves_nothing(no_solving, tmp_path, monkeypatch, run_cli):
+def test_a_first_ageing_front_solves_nothing(no_solving, recorded_origins, tmp_path, monkeypatch, run_cli):
     """An empty disk cache, `pareto --objective ageing` on two held-out episodes at two `Q_life`
     of the default grid: every optimum comes from the pareto_ageing table, none is solved or
     cached, and the front's J* are the table's lower bounds."""
     monkeypatch.setenv("EMA_DEGRADATION_CACHE", str(tmp_path / "cache"))
-    origins = []
-    result = OptimumPool.result
-
-    def recorded(self, key):
-        opt = result(self, key)
-        origins.append(opt.origin)
-        return opt
-
-    monkeypatch.setattr(OptimumPool, "result", recorded)
+    origins = recorded_origins
     code, out, err = run_cli("pareto", "--objective", "ageing", "--groups", "heldout", "--episodes", "2",
                              "--q-life", "1e3", "1e7", "--q1", "1e2", "1e8", "--env-kwargs", "thermal_model:abs",
                              "--workers", "1", "--no-progress", "-o", tmp_path / "out")
