@@ -1,6 +1,6 @@
 """Private helpers of :mod:`controllers.optimal`: sparse assembly of the finite-horizon QP, the
 dual certificate (weak duality from a reconstructed dual-feasible point), node groupings of the
-``"abs"`` thermal quadrature and their refinement.
+``"abs"`` thermal quadrature, their sign-pattern cuts and their refinement.
 
 Nothing here is public API; the equations are documented in :mod:`controllers.optimal`.
 
@@ -22,6 +22,8 @@ like ``N²`` (Clarabel stalls on it at ``N = 30000``). Constraints in Clarabel's
     "abs":    δ̃_k − (A4 − 1) d̃_k − Σ_{g ∈ k} t̃_g = 0             (1 row per k)
     "abs":    ± s (G_g x_k + h_g u_k) − t̃_g ≤ 0                   (2 rows per group)
     ± u_k ≤ ū                                                     (2 rows per k)
+    "abs":    s (G_c x_k + h_c u_k) − t̃_g ≤ 0                        (1 row per sign-pattern cut
+                                                                  c of group g, :class:`Cuts`)
 
 Insulation ageing (:func:`add_ageing`, only when the ageing enters the problem: ``Q_life > 0`` or
 a life budget; otherwise the QP above is assembled and solved unchanged). New variables
@@ -63,6 +65,7 @@ import scipy.sparse as sp
 
 __all__ = [
     "COO",
+    "Cuts",
     "D_SCALE",
     "Grouping",
     "QPData",
@@ -78,6 +81,7 @@ __all__ = [
     "passive_temperatures",
     "priced_tail",
     "tail_rollout",
+    "refine_cuts",
     "refine_grouping",
     "tangent_qp",
     "uniform_grouping",
@@ -268,6 +272,91 @@ def refine_grouping(
     return Grouping(codes, n, N), total, int(chosen.size)
 
 
+@dataclass(frozen=True, eq=False)
+class Cuts:
+    """Sign-pattern cuts of a grouping's groups: rows that see a current changing sign inside a
+    group without splitting it.
+
+    For group ``g`` (sample ``k``, nodes ``j ∈ g``) and any signs ``σ_j ∈ {−1, 1}``,
+    ``Σ_{j∈g} iw_j |i_j| ≥ Σ_{j∈g} iw_j σ_j i_j = G_cᵀx_k + h_c u_k`` (``iw_j > 0``), so the row
+    ``s (G_cᵀx_k + h_c u_k) − t̃_g ≤ 0`` keeps every true trajectory feasible at its own cost: the
+    relaxation stays a lower bound of the model. With ``σ`` the signs of a plan's current the cut
+    is exact at that plan, and near it misses only the heat of the nodes whose sign flipped
+    (those next to a zero crossing, whose current is small): a group's ± rows are the two cuts
+    ``σ ≡ ±1``. ``group`` (n,) indexes the grouping's groups, ``G`` (n, 5), ``h`` (n,)."""
+
+    group: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.group.size)
+
+    @staticmethod
+    def none() -> Cuts:
+        """No cut."""
+        return Cuts(np.zeros(0, dtype=np.int64), np.zeros((0, 5)), np.zeros(0))
+
+
+def refine_cuts(
+    grouping: Grouping,
+    cuts: Cuts,
+    X: np.ndarray,
+    U: np.ndarray,
+    ix: np.ndarray,
+    iu: np.ndarray,
+    iw: np.ndarray,
+    weight: np.ndarray,
+    budget: float,
+    chunk: int = 2048,
+) -> tuple[Cuts, float, int]:
+    """Add the plan's sign-pattern cut (:class:`Cuts`) to the groups whose slack matters at the
+    plan ``(X, U)`` (N, 5), (N,), as :func:`refine_grouping` splits them.
+
+    The slack of group ``g`` is its heat at the plan, ``Σ_{j∈g} iw_j |i_j|``, less the relaxation's,
+    ``max(|G_gᵀx_k + h_g u_k|, the group's cuts at the plan)``; its estimated cost
+    ``weight[k] · slack_g``. Cuts are added, largest estimated cost first, until the estimate of
+    the groups left is below ``budget``.
+
+    Returns ``(cuts with the new ones, estimated cost of all slack, number of cuts added)``.
+    """
+    k_g, start, stop = grouping.groups()
+    _, G, h = group_coefficients(grouping, ix, iu, iw)
+    N, n = grouping.N, ix.shape[1]
+    relaxed = np.abs(np.einsum("gj,gj->g", G, X[k_g]) + h * U[k_g])
+    if cuts.n:
+        kc = k_g[cuts.group]
+        np.maximum.at(relaxed, cuts.group, np.einsum("cj,cj->c", cuts.G, X[kc]) + cuts.h * U[kc])
+    true = np.empty(k_g.size)
+    first = np.searchsorted(k_g, np.arange(N + 1))
+    ca = np.zeros((min(chunk, N), n + 1))
+    for c0 in range(0, N, chunk):
+        c1 = min(N, c0 + chunk)
+        np.cumsum(np.abs(node_currents(X[c0:c1], U[c0:c1], ix, iu)) * iw, axis=1, out=ca[: c1 - c0, 1:])
+        g0, g1 = first[c0], first[c1]
+        row = k_g[g0:g1] - c0
+        true[g0:g1] = ca[row, stop[g0:g1]] - ca[row, start[g0:g1]]
+    slack = np.maximum(true - relaxed, 0.0)
+    est = weight[k_g] * slack
+    total = float(est.sum())
+    order = np.argsort(est)[::-1]
+    tail = total - np.cumsum(est[order])
+    n_add = int(np.searchsorted(-tail, -budget)) + 1 if total > budget else 0
+    chosen = order[: min(n_add, order.size)]
+    chosen = np.sort(chosen[est[chosen] > 0.0])
+    if chosen.size == 0:
+        return cuts, total, 0
+    # the plan's signs inside each chosen group (zero counts as positive; outside the group: 0)
+    I = node_currents(X[k_g[chosen]], U[k_g[chosen]], ix, iu)
+    j = np.arange(n)
+    inside = (j[None, :] >= start[chosen, None]) & (j[None, :] < stop[chosen, None])
+    sw = np.where(I < 0.0, -1.0, 1.0) * inside * iw[None, :]
+    new = Cuts(np.concatenate([cuts.group, chosen]), np.vstack([cuts.G, sw @ ix.T]),
+               np.concatenate([cuts.h, sw @ iu]))
+    return new, total, int(chosen.size)
+
+
 @nb.njit(cache=True)
 def _plant_rollout(A1, B1, x0, U, X):  # pragma: no cover - compiled
     """``X[0] = x0``, ``X[k+1] = A1 X[k] + B1 U[k]``."""
@@ -384,6 +473,10 @@ class QPData:
     group_k: np.ndarray | None = None
     G: np.ndarray | None = None
     h: np.ndarray | None = None
+    # sign-pattern cuts (:class:`Cuts`): their group, coefficients; rows after the input bounds
+    cut_group: np.ndarray | None = None
+    cut_G: np.ndarray | None = None
+    cut_h: np.ndarray | None = None
     # insulation ageing (add_ageing): offset of τ in w (None: no ageing variables), the QP without
     # them, the budget row (0 or 1 row after the QP's) and the exponential cones (one per k)
     otau: int | None = None
@@ -417,8 +510,10 @@ def build_qp(
     scale: float,
     grouping: Grouping | None,
     quad: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    cuts: Cuts | None = None,
 ) -> QPData:
-    """Assemble the QP of the module docstring (``grouping``/``quad`` for ``"abs"``, else None).
+    """Assemble the QP of the module docstring (``grouping``/``quad`` for ``"abs"``, else None;
+    ``cuts``: sign-pattern cuts of ``grouping``'s groups, one row each after the input bounds).
 
     ``reference``: (N + 1,) (zeros for ``task="regulate"``); ``scale``: the objective is divided
     by it (a rough size of the optimal cost, so the solver sees an O(1) objective).
@@ -529,13 +624,28 @@ def build_qp(
         n_in = 2 * nG + 2 * N
         b_in = np.concatenate([np.zeros(2 * nG), np.full(2 * N, u_max)])
     coo.extend([r_u, r_u + 1], [ou + ks, ou + ks], [np.ones(N), -np.ones(N)])
+    cg = cG = ch = None
+    if cuts is not None and cuts.n:
+        if not abs_model:
+            raise ValueError("sign-pattern cuts need the 'abs' grouping")
+        cg, cG, ch = cuts.group, cuts.G, cuts.h
+        nC = cg.size
+        r_c = n_eq + n_in + np.arange(nC)
+        kc = gk[cg]
+        for j in range(5):
+            nzj = cG[:, j] != 0.0
+            coo.add(r_c[nzj], ox + 5 * kc[nzj] + j, s * cG[nzj, j])
+        coo.add(r_c, ou + kc, s * ch)
+        coo.add(r_c, ot + cg, -np.ones(nC))
+        n_in += nC
+        b_in = np.concatenate([b_in, np.zeros(nC)])
     A = coo.matrix((n_eq + n_in, nvar))
     b = np.concatenate([b_eq, b_in])
     return QPData(
         P=P, q=q, const=const, A=A, b=b, n_eq=n_eq, n_in=n_in, N=N, abs_model=abs_model,
         ox=ox, od=od, ou=ou, oe=oe, ot=ot, A1=A1, A2=A2, A3=A3, A4=A4, B1=B1, B2=B2,
         z0=np.array(z0, dtype=np.float64), u_max=float(u_max), scale=float(scale),
-        group_k=gk, G=G, h=h,
+        group_k=gk, G=G, h=h, cut_group=cg, cut_G=cG, cut_h=ch,
     )
 
 
@@ -793,7 +903,10 @@ def certify(qp: QPData, w: np.ndarray, z: np.ndarray | None, ub_scaled: float, q
     (``"linear"``: ``G = 0``; ``"abs"``: ``A3 = A2 = 0`` there), the group multipliers
     ``μ±_g = (c_k ± ν_g)/2 ≥ 0`` with ``c_k = −η_k`` and ``ν_g`` the solver's ``μ+ − μ−`` clipped
     to ``[−c_k, c_k]``, the initial-state multipliers from the columns of ``x_0, d̃_0``, and the
-    input part from the ``u`` columns by :func:`_input_part` (always feasible). Where
+    input part from the ``u`` columns by :func:`_input_part` (always feasible). A group with cuts
+    (:class:`Cuts`) takes the solver's multipliers of all its rows (its two and its cuts, ``≥ 0``)
+    scaled so that they sum to ``c_k``, the ``t̃_g`` column's stationarity (no multiplier at all:
+    ``μ± = c_k/2``). Where
     ``c_k < 0`` (heat would lower the cost: possible only through the sign of a terminal term)
     ``μ± = 0`` and the bound pays ``η_k · T̄_k``, ``T̄_k`` an a-priori bound on the heat
     ``Σ_g t̃_g`` of sample ``k`` at every point of cost ``≤ ub_scaled`` (from ``Q1 Δd² ≤ UB``).
@@ -843,8 +956,23 @@ def certify(qp: QPData, w: np.ndarray, z: np.ndarray | None, ub_scaled: float, q
     zm = z[qp.n_eq + 1 : qp.n_eq + 2 * nG : 2]
     nu = np.clip(zp - zm, -cp[gk], cp[gk])
     ex = np.zeros((N, 5))
+    eu = np.zeros(N)
+    if qp.cut_group is not None:
+        # groups with cuts: the multipliers of all their rows, scaled to sum to c_k (the t̃_g
+        # column's stationarity); no multiplier at all: μ± = c_k/2 (ν = 0) as above
+        cg = qp.cut_group
+        r0 = qp.n_eq + 2 * nG + 2 * N
+        yc = np.maximum(z[r0 : r0 + cg.size], 0.0)
+        tot = np.maximum(zp, 0.0) + np.maximum(zm, 0.0)
+        tot += np.bincount(cg, weights=yc, minlength=nG)
+        fac = np.divide(cp[gk], tot, out=np.zeros(nG), where=tot > 0.0)
+        has = np.unique(cg)
+        nu[has] = ((np.maximum(zp, 0.0) - np.maximum(zm, 0.0)) * fac)[has]
+        yc = yc * fac[cg]
+        np.add.at(ex, gk[cg], s * qp.cut_G * yc[:, None])
+        eu += np.bincount(gk[cg], weights=s * qp.cut_h * yc, minlength=N)
     np.add.at(ex, gk, s * qp.G * nu[:, None])
-    eu = np.bincount(gk, weights=s * qp.h * nu, minlength=N)
+    eu += np.bincount(gk, weights=s * qp.h * nu, minlength=N)
     W = -vx[1:].copy()
     W[:-1] -= ex[1:]
     lam = backward(qp.A1, W)

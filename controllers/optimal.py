@@ -106,6 +106,22 @@ temperatures; group multipliers the sign of the group's heat, or the solver's at
 exactly as valid as at a solver's point and tight where the plan is near the optimum. Each solve
 re-prices the tail at the last plan; the upper bound is the plan simulated, as always.
 
+Sign-pattern cuts (``"abs"``, budget form, adaptive refinement). The relaxation above misses the
+heat of a current that changes sign inside a group; splitting the group is one remedy, a **cut**
+another: for any signs ``σ_j ∈ {−1, 1}``, ``Σ_{j∈g} iw_j |i_j| ≥ Σ_{j∈g} iw_j σ_j i_j``, so the row
+``t_{k,g} ≥ Σ_{j∈g} iw_j σ_j (ix_jᵀx_k + iu_j u_k)`` keeps every true trajectory feasible at its own
+cost (the relaxation is still a lower bound of the model). With ``σ`` the signs of a plan's
+current the cut is exact at that plan, and near it misses only the heat of the nodes whose sign
+flips, which carry little current (:class:`controllers._qp.Cuts`). A cut is one row, a group two
+rows and a variable, so the budget form keeps one group per sample and refines by adding the
+plan's cut to the samples whose slack costs most (:func:`controllers._qp.refine_cuts`, the rule of
+the splits); the certificate scales the multipliers of a group's rows (its two and its cuts) so
+that they sum to the group's heat price. Its solves start with :data:`BUDGET_SOLVER_FIRST`
+(Clarabel's tolerances loosened to 1e-6): on a budget that binds hard the last two digits cost as
+many iterations as the rest, and the certificate is rebuilt at whatever point the solver returns.
+Where Clarabel fails with cuts at every scale of :data:`AGEING_SCALES`, the budget is solved again
+by splits.
+
 Budget form (``life_budget=B``). ``min J₀(u)`` — the cost without the ageing term (tracking,
 input, ``Q1``, ``Φ_N`` as configured; the config's ``Q_life`` is not used) — subject to
 ``Σ_k Δa_k ≤ B`` (s at ambient): the cones without their objective term and one row
@@ -116,10 +132,10 @@ Upper bound: ``J₀`` of the simulated plan **if it meets the budget in simulati
 relaxation's temperature is below the simulated one where the current changes sign inside a group,
 and the solver meets its row to a tolerance, so a plan can age a little more than ``B``; then the
 budget solved for is lowered to ``B − 1.1·(A_sim − B_solved)`` (and ``1e-9`` relative) and solved
-again with the refined grouping (raised back towards ``B`` as the excess shrinks), within
+again with the refined relaxation (raised back towards ``B`` as the excess shrinks), within
 ``max_solves``. While that excess is above :data:`BUDGET_REFINE_FIRST` × ``B`` the relaxation is
 far from the model (e.g. at ``Q1 = 0``, where the first grouping has one group per sample and a
-current that rings inside a sample heats the winding unseen) and only the grouping is refined: a
+current that rings inside a sample heats the winding unseen) and only the relaxation is refined: a
 budget tightened by such an excess binds far too hard, and Clarabel stalled on it. The
 refinement prices heat at least at ``max(|LB|, UB) / |B|`` per unit of ageing (the price at which
 an error of the relaxation's ageing relative to ``B`` costs as much relative to the cost). A
@@ -162,7 +178,7 @@ from .exact import exact_design, riccati_gains
 from .problem import plant_lq, tracking_terms
 from .reweighted import ReweightedTail
 
-__all__ = ["AGEING_SCALES", "BUDGET_MAX_SOLVES", "BUDGET_REFINE_FIRST", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
+__all__ = ["AGEING_SCALES", "BUDGET_MAX_SOLVES", "BUDGET_REFINE_FIRST", "BUDGET_SOLVER_FIRST", "OptimalControlError", "OptimalResult", "SolverStats", "SOLVER_LADDER", "solve_optimal", "simulate_inputs",
            "resolve_source", "TAIL_HORIZON", "POLISH_AFTER", "POLISH_ITERATIONS",
            "POLISH_FLOOR"]
 
@@ -400,6 +416,13 @@ SOLVER_LADDER: tuple[dict[str, Any], ...] = (
     {"iterative_refinement_enable": True, "equilibrate_max_iter": 50},
 )
 
+#: Budget form on ``"abs"``: the setting tried before :data:`SOLVER_LADDER` (module docstring, "Budget form"):
+#: Clarabel's tolerances loosened from 1e-8 to these. On a budget that binds hard its last
+#: digits cost as many iterations as the rest; the certificate does not rest on them (it is
+#: rebuilt at the point, whatever its accuracy).
+BUDGET_SOLVER_FIRST: dict[str, Any] = {"iterative_refinement_enable": False, "tol_gap_abs": 1e-6,
+                                       "tol_gap_rel": 1e-6, "tol_feas": 1e-7}
+
 
 def _status_name(status: Any) -> str:
     s = str(status)
@@ -621,7 +644,8 @@ def solve_optimal(
             (status named), a verification failed, or the gap is above ``gap_tol`` after
             ``max_solves`` solves or with nothing left to refine or to solve more carefully
             (budget form: also when no plan met the budget in simulation, ``gap = inf``). With
-            the ageing in the problem, only after each of :data:`AGEING_SCALES` (the last error).
+            the ageing in the problem, only after each of :data:`AGEING_SCALES` (the last error;
+            the budget form on ``"abs"``: each, with cuts and then with splits).
     """
     t_start = time.perf_counter()
     config, _ = resolve_source(config_or_env)
@@ -629,28 +653,32 @@ def solve_optimal(
     if max_solves is None:
         max_solves = 8 if life_budget is None else BUDGET_MAX_SOLVES
     error: OptimalControlError | None = None
-    tried: list[set[float]] = []  # the scales each attempt's solves used
-    for t_scale in AGEING_SCALES if ageing else (None,):
-        if t_scale is not None and {float(t_scale)} in tried:
-            continue  # (an earlier attempt solved at this scale throughout: the same solves again)
-        used: set[float] = set()
-        tried.append(used)
-        try:
-            res = _solve(config_or_env, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
-                         t_scale, used, horizon)
-        except OptimalControlError as exc:
-            error = exc
-            continue
-        return OptimalResult(**{**res.__dict__, "total_time": time.perf_counter() - t_start})
+    # the budget form refines by cuts, and falls back to splits where Clarabel fails on every
+    # scale with cuts (module docstring, "Sign-pattern cuts")
+    for cuts in (True, False) if life_budget is not None else (False,):
+        tried: list[set[float]] = []  # the scales each attempt's solves used
+        for t_scale in AGEING_SCALES if ageing else (None,):
+            if t_scale is not None and {float(t_scale)} in tried:
+                continue  # (an earlier attempt solved at this scale throughout: the same solves again)
+            used: set[float] = set()
+            tried.append(used)
+            try:
+                res = _solve(config_or_env, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
+                             t_scale, used, horizon, cuts)
+            except OptimalControlError as exc:
+                error = exc
+                continue
+            return OptimalResult(**{**res.__dict__, "total_time": time.perf_counter() - t_start})
     assert error is not None
     raise error
 
 
 def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
            solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None,
-           used: set[float], horizon: Any = None) -> OptimalResult:
+           used: set[float], horizon: Any = None, cuts: bool = False) -> OptimalResult:
     """:func:`solve_optimal` with the ageing's variables at the scale ``t_scale`` (None: automatic);
-    the scales its solves used are added to ``used``."""
+    the scales its solves used are added to ``used``. ``cuts``: the budget form on ``"abs"``
+    refines by sign-pattern cuts, else by splits."""
     t_start = time.perf_counter()
     config, env = resolve_source(config_or_env)
     if panels is not None:
@@ -706,6 +734,8 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         Z_lqt = _qp.fast_states(model, Ul, z0v) if abs_model else Zl
 
     presplit: dict[str, Any] = {}  # statistics of the abs pre-split, recorded with the first solve
+    use_cuts = cuts and abs_model and panels is None and budget is not None
+    cuts = _qp.Cuts.none() if use_cuts else None
     quad = None
     grouping = None
     n_nodes = 0
@@ -723,9 +753,14 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             weight = 2.0 * q1 * np.abs(np.diff(Z_lqt[:, 5])) + 1e-300
             if q_life > 0.0:
                 weight = weight + _qp.ageing_price(Z_lqt[1:, 5], a4, q_life, dt, c_age)
-            grouping, est, n_split = _qp.refine_grouping(
-                grouping, Zl[:K, :5], Ul[:K], *quad, weight[:K], 0.1 * gap_tol * scale
-            )
+            if use_cuts:
+                cuts, est, n_split = _qp.refine_cuts(
+                    grouping, cuts, Zl[:K, :5], Ul[:K], *quad, weight[:K], 0.1 * gap_tol * scale
+                )
+            else:
+                grouping, est, n_split = _qp.refine_grouping(
+                    grouping, Zl[:K, :5], Ul[:K], *quad, weight[:K], 0.1 * gap_tol * scale
+                )
             presplit = {"presplit_time": time.perf_counter() - t0, "presplit_groups": n_split,
                         "presplit_slack_estimate": est}
     # Solver settings, tried in order (SOLVER_LADDER): first iterative refinement of the KKT solves
@@ -733,6 +768,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
     # the bound), then more careful settings when a solve fails or leaves a gap that refining the
     # grouping cannot close. The caller's solver_settings apply on top of every rung.
     rung = 0
+    ladder = (BUDGET_SOLVER_FIRST, *SOLVER_LADDER) if budget is not None and abs_model else SOLVER_LADDER
     d_ref = None
     tail = Z_tail = u_tail = None
     if ageing_on:
@@ -759,7 +795,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             price = _qp.ageing_price(Z_tail[1:, 5], a4, q_life, dt, c_age)
             P_K, v_K, f_tail = tail.value(price[K:], np.where(tail.heat(Z_tail, u_tail) < 0.0, -1.0, 1.0))
         qp = _qp.build_qp(model, weights, r[: K + 1], z0v, config.terminal_cost and tail is None, u_max, scale,
-                          grouping, quad)
+                          grouping, quad, cuts)
         if tail is not None:
             qp = _qp.add_tail_value(qp, P_K, v_K, a4 * float(price[K]))
         if ageing_on:
@@ -767,7 +803,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             used.add(qp.t_scale)
         t_build = time.perf_counter() - t0
         while True:
-            sol, info, t_setup, nnzL = _clarabel(qp, {**SOLVER_LADDER[rung], **(solver_settings or {})})
+            sol, info, t_setup, nnzL = _clarabel(qp, {**ladder[rung], **(solver_settings or {})})
             status = _status_name(sol.status)
             if _usable(status, sol, info):
                 break
@@ -778,7 +814,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                         f"{budget_solve:.10g} s so that the simulated plan meets it ({len(history)} solves)"
                     )
                 raise _budget_infeasible(qp, config, r, z0v, budget, dt, c_age, u_max)
-            if rung + 1 == len(SOLVER_LADDER):
+            if rung + 1 == len(ladder):
                 hint = ""
                 if budget is not None:
                     least = _least_ageing(qp, config, r, z0v, dt, c_age, u_max)
@@ -789,7 +825,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 raise OptimalControlError(
                     f"Clarabel failed on the {model.thermal_model!r} QP (N = {N}, "
                     f"{qp.n_var} variables, {qp.n_eq + qp.n_in} constraints) with each of its "
-                    f"{len(SOLVER_LADDER)} settings (SOLVER_LADDER): last status {status} after "
+                    f"{len(ladder)} settings (SOLVER_LADDER{' after BUDGET_SOLVER_FIRST' if len(ladder) > len(SOLVER_LADDER) else ''}): last status {status} after "
                     f"{info.iterations} iterations (primal residual {info.res_primal:.3g}, dual "
                     f"residual {info.res_dual:.3g}){hint}"
                 )
@@ -894,6 +930,8 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         }
         if tail is not None:
             rec["horizon"] = K
+        if cuts is not None:
+            rec["n_cuts"] = cuts.n
         if ageing_on:
             rec.update({"ageing_scale": qp.t_scale, "ageing": age_sim, "ageing_qp": _plan_ageing(d_qp, dt, weights.life_halving),
                         "life_budget_solved": budget_solve, "life_multiplier": mu})
@@ -949,7 +987,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
             if budget is not None and not budget_ok:
                 budget_solve = _tighten(budget, budget_solve, age_sim, dt)
                 continue
-            if ageing_on and rung + 1 < len(SOLVER_LADDER):
+            if ageing_on and rung + 1 < len(ladder):
                 # the exponential cones' point is only as accurate as the solve: try the next rung
                 rung += 1
                 continue
@@ -961,7 +999,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
         # ---- refine the grouping (or, with nothing left to refine, solve it more carefully)
         if P_uniform is not None:
             if P_uniform >= n_nodes:
-                if rung + 1 == len(SOLVER_LADDER):
+                if rung + 1 == len(ladder):
                     break
                 rung += 1
                 continue
@@ -981,7 +1019,11 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 weight = weight + _qp.ageing_price(Z[1:, 5], a4, w_price, dt, c_age)[:K]
             slack_budget = 0.1 * gap_tol * max(abs(lb), 1e-12)
             t0 = time.perf_counter()
-            new, est, n_split = _qp.refine_grouping(grouping, X[:K], U, *quad, weight, slack_budget)
+            if use_cuts:
+                new = grouping
+                cuts, est, n_split = _qp.refine_cuts(grouping, cuts, X[:K], U, *quad, weight, slack_budget)
+            else:
+                new, est, n_split = _qp.refine_grouping(grouping, X[:K], U, *quad, weight, slack_budget)
             history[-1]["refine_time"] = time.perf_counter() - t0
             history[-1]["slack_estimate"] = est
             history[-1]["groups_split"] = n_split
@@ -995,7 +1037,7 @@ def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_
                 tightened = new_b != budget_solve
                 budget_solve = new_b
             if n_split == 0 and not tightened and tail is None:  # (a tail's prices move: solve again)
-                if rung + 1 == len(SOLVER_LADDER):
+                if rung + 1 == len(ladder):
                     break
                 rung += 1
                 continue
