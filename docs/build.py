@@ -293,12 +293,13 @@ def bench_ageing_cases(root: Path) -> str:
     rows = []
     for c in r["cases"]:
         if c["error"] is not None:
-            rows.append([c["thermal_model"], fmt(c["d0"]), c["problem"], "failed", "–", "–", "–", "–"])
+            rows.append([c["thermal_model"], fmt(c["d0"]), c["problem"], "failed", "–", "–", "–", "–", "–"])
             continue
         mu = "–" if c["life_multiplier"] is None else fmt(c["life_multiplier"])
         groups = str(c["n_groups"]) if c["n_groups"] else "–"
+        cuts = str(c["n_cuts"]) if c.get("n_cuts") is not None else "–"
         rows.append([c["thermal_model"], fmt(c["d0"]), c["problem"], fmt(c["cpu_seconds"]), fmt(c["gap"]),
-                     str(c["solves"]), groups, mu])
+                     str(c["solves"]), groups, cuts, mu])
     ep = r["episode"]
     head = (f"N = {ep['episode_steps']}, `terminal_cost={ep['terminal_cost']}`, `Q1 = {_q1(ep['Q1'])}`, the "
             f"`{ep['reference']}` reference, seed {ep['seed']}"
@@ -307,7 +308,7 @@ def bench_ageing_cases(root: Path) -> str:
                if any(c["problem"].startswith("Fig. 3") for c in r["cases"]) else "")
             + "; CPU seconds of the solving process.\n\n")
     return _bench_header(rec) + head + table(["model", "d_0 (K)", "problem", "CPU (s)", "gap", "solves", "groups",
-                                              "μ"], rows)
+                                              "cuts", "μ"], rows)
 
 
 # ----------------------------------------------------------------------------------- reports

@@ -16,7 +16,7 @@ and a hot one (``d_0 = 20`` K, the initial state's ``d`` set so), for
 
 Each case is timed in CPU seconds of this process (``time.process_time``: Clarabel is
 single-threaded; the machine's load stretches wall time, not CPU time) with its gap, solves, node
-groups (``abs``) and the ageing of its plan. Goals: every case within ``gap_tol = 1e-3`` and
+groups and sign-pattern cuts (``abs``; cuts in the budget form) and the ageing of its plan. Goals: every case within ``gap_tol = 1e-3`` and
 ≤ 10 CPU seconds (N = 3000; the budget form as fast as the ageing in the cost); Fig. 3 within
 the gap, ≤ 600 CPU seconds and 12 GB (the goals of ``bench optimal``'s Fig. 3).
 """
@@ -58,6 +58,7 @@ def _case(thermal: str, d0: float, q_life: float = 0.0, budget: float | None = N
     cpu = time.process_time() - t0
     row = {"thermal_model": thermal, "d0": d0, "Q_life": q_life, "life_budget": budget,
            "cpu_seconds": cpu, "gap": res.gap, "solves": len(res.history), "n_groups": res.n_groups,
+           "n_cuts": res.history[-1].get("n_cuts"),
            "ageing": res.ageing, "life_multiplier": res.life_multiplier, "J_star": res.lower_bound,
            "error": None}
     return row, res
