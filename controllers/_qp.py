@@ -180,6 +180,16 @@ def node_currents(X: np.ndarray, U: np.ndarray, ix: np.ndarray, iu: np.ndarray) 
     return X @ ix + U[:, None] * iu[None, :]
 
 
+def _costliest(est: np.ndarray, total: float, budget: float) -> np.ndarray:
+    """Indices of the groups to refine, largest estimated cost ``est`` first, until the estimate of
+    the groups left is below ``budget`` (``total = est.sum()``); only groups of positive cost."""
+    order = np.argsort(est)[::-1]
+    tail = total - np.cumsum(est[order])
+    n = int(np.searchsorted(-tail, -budget)) + 1 if total > budget else 0
+    chosen = order[: min(n, order.size)]
+    return chosen[est[chosen] > 0.0]
+
+
 def refine_grouping(
     grouping: Grouping,
     X: np.ndarray,
@@ -233,12 +243,7 @@ def refine_grouping(
     slack = np.maximum(slack, 0.0)
     est = weight[k_g] * slack
     total = float(est.sum())
-    order = np.argsort(est)[::-1]
-    tail = total - np.cumsum(est[order])
-    n_split = int(np.searchsorted(-tail, -budget)) + 1 if total > budget else 0
-    n_split = min(n_split, order.size)
-    chosen = order[:n_split]
-    chosen = chosen[est[chosen] > 0.0]
+    chosen = _costliest(est, total, budget)
     if chosen.size == 0:
         return grouping, total, 0
     new_codes = [grouping.codes]
@@ -340,11 +345,7 @@ def refine_cuts(
     slack = np.maximum(true - relaxed, 0.0)
     est = weight[k_g] * slack
     total = float(est.sum())
-    order = np.argsort(est)[::-1]
-    tail = total - np.cumsum(est[order])
-    n_add = int(np.searchsorted(-tail, -budget)) + 1 if total > budget else 0
-    chosen = order[: min(n_add, order.size)]
-    chosen = np.sort(chosen[est[chosen] > 0.0])
+    chosen = np.sort(_costliest(est, total, budget))
     if chosen.size == 0:
         return cuts, total, 0
     # the plan's signs inside each chosen group (zero counts as positive; outside the group: 0)
