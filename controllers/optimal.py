@@ -648,7 +648,8 @@ def solve_optimal(
             the budget form on ``"abs"``: each, with cuts and then with splits).
     """
     t_start = time.perf_counter()
-    config, _ = resolve_source(config_or_env)
+    source = resolve_source(config_or_env)
+    config = source[0]
     ageing = life_budget is not None or float(config.weights.Q_life) > 0.0
     if max_solves is None:
         max_solves = 8 if life_budget is None else BUDGET_MAX_SOLVES
@@ -663,7 +664,7 @@ def solve_optimal(
             used: set[float] = set()
             tried.append(used)
             try:
-                res = _solve(config_or_env, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
+                res = _solve(source, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
                              t_scale, used, horizon, cuts)
             except OptimalControlError as exc:
                 error = exc
@@ -673,14 +674,15 @@ def solve_optimal(
     raise error
 
 
-def _solve(config_or_env: Any, reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
+def _solve(source: tuple[EnvConfig, Any], reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
            solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None,
            used: set[float], horizon: Any = None, cuts: bool = False) -> OptimalResult:
-    """:func:`solve_optimal` with the ageing's variables at the scale ``t_scale`` (None: automatic);
+    """:func:`solve_optimal` on ``source`` (:func:`resolve_source`'s ``(config, env)``) with the ageing's
+    variables at the scale ``t_scale`` (None: automatic);
     the scales its solves used are added to ``used``. ``cuts``: the budget form on ``"abs"``
     refines by sign-pattern cuts, else by splits."""
     t_start = time.perf_counter()
-    config, env = resolve_source(config_or_env)
+    config, env = source
     if panels is not None:
         if isinstance(panels, bool) or not isinstance(panels, (int, np.integer)) or panels < 1:
             raise ValueError(f"panels must be None (adaptive) or an integer >= 1, got {panels!r}")
