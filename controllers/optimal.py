@@ -235,7 +235,7 @@ class OptimalResult:
         panels: groups per sample: the uniform count, or the maximum over samples (adaptive).
         n_groups: total number of groups (``"abs"``; 0 for ``"linear"``).
         stats: :class:`SolverStats` of the last solve.
-        history: one dict per solve (groups, LB, UB, gap, times).
+        history: one dict per solve (groups, cuts in the budget form on ``"abs"``, LB, UB, gap, times).
         total_time: wall time of :func:`solve_optimal`, s.
         reference, z0: the episode solved.
         ageing: ``Σ_k Δa_k`` of the simulated plan (s at ambient), whatever ``Q_life``.
@@ -763,7 +763,8 @@ def _solve(source: tuple[EnvConfig, Any], reference: Any, z0: Any, panels: int |
                 grouping, est, n_split = _qp.refine_grouping(
                     grouping, Zl[:K, :5], Ul[:K], *quad, weight[:K], 0.1 * gap_tol * scale
                 )
-            presplit = {"presplit_time": time.perf_counter() - t0, "presplit_groups": n_split,
+            presplit = {"presplit_time": time.perf_counter() - t0,
+                        "presplit_cuts" if use_cuts else "presplit_groups": n_split,
                         "presplit_slack_estimate": est}
     # Solver settings, tried in order (SOLVER_LADDER): first iterative refinement of the KKT solves
     # off (2-3x faster here; the certificate holds at any point, a less accurate one only loosens
@@ -1028,7 +1029,7 @@ def _solve(source: tuple[EnvConfig, Any], reference: Any, z0: Any, panels: int |
                 new, est, n_split = _qp.refine_grouping(grouping, X[:K], U, *quad, weight, slack_budget)
             history[-1]["refine_time"] = time.perf_counter() - t0
             history[-1]["slack_estimate"] = est
-            history[-1]["groups_split"] = n_split
+            history[-1]["cuts_added" if use_cuts else "groups_split"] = n_split
             if budget is not None and (not budget_ok or budget_solve < budget):
                 # the plan exceeds the budget (the relaxation's slack), or a tightened budget
                 # leaves a gap: solve (on the refined grouping) for a budget corrected by the plan's
