@@ -47,6 +47,7 @@ from .algorithms import OFF_POLICY, RESIDUAL, algorithm_class
 
 __all__ = [
     "HYPERPARAMS_DIR",
+    "algo_default",
     "PROJECT_SECTION",
     "PROJECT_KEYS",
     "SCALED_REWARD",
@@ -222,7 +223,7 @@ def accepted_hyperparams(algo: str) -> list[str]:
     return sorted(set(keys) | set(zoo))
 
 
-def _algo_default(algo: str, key: str, fallback: Any = None) -> Any:
+def algo_default(algo: str, key: str, fallback: Any = None) -> Any:
     """The algorithm constructor's default for ``key``; ``fallback`` when it has no such
     argument (ARS has no discount factor)."""
     param = _constructor_parameters(algorithm_class(algo)).get(key)
@@ -502,7 +503,7 @@ def check_candidate_rows(algo: str, n_envs: int, hp: dict[str, Any], source: str
     """
     if algo != "ars":
         return
-    n_delta = hp.get("n_delta", _algo_default(algo, "n_delta", 8))
+    n_delta = hp.get("n_delta", algo_default(algo, "n_delta", 8))
     if n_envs not in (1, 2 * n_delta):
         raise UsageError(f"{source}: n_envs must be 1 (candidates one after the other) or 2 × n_delta = "
                          f"{2 * n_delta} (one row per candidate) for {algo}, got {n_envs}")
@@ -521,7 +522,7 @@ def normalize_kwargs(algo: str, hp: dict[str, Any]) -> dict[str, Any]:
     if bad:
         raise UsageError(f"normalize: unknown key(s) {bad}; accepted: {list(_NORMALIZE_KEYS)}")
     out = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, "clip_reward": 10.0,
-           "gamma": float(hp.get("gamma", _algo_default(algo, "gamma", 0.99))), "epsilon": 1e-8}
+           "gamma": float(hp.get("gamma", algo_default(algo, "gamma", 0.99))), "epsilon": 1e-8}
     out.update(value)
     for key in ("clip_obs", "clip_reward", "epsilon"):
         v = out[key]

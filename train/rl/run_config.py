@@ -108,9 +108,9 @@ def lspi_batch(algo: str, hp: dict[str, Any], envs: int) -> int:
     """Timesteps of one LSPI batch (``n_steps × n_envs``; 0 for another algorithm)."""
     if algo not in ("lspi", "lspi_q1", "residual_lspi"):
         return 0
-    from .hyperparams import _algo_default
+    from .hyperparams import algo_default
 
-    return int(hp.get("n_steps", _algo_default(algo, "n_steps", 1000))) * envs
+    return int(hp.get("n_steps", algo_default(algo, "n_steps", 1000))) * envs
 
 
 def trained_timesteps(cfg: dict[str, Any]) -> int:
@@ -131,9 +131,9 @@ def _physical_memory() -> int | None:
 
 def _buffer_size(algo: str, hp: dict[str, Any]) -> int:
     """``buffer_size`` of ``hp``, else the algorithm's default."""
-    from .hyperparams import _algo_default
+    from .hyperparams import algo_default
 
-    return int(float(hp.get("buffer_size", _algo_default(algo, "buffer_size", 1_000_000))))
+    return int(float(hp.get("buffer_size", algo_default(algo, "buffer_size", 1_000_000))))
 
 
 def replay_buffer_bytes(algo: str, hp: dict[str, Any], train_config: Any, envs: int) -> int:
