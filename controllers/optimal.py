@@ -416,7 +416,8 @@ SOLVER_LADDER: tuple[dict[str, Any], ...] = (
     {"iterative_refinement_enable": True, "equilibrate_max_iter": 50},
 )
 
-#: Budget form on ``"abs"``: the setting tried before :data:`SOLVER_LADDER` (module docstring, "Budget form"):
+#: Budget form on ``"abs"``: the setting tried before :data:`SOLVER_LADDER` (module docstring,
+#: "Sign-pattern cuts"):
 #: Clarabel's tolerances loosened from 1e-8 to these. On a budget that binds hard its last
 #: digits cost as many iterations as the rest; the certificate does not rest on them (it is
 #: rebuilt at the point, whatever its accuracy).
@@ -656,7 +657,7 @@ def solve_optimal(
     error: OptimalControlError | None = None
     # the budget form refines by cuts, and falls back to splits where Clarabel fails on every
     # scale with cuts (module docstring, "Sign-pattern cuts")
-    for cuts in (True, False) if life_budget is not None else (False,):
+    for by_cuts in (True, False) if life_budget is not None else (False,):
         tried: list[set[float]] = []  # the scales each attempt's solves used
         for t_scale in AGEING_SCALES if ageing else (None,):
             if t_scale is not None and {float(t_scale)} in tried:
@@ -665,7 +666,7 @@ def solve_optimal(
             tried.append(used)
             try:
                 res = _solve(source, reference, z0, panels, gap_tol, max_solves, solver_settings, life_budget,
-                             t_scale, used, horizon, cuts)
+                             t_scale, used, horizon, by_cuts)
             except OptimalControlError as exc:
                 error = exc
                 continue
@@ -676,10 +677,10 @@ def solve_optimal(
 
 def _solve(source: tuple[EnvConfig, Any], reference: Any, z0: Any, panels: int | None, gap_tol: float, max_solves: int,
            solver_settings: dict[str, Any] | None, life_budget: Any, t_scale: float | None,
-           used: set[float], horizon: Any = None, cuts: bool = False) -> OptimalResult:
+           used: set[float], horizon: Any = None, by_cuts: bool = False) -> OptimalResult:
     """:func:`solve_optimal` on ``source`` (:func:`resolve_source`'s ``(config, env)``) with the ageing's
     variables at the scale ``t_scale`` (None: automatic);
-    the scales its solves used are added to ``used``. ``cuts``: the budget form on ``"abs"``
+    the scales its solves used are added to ``used``. ``by_cuts``: the budget form on ``"abs"``
     refines by sign-pattern cuts, else by splits."""
     t_start = time.perf_counter()
     config, env = source
@@ -736,7 +737,7 @@ def _solve(source: tuple[EnvConfig, Any], reference: Any, z0: Any, panels: int |
         Z_lqt = _qp.fast_states(model, Ul, z0v) if abs_model else Zl
 
     presplit: dict[str, Any] = {}  # statistics of the abs pre-split, recorded with the first solve
-    use_cuts = cuts and abs_model and panels is None and budget is not None
+    use_cuts = by_cuts and abs_model and panels is None and budget is not None
     cuts = _qp.Cuts.none() if use_cuts else None
     quad = None
     grouping = None
