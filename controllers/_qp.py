@@ -449,7 +449,7 @@ class QPData:
     P: sp.csc_matrix  # full symmetric (the solver gets its upper triangle)
     q: np.ndarray
     const: float
-    A: sp.csc_matrix
+    A: sp.csc_matrix | None  # None: not assembled (build_qp(..., constraints=False))
     b: np.ndarray
     n_eq: int
     n_in: int
@@ -512,9 +512,12 @@ def build_qp(
     grouping: Grouping | None,
     quad: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     cuts: Cuts | None = None,
+    constraints: bool = True,
 ) -> QPData:
     """Assemble the QP of the module docstring (``grouping``/``quad`` for ``"abs"``, else None;
-    ``cuts``: sign-pattern cuts of ``grouping``'s groups, one row each after the input bounds).
+    ``cuts``: sign-pattern cuts of ``grouping``'s groups, one row each after the input bounds;
+    ``constraints=False``: ``A`` is not assembled (None), the objective and the layout are all that
+    :func:`certify` and :func:`certify_point` read).
 
     ``reference``: (N + 1,) (zeros for ``task="regulate"``); ``scale``: the objective is divided
     by it (a rough size of the optimal cost, so the solver sees an O(1) objective).
@@ -640,7 +643,7 @@ def build_qp(
         coo.add(r_c, ot + cg, -np.ones(nC))
         n_in += nC
         b_in = np.concatenate([b_in, np.zeros(nC)])
-    A = coo.matrix((n_eq + n_in, nvar))
+    A = coo.matrix((n_eq + n_in, nvar)) if constraints else None
     b = np.concatenate([b_eq, b_in])
     return QPData(
         P=P, q=q, const=const, A=A, b=b, n_eq=n_eq, n_in=n_in, N=N, abs_model=abs_model,
@@ -755,7 +758,7 @@ def certify_point(qp: QPData, Z: np.ndarray, u: np.ndarray, z_head: np.ndarray, 
     kink = np.flatnonzero(t[:head_groups] < 1e-9)
     zp[kink] = z_head[head_eq + 2 * kink]
     zm[kink] = z_head[head_eq + 2 * kink + 1]
-    z = np.zeros(qp.A.shape[0])
+    z = np.zeros(qp.n_eq + qp.n_in)
     z[qp.n_eq : qp.n_eq + 2 * gk.size : 2] = zp
     z[qp.n_eq + 1 : qp.n_eq + 2 * gk.size : 2] = zm
     return w, z, d

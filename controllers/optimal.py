@@ -884,7 +884,7 @@ def _solve(source: tuple[EnvConfig, Any], reference: Any, z0: Any, panels: int |
                 # the whole episode's QP, certified at the plan (its relaxed point; the solver's
                 # multipliers at the head's kinks): weak duality holds at any point
                 full = _qp.build_qp(model, weights, r, z0v, config.terminal_cost, u_max, scale,
-                                    _qp.extend_grouping(grouping, N), quad)
+                                    _qp.extend_grouping(grouping, N), quad, constraints=False)
                 w_full, z_full, d_rel = _qp.certify_point(full, Z, u_plan, zd, grouping.n_groups, qp.n_eq)
                 cqp = _qp.tangent_qp(full, d_rel[1:], w_age, dt, c_age)
                 cert = _qp.certify(cqp, w_full, z_full, ub_c / scale, q1)
