@@ -77,6 +77,7 @@ __all__ = [
     "certify_point",
     "extend_grouping",
     "group_coefficients",
+    "heat_temperatures",
     "node_currents",
     "passive_temperatures",
     "priced_tail",
@@ -402,6 +403,15 @@ def _heat_rollout(a4, d0, heat, d):  # pragma: no cover - compiled
         d[k + 1] = a4 * d[k] + heat[k]
 
 
+def heat_temperatures(d0: float, a4: float, heat: np.ndarray) -> np.ndarray:
+    """``d_0 … d_n`` of the ``"abs"`` winding from ``d_0`` with the samples' heat ``heat`` (n,) (K):
+    ``d_{k+1} = A4 d_k + heat_k``, in the env's order of operations (compiled)."""
+    heat = np.ascontiguousarray(heat, dtype=np.float64)
+    d = np.empty(heat.size + 1)
+    _heat_rollout(float(a4), float(d0), heat, d)
+    return d
+
+
 def lq_rollout(model, design, z0: np.ndarray, u_max: float) -> tuple[np.ndarray, np.ndarray]:
     """The clipped closed loop of an :class:`controllers.exact.LQDesign` on the linear model."""
     N = design.N
@@ -434,10 +444,8 @@ def fast_states(model, U: np.ndarray, z0: np.ndarray, chunk: int = 8192) -> np.n
         c1 = min(N, c0 + chunk)
         W[: c1 - c0, :5] = X[c0:c1]
         heat[c0:c1] = model.step(W[: c1 - c0], U[c0:c1])[:, 5]  # d = 0 in W: the heat alone
-    d = np.empty(N + 1)
-    _heat_rollout(float(model.A4[0, 0]), float(z0[5]), heat, d)
     Z[:, :5] = X
-    Z[:, 5] = d
+    Z[:, 5] = heat_temperatures(float(z0[5]), float(model.A4[0, 0]), heat)
     return Z
 
 
@@ -745,8 +753,7 @@ def certify_point(qp: QPData, Z: np.ndarray, u: np.ndarray, z_head: np.ndarray, 
     gk = qp.group_k
     gval = np.einsum("gj,gj->g", qp.G, Z[gk, :5]) + qp.h * u[gk]
     t = np.abs(gval)
-    d = np.empty(N + 1)
-    _heat_rollout(qp.A4, float(qp.z0[5]), np.bincount(gk, weights=t, minlength=N), d)
+    d = heat_temperatures(float(qp.z0[5]), qp.A4, np.bincount(gk, weights=t, minlength=N))
     w = np.zeros(qp.n_var)
     w[qp.ox : qp.od] = Z[:, :5].ravel()
     w[qp.od : qp.ou] = s * d

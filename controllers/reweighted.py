@@ -97,7 +97,6 @@ class ReweightedTail:
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 0:
             raise ValueError(f"iterations must be an integer >= 0, got {iterations!r}")
         self.config = config
-        self.model = model
         self.halving = float(w.life_halving)
         self.floor = float(floor)
         self.iterations = int(iterations)
@@ -176,11 +175,11 @@ class ReweightedTail:
     def _weights(self, XU: np.ndarray, qx: np.ndarray, z: np.ndarray, n: int, r: np.ndarray, price: float
                  ) -> tuple[np.ndarray, float, float]:
         """The stage weights ``M_j`` (n, 6, 6) at the plan ``XU`` from ``z`` (the ageing priced
-        ``price``, 1/s), the plan's cost and its ageing (its temperatures simulated on the env's
-        model, :func:`controllers._qp.fast_states`)."""
+        ``price``, 1/s), the plan's cost and its ageing (its temperatures from the plan's heat, the
+        env's quadrature ``Σ_n iw_n |i_n|`` of the node currents, :func:`controllers._qp.heat_temperatures`)."""
         I = XU @ self.V  # node currents (n, nodes)
         absI = np.abs(I)
-        d = _qp.fast_states(self.model, XU[:, 5], z)[:, 5]
+        d = _qp.heat_temperatures(float(z[5]), self.A4, absI @ self.iw)
         pi = _qp.ageing_price(d[1:], self.A4, price, self.dt, self.age_c)
         W = (pi[:, None] * self.iw[None, :]) / (2.0 * np.maximum(absI, self.floor))
         M = (W @ self.VV).reshape(n, 6, 6)
